@@ -1,0 +1,8 @@
+"""sreach-gym: stochastic reachability models and Gymnasium environments.
+
+``import sreach_gym`` registers the environments (``gym.make("sreach_gym/...")``).
+"""
+
+from . import models  # noqa: F401
+
+__version__ = "0.1.0"

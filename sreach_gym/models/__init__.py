@@ -1,0 +1,39 @@
+"""Models: sets, random vectors, linear stochastic systems, target tubes, reach problems.
+
+>>> from sreach_gym.models import Polytope, Gaussian, LinearSystem, TargetTube, ReachProblem, problems
+"""
+
+from .polytope import Polytope
+from .ellipsoid import Ellipsoid
+from .random_vectors import (
+    RandomVector,
+    Gaussian,
+    Exponential,
+    Uniform,
+    Laplace,
+)
+from .system import LinearSystem, c2d
+from .tube import TargetTube
+from .problem import ReachProblem
+from .controller import AffineController
+from .simulation import SimulationResult, simulate, binomial_interval
+from . import problems
+
+__all__ = [
+    "Polytope",
+    "Ellipsoid",
+    "RandomVector",
+    "Gaussian",
+    "Exponential",
+    "Uniform",
+    "Laplace",
+    "LinearSystem",
+    "c2d",
+    "TargetTube",
+    "ReachProblem",
+    "AffineController",
+    "SimulationResult",
+    "simulate",
+    "binomial_interval",
+    "problems",
+]
