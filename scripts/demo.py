@@ -113,7 +113,7 @@ def point_methods(n_samples, seed, out):
             kind, check = f"estimate ± {r.error:.2g}", "-"
         rows.append([method, f"{r.probability:.4f}", kind, f"{sim.probability:.4f}", f"{dt:.3f}", check])
         if method == "chance-open":
-            best = r
+            best, best_mc = r, sim.probability
     print("\nCertified controller synthesis, CWH P1, x0 = [-0.75, -0.75, 0, 0]")
     table(rows, ["method", "probability", "kind", f"MC ({n_samples})", "seconds", "cert <= MC+3σ"])
     if best is not None:
@@ -127,7 +127,7 @@ def point_methods(n_samples, seed, out):
         ax.set_ylim(-1.2, 0.2)
         ax.set_xlabel("x")
         ax.set_ylabel("y")
-        ax.set_title(f"chance-open: certificate {best.probability:.3f}, MC {sim.probability:.3f}")
+        ax.set_title(f"chance-open: certificate {best.probability:.3f}, MC ({n_samples}) {best_mc:.3f}")
         ax.legend(loc="lower right", fontsize=8)
         os.makedirs(out, exist_ok=True)
         path = os.path.join(out, "cwh_chance_open_trajectories.png")

@@ -2,6 +2,9 @@
 
 - :func:`sreach_fwd` — forward stochastic reachability (§3.4)
 - :func:`sreach_point` — point-based certified controller synthesis (ch. 5)
+- :func:`sreach_dynprog` — the grid dynamic program (4.3), the low-dimensional baseline
+- :func:`lag_under`, :func:`lag_over` — Lagrangian under/over approximations (§5.8.2)
+- :func:`interpolate_set` — underapproximative interpolation (Thm. 8)
 - :func:`gaussian_polytope_probability` — Genz QMC for P{G X ≤ h}, X Gaussian
 """
 
@@ -9,6 +12,10 @@ from .genz import GaussianPolytopeIntegrator, PolytopeProbability, gaussian_poly
 from .fwd import ForwardProbability, sreach_fwd
 from .point import POINT_METHODS, sreach_point
 from .result import PointResult, Status
+from .dynprog import DynProgResult, sreach_dynprog
+from .lagrangian import LagrangianResult, lag_over, lag_under
+from .interpolate import interpolate_set
+from .directions import circle_directions, sphere_directions
 
 __all__ = [
     "sreach_fwd",
@@ -17,6 +24,14 @@ __all__ = [
     "POINT_METHODS",
     "PointResult",
     "Status",
+    "sreach_dynprog",
+    "DynProgResult",
+    "lag_under",
+    "lag_over",
+    "LagrangianResult",
+    "interpolate_set",
+    "circle_directions",
+    "sphere_directions",
     "gaussian_polytope_probability",
     "GaussianPolytopeIntegrator",
     "PolytopeProbability",

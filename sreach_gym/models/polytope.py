@@ -379,7 +379,7 @@ class Polytope:
         D = V - c
         scale = max(1.0, float(np.max(np.abs(V))))
         if k > 1:
-            _, s, Vt = np.linalg.svd(D, full_matrices=True)
+            _, s, Vt = np.linalg.svd(D, full_matrices=k < n)  # the k x k factor only when cheap
             r = int(np.sum(s > tol * scale * max(1.0, np.sqrt(k))))
         else:
             Vt = np.eye(n)
