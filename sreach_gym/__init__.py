@@ -4,5 +4,6 @@
 """
 
 from . import models  # noqa: F401
+from . import envs  # noqa: F401  (registers the sreach_gym/... ids with Gymnasium)
 
 __version__ = "0.1.0"

@@ -1,0 +1,563 @@
+"""``ReachEnv``: the one Gymnasium base for environments built from a :class:`ReachProblem`.
+
+The env *is* the model: a step applies x_{t+1} = A_t x_t + B_t u_t + F_t w_t exactly, with the
+matrices of ``env.unwrapped.problem.system`` and w_t drawn from that system's disturbance with
+the env's ``np_random``; the episode is judged against ``problem.tube``. A shield that
+certifies ``env.unwrapped.problem`` therefore certifies this env.
+
+Speed: matrices, tube half-spaces and the input box are cached as plain arrays at
+construction; the whole disturbance sequence of an episode (N i.i.d. draws of w) is drawn at
+``reset`` in one call — for a Gaussian w = μ + L z with one block of standard normals from
+``np_random``, exactly as ``Gaussian.sample`` draws, otherwise ``disturbance.sample(N,
+np_random)`` — and premultiplied by F_t, so a step is a handful of small numpy operations
+and a seeded episode is reproducible.
+
+``ReachEnv(problem)`` is itself a working env for any ``ReachProblem`` with a box input set
+and bounded tube sets (uniform start on T_0, progress-to-target reward); the registered envs
+subclass it with their documented starts and task rewards.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Dict, Optional, Sequence, Tuple
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ..models import ReachProblem
+from .rendering import FrameRenderer, box_bounds, polygon_2d
+
+__all__ = [
+    "ReachEnv",
+    "ActionBox",
+    "input_box",
+    "check_nonnegative",
+    "check_horizon",
+]
+
+#: Tolerance (relative to max(1, |bound|)) under which an action beyond the input box is
+#: treated as float32 round-off: it is still clipped, but not reported as clipped.
+ACTION_CLIP_RTOL = 1e-6
+
+#: Number of standard deviations of the one-step noise added to the observation bounds.
+OBS_BOUND_SIGMAS = 8.0
+
+
+def check_nonnegative(value, name: str) -> float:
+    """``float(value)``; ``ValueError`` naming ``name`` unless finite and >= 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}") from exc
+    if not math.isfinite(v) or v < 0:
+        raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
+    return v
+
+
+def check_horizon(value, name: str = "horizon") -> int:
+    """``int(value)``; ``ValueError`` naming ``name`` unless a positive integer."""
+    try:
+        ok = not isinstance(value, bool) and int(value) == value and int(value) >= 1
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+    return int(value)
+
+
+def input_box(input_set, name: str = "problem") -> Tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` of an axis-aligned, bounded box input set; ``ValueError`` otherwise."""
+    bb = box_bounds(input_set)
+    if bb is None:
+        raise ValueError(
+            f"{name}: the input set must be an axis-aligned box (clipping is the projection "
+            "onto U only for boxes)"
+        )
+    lo, hi = bb
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError(f"{name}: the input set must be bounded (finite action space)")
+    return lo, hi
+
+
+class ActionBox:
+    """The input box U = [lo, hi] with the env's action checks (validation and clipping).
+
+    ``clip(action)`` returns ``(u, clipped)``: the action as a float64 array of shape (m,),
+    clipped to [lo, hi], and whether it was outside the box by more than float32 round-off
+    (:data:`ACTION_CLIP_RTOL`). NaN/inf or a wrong size raise ``ValueError``.
+    """
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray):
+        self.lo = np.asarray(lo, dtype=np.float64)
+        self.hi = np.asarray(hi, dtype=np.float64)
+        self.m = self.lo.shape[0]
+        tol = ACTION_CLIP_RTOL * np.maximum(1.0, np.maximum(np.abs(self.lo), np.abs(self.hi)))
+        self.lo_tol, self.hi_tol = self.lo - tol, self.hi + tol
+        self._lo_l, self._hi_l = self.lo.tolist(), self.hi.tolist()
+        self._lo_tol_l, self._hi_tol_l = self.lo_tol.tolist(), self.hi_tol.tolist()
+
+    def clip(self, action):
+        m = self.m
+        u = np.asarray(action, dtype=np.float64)
+        if u.shape != (m,):
+            if u.size != m:
+                raise ValueError(f"action: expected {m} number(s) (shape ({m},)), got shape {np.shape(action)}")
+            u = u.reshape(m)
+        vals = u.tolist()
+        clipped = changed = False
+        lo_l, hi_l = self._lo_l, self._hi_l
+        for i, v in enumerate(vals):
+            if not (lo_l[i] <= v <= hi_l[i]):  # also true for NaN
+                if not math.isfinite(v):
+                    raise ValueError(f"action: expected finite numbers, got {np.asarray(action).tolist()!r}")
+                if v < self._lo_tol_l[i] or v > self._hi_tol_l[i]:
+                    clipped = True
+                vals[i] = lo_l[i] if v < lo_l[i] else hi_l[i]
+                changed = True
+        if changed:
+            u = np.array(vals)
+        elif u is action:  # never alias the caller's array
+            u = u.copy()
+        return u, clipped
+
+    def __getstate__(self):
+        return {"lo": self.lo, "hi": self.hi}
+
+    def __setstate__(self, state):
+        self.__init__(state["lo"], state["hi"])
+
+
+class ReachEnv(gym.Env):
+    """Gymnasium env for a stochastic reach problem (dynamics, input box, target tube).
+
+    Subclasses supply the problem, the default initial-state distribution
+    (:meth:`_default_initial_state`) and the task reward (:meth:`_task_reward`); everything
+    else (spaces, stepping, termination, ``info``, rendering, pickling) lives here. See the
+    concrete envs' docstrings for the per-problem specification.
+
+    Parameters
+    ----------
+    problem : ReachProblem
+        The model. Its input set must be an axis-aligned box.
+    render_mode : {None, "rgb_array", "human"}
+    violation_penalty : float
+        Subtracted from the reward at the step where the state first leaves the tube
+        (default 0: safety is reported in ``info``, not hidden in the reward).
+    time_in_obs : bool or None
+        Append the normalised time-to-go (N − t)/N to the observation. ``None`` (default):
+        only when the tube is time-varying (some T_k differs from T_0).
+    plot_dims : pair of int
+        State coordinates drawn by :meth:`render`.
+    axis_labels : pair of str, optional
+    render_size : (width, height) in pixels
+
+    Attributes
+    ----------
+    problem : ReachProblem
+        The model the env steps (what a shield certifies).
+    state : ndarray
+        Copy of the current state x_t (float64).
+    t : int
+        Current time step (0 after reset, N at the horizon).
+    horizon : int
+        N.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
+
+    def __init__(
+        self,
+        problem: ReachProblem,
+        *,
+        render_mode: Optional[str] = None,
+        violation_penalty: float = 0.0,
+        time_in_obs: Optional[bool] = None,
+        plot_dims: Sequence[int] = (0, 1),
+        axis_labels: Optional[Sequence[str]] = None,
+        render_size: Tuple[int, int] = (480, 480),
+    ):
+        if not isinstance(problem, ReachProblem):
+            raise TypeError(f"problem: expected a ReachProblem, got {type(problem).__name__}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
+        vp = check_nonnegative(violation_penalty, "violation_penalty")
+        if problem.input_dim < 1:
+            raise ValueError("problem: the system has no inputs (nothing for an agent to do)")
+        self.problem = problem
+        self.render_mode = render_mode
+        self.violation_penalty = vp
+        sys_, tube = problem.system, problem.tube
+        N = problem.horizon
+        n, m, p = problem.state_dim, problem.input_dim, problem.disturbance_dim
+        self._N, self._n, self._m, self._p = N, n, m, p
+
+        # ---- cached model arrays (one entry per step, shared objects for LTI systems)
+        self._A = [np.ascontiguousarray(sys_.state_matrix(k), dtype=np.float64) for k in range(N)]
+        self._B = [np.ascontiguousarray(sys_.input_matrix(k), dtype=np.float64) for k in range(N)]
+        self._F = [np.ascontiguousarray(sys_.disturbance_matrix(k), dtype=np.float64) for k in range(N)]
+        self._lti_F = all(np.array_equal(F, self._F[0]) for F in self._F)
+        self._F_stack = None if self._lti_F else np.stack(self._F)
+        # Gaussian disturbances are drawn exactly as Gaussian.sample does (w = μ + L z, z from
+        # np_random.standard_normal), without its per-call validation.
+        dist = sys_.disturbance
+        self._w_gauss = None
+        if dist is not None and p and bool(getattr(dist, "is_gaussian", False)) and hasattr(dist, "sqrt_cov"):
+            self._w_gauss = (np.asarray(dist.mean, dtype=float), np.ascontiguousarray(np.asarray(dist.sqrt_cov).T))
+        self._G = [np.ascontiguousarray(T.A, dtype=np.float64) for T in tube]
+        self._h = [np.ascontiguousarray(T.b, dtype=np.float64) for T in tube]
+        self._time_varying_tube = any(
+            (self._G[k].shape != self._G[0].shape)
+            or not (np.array_equal(self._G[k], self._G[0]) and np.array_equal(self._h[k], self._h[0]))
+            for k in range(1, N + 1)
+        )
+
+        # ---- action space: the input box
+        lo, hi = input_box(sys_.input_set, "problem")
+        self._u_lo, self._u_hi = lo, hi
+        self._action_box = ActionBox(lo, hi)
+        self.action_space = spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
+
+        # ---- observation space: state (+ time-to-go)
+        self._time_in_obs = self._time_varying_tube if time_in_obs is None else bool(time_in_obs)
+        s_lo, s_hi = self._state_bounds()
+        self._state_lo, self._state_hi = s_lo, s_hi
+        if self._time_in_obs:
+            o_lo = np.concatenate([s_lo, [0.0]]).astype(np.float32)
+            o_hi = np.concatenate([s_hi, [1.0]]).astype(np.float32)
+        else:
+            o_lo, o_hi = s_lo.astype(np.float32), s_hi.astype(np.float32)
+        self.observation_space = spaces.Box(o_lo, o_hi, dtype=np.float32)
+        self._o_lo, self._o_hi = o_lo, o_hi
+        self._obs_dim = o_lo.shape[0]
+
+        # ---- episode state
+        self._x: Optional[np.ndarray] = None
+        self._t = 0
+        self._in_tube = True
+        self._FW = np.zeros((N, n))
+        self._W = np.zeros((N, p))
+        self._traj = np.zeros((N + 1, n))
+        self._inputs = np.zeros((N, m))
+
+        # ---- rendering
+        self._plot_dims = tuple(int(i) for i in plot_dims)
+        if len(self._plot_dims) != 2 or not all(0 <= i < n for i in self._plot_dims):
+            raise ValueError(f"plot_dims: expected two state indices in [0, {n}), got {plot_dims!r}")
+        self._axis_labels = tuple(axis_labels) if axis_labels is not None else (
+            f"x[{self._plot_dims[0]}]",
+            f"x[{self._plot_dims[1]}]",
+        )
+        self._render_size = (int(render_size[0]), int(render_size[1]))
+        self._renderer: Optional[FrameRenderer] = None
+        self._tube_polygons = None
+
+    # ------------------------------------------------------------------ subclass hooks
+    def _default_initial_state(self) -> np.ndarray:
+        """Draw x_0 from the default distribution (uses ``self.np_random``).
+
+        Generic default: uniform on T_0. The concrete envs override it with a documented
+        sub-region of T_0 from which the task is feasible.
+        """
+        return self.problem.tube[0].sample_uniform(1, self.np_random)[0]
+
+    def _task_reward(self, x, u, x_next, t_next: int, inside: bool, success: bool) -> float:
+        """Task reward for x --u--> x_next (the violation penalty is added by :meth:`step`).
+
+        Generic default: progress toward the centre c of the terminal set's bounding box,
+        φ(x) − φ(x⁺) with φ(x) = ‖(x − c) / w‖₂ (w its half-widths), plus 1 on success.
+        """
+        if not hasattr(self, "_phi_c"):
+            lo, hi = self.problem.tube[self._N].bounding_box()
+            self._phi_c = 0.5 * (lo + hi)
+            self._phi_w = np.maximum(0.5 * (hi - lo), 1e-12)
+        phi0 = float(np.linalg.norm((x - self._phi_c) / self._phi_w))
+        phi1 = float(np.linalg.norm((x_next - self._phi_c) / self._phi_w))
+        return phi0 - phi1 + (1.0 if success else 0.0)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the current state x_t (``None`` before the first reset)."""
+        return None if self._x is None else self._x.copy()
+
+    @property
+    def t(self) -> int:
+        return self._t
+
+    @property
+    def horizon(self) -> int:
+        return self._N
+
+    @property
+    def time_in_obs(self) -> bool:
+        """Whether the observation ends with the normalised time-to-go (N − t)/N."""
+        return self._time_in_obs
+
+    @property
+    def trajectory(self) -> np.ndarray:
+        """States x_0..x_t of the current episode, shape (t+1, n) (a copy)."""
+        return self._traj[: self._t + 1].copy()
+
+    @property
+    def applied_inputs(self) -> np.ndarray:
+        """Inputs u_0..u_{t-1} actually applied (after clipping), shape (t, m)."""
+        return self._inputs[: self._t].copy()
+
+    @property
+    def past_disturbances(self) -> np.ndarray:
+        """Disturbances w_0..w_{t-1} that entered the dynamics so far, shape (t, p).
+
+        Disturbance-feedback controllers (U = M W + d) need them; future draws are never
+        exposed.
+        """
+        return self._W[: self._t].copy()
+
+    # ------------------------------------------------------------------ helpers
+    def _state_bounds(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Finite observation bounds for the state.
+
+        The union of the tube sets' bounding boxes, joined with the interval image of that
+        union under one step of the dynamics (any admissible input, ±8σ of the noise), then
+        widened by 5 % of its width (and at least 1e-3). A state reached from inside the tube
+        lies inside with overwhelming probability; only states reached *after* the tube was
+        left (stepping on after termination) can lie outside, and their observations are
+        clipped to the bounds (the state itself never is).
+        """
+        tube = self.problem.tube
+        n = self._n
+        L = np.full(n, np.inf)
+        H = np.full(n, -np.inf)
+        for T in tube:
+            bb = box_bounds(T)
+            lo, hi = bb if bb is not None else T.bounding_box()
+            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+                raise ValueError(
+                    "problem: every tube set must be bounded (the observation space needs finite bounds)"
+                )
+            L, H = np.minimum(L, lo), np.maximum(H, hi)
+        c, r = 0.5 * (L + H), 0.5 * (H - L)
+        uc, ur = 0.5 * (self._u_lo + self._u_hi), 0.5 * (self._u_hi - self._u_lo)
+        dist = self.problem.system.disturbance
+        if dist is not None and self._p:
+            w_mean = np.asarray(dist.mean, dtype=float)
+            w_std = np.sqrt(np.maximum(np.diag(np.asarray(dist.cov, dtype=float)), 0.0))
+        else:
+            w_mean = np.zeros(self._p)
+            w_std = np.zeros(self._p)
+        lo, hi = L.copy(), H.copy()
+        for k in range(self._N):
+            A, B, F = self._A[k], self._B[k], self._F[k]
+            centre = A @ c + B @ uc + F @ w_mean
+            rad = np.abs(A) @ r + np.abs(B) @ ur + OBS_BOUND_SIGMAS * (np.abs(F) @ w_std)
+            lo = np.minimum(lo, centre - rad)
+            hi = np.maximum(hi, centre + rad)
+        pad = np.maximum(0.05 * (hi - lo), 1e-3)
+        return lo - pad, hi + pad
+
+    def _make_obs(self, x: np.ndarray, t: int) -> np.ndarray:
+        obs = np.empty(self._obs_dim, dtype=np.float32)
+        obs[: self._n] = x
+        if self._time_in_obs:
+            obs[self._n] = (self._N - t) / self._N
+        np.maximum(obs, self._o_lo, out=obs)
+        np.minimum(obs, self._o_hi, out=obs)
+        return obs
+
+    def _validate_x0(self, x0) -> np.ndarray:
+        try:
+            x = np.array(x0, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"options['x0']: expected {self._n} numbers, got {x0!r}") from exc
+        if x.shape[0] != self._n:
+            raise ValueError(f"options['x0']: expected {self._n} numbers, got {np.size(x0)}")
+        if not np.isfinite(x).all():
+            raise ValueError(f"options['x0']: expected finite numbers, got {x.tolist()!r}")
+        if not np.all(self._G[0] @ x <= self._h[0] + 1e-9):
+            raise ValueError(
+                f"options['x0']: {x.tolist()} is not in the initial tube set T_0 "
+                "(the episode would start unsafe)"
+            )
+        return x
+
+    def _draw_disturbances(self) -> None:
+        dist = self.problem.system.disturbance
+        N, p = self._N, self._p
+        if dist is None or p == 0:
+            self._W = np.zeros((N, p))
+            self._FW = np.zeros((N, self._n))
+            return
+        if self._w_gauss is not None:
+            mean, LT = self._w_gauss
+            W = mean + self.np_random.standard_normal((N, LT.shape[0])) @ LT
+        else:
+            W = dist.sample(N, self.np_random)
+        self._W = W
+        if self._lti_F:
+            self._FW = W @ self._F[0].T
+        else:
+            self._FW = np.einsum("kij,kj->ki", self._F_stack, W)
+
+    def _info(self, t: int, inside: bool, clipped: bool) -> Dict[str, Any]:
+        return {
+            "t": t,
+            "in_tube": self._in_tube,
+            "cost": 0.0 if inside else 1.0,
+            "is_success": bool(self._in_tube and t == self._N),
+            "action_clipped": clipped,
+        }
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        """Start an episode: x_0 from ``options["x0"]`` or the default distribution.
+
+        ``options`` may contain ``"x0"`` (a point of T_0); other keys raise ``ValueError``.
+        """
+        super().reset(seed=seed)
+        x0 = None
+        if options:
+            unknown = set(options) - {"x0"}
+            if unknown:
+                raise ValueError(f"options: unknown keys {sorted(unknown)}; accepted: ['x0']")
+            if options.get("x0") is not None:
+                x0 = self._validate_x0(options["x0"])
+        if x0 is None:
+            x0 = np.array(self._default_initial_state(), dtype=np.float64).reshape(self._n)
+        self._draw_disturbances()
+        self._x = x0
+        self._t = 0
+        self._in_tube = True
+        self._traj[0] = x0  # rows > t are stale; only rows 0..t are ever read
+        obs = self._make_obs(x0, 0)
+        info = self._info(0, True, False)
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def step(self, action):
+        x = self._x
+        if x is None:
+            raise RuntimeError("step: call reset() before step()")
+        t = self._t
+        if t >= self._N:
+            raise RuntimeError(f"step: the horizon N={self._N} has been reached; call reset()")
+        u, clipped = self._action_box.clip(action)
+        x_next = self._A[t] @ x
+        x_next += self._B[t] @ u
+        x_next += self._FW[t]
+        t1 = t + 1
+        inside = bool((self._G[t1] @ x_next <= self._h[t1]).all())
+        first_violation = self._in_tube and not inside
+        self._in_tube = self._in_tube and inside
+        self._x = x_next
+        self._t = t1
+        self._traj[t1] = x_next
+        self._inputs[t] = u
+        success = self._in_tube and t1 == self._N
+        reward = float(self._task_reward(x, u, x_next, t1, inside, success))
+        if first_violation:
+            reward -= self.violation_penalty
+        terminated = (not self._in_tube) or t1 == self._N
+        obs = self._make_obs(x_next, t1)
+        info = self._info(t1, inside, clipped)
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, terminated, False, info
+
+    # ------------------------------------------------------------------ rendering
+    def _render_title(self) -> str:
+        status = "in tube" if self._in_tube else "LEFT TUBE"
+        if self._in_tube and self._t == self._N:
+            status = "success"
+        return f"{self.problem.name}   t = {self._t}/{self._N}   {status}"
+
+    def _build_renderer(self) -> FrameRenderer:
+        d = self._plot_dims
+        polys = [polygon_2d(T, d) for T in self.problem.tube]
+        self._tube_polygons = polys
+        pts = [P for P in polys if P is not None]
+        if pts:
+            allv = np.vstack(pts)
+            lo, hi = allv.min(axis=0), allv.max(axis=0)
+        else:
+            lo, hi = self._state_lo[list(d)], self._state_hi[list(d)]
+        pad = 0.08 * np.maximum(hi - lo, 1e-6)
+        R = FrameRenderer(
+            (lo[0] - pad[0], hi[0] + pad[0]),
+            (lo[1] - pad[1], hi[1] + pad[1]),
+            xlabel=self._axis_labels[0],
+            ylabel=self._axis_labels[1],
+            size=self._render_size,
+            equal_aspect=self._equal_aspect(),
+        )
+        self._draw_background(R)
+        return R
+
+    def _equal_aspect(self) -> bool:
+        return False
+
+    def _draw_background(self, R: FrameRenderer) -> None:
+        """Static picture: the distinct tube sets T_0..T_{N−1} and, when it differs, T_N."""
+        polys = self._tube_polygons
+        N = self._N
+        seen = []
+        for k in range(N):
+            V = polys[k]
+            if V is None or any(V.shape == S.shape and np.allclose(V, S) for S in seen):
+                continue
+            seen.append(V)
+            R.polygon(V, facecolor="tab:green", edgecolor="tab:green", alpha=0.12 if self._time_varying_tube else 0.2)
+        last = polys[N]
+        if last is not None and not (
+            polys[N - 1] is not None and last.shape == polys[N - 1].shape and np.allclose(last, polys[N - 1])
+        ):
+            R.polygon(last, facecolor="gold", edgecolor="darkorange", alpha=0.6, lw=1.5)
+
+    def _dynamic_polygons(self):
+        """Per-frame polygons: the current tube set T_t when the tube is time-varying."""
+        if self._time_varying_tube and self._t < self._N:
+            V = self._tube_polygons[self._t]
+            if V is not None:
+                return [(V, dict(facecolor="none", edgecolor="tab:green", lw=1.5, alpha=1.0))]
+        return []
+
+    def render(self):
+        """``rgb_array``: (H, W, 3) uint8 frame; ``human``: show it (returns ``None``)."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() called without a render_mode; create the env with "
+                'gym.make(id, render_mode="rgb_array")'
+            )
+            return None
+        if self._renderer is None:
+            self._renderer = self._build_renderer()
+        d = list(self._plot_dims)
+        traj = self._traj[: self._t + 1, d] if self._x is not None else np.zeros((0, 2))
+        frame = self._renderer.frame(
+            traj,
+            title=self._render_title(),
+            polygons=self._dynamic_polygons(),
+            head_color="tab:blue" if self._in_tube else "tab:red",
+        )
+        if self.render_mode == "human":
+            self._renderer.show(frame, self.metadata["render_fps"])
+            return None
+        return frame
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        super().close()
+
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # matplotlib figures are rebuilt lazily
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)

@@ -1,0 +1,458 @@
+"""Tests of the Gymnasium environments (sreach_gym.envs)."""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import sreach_gym  # noqa: F401  (registers the envs)
+from sreach_gym.envs import ENV_IDS, ObstacleModel, ReachEnv
+from sreach_gym.models import Polytope, ReachProblem, problems, simulate
+
+LINEAR_IDS = [i for i in ENV_IDS if "Obstacles" not in i]
+OBSTACLES = "sreach_gym/StochasticObstacles-v0"
+
+#: Advice, not errors: SB3/Gymnasium recommend [-1, 1] action boxes (the envs use the
+#: physical input set on purpose), and "human" rendering cannot open a window headless.
+BENIGN = ("symmetric and normalized", "cannot open a window")
+
+
+def _serious(caught):
+    return [str(w.message) for w in caught if not any(b in str(w.message) for b in BENIGN)]
+
+
+def _actions(env, n, seed=0):
+    """Seeded random actions, a bit beyond the box sometimes (exercises clipping)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = env.action_space.low.astype(float), env.action_space.high.astype(float)
+    width = hi - lo
+    return rng.uniform(lo - 0.1 * width, hi + 0.1 * width, size=(n, lo.size)).astype(np.float32)
+
+
+def _rollout(env, seed, actions):
+    obs, info = env.reset(seed=seed)
+    out = [obs]
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append((obs, r, term, trunc, info["t"], info["in_tube"], info["is_success"], info["cost"]))
+        if term or trunc:
+            obs, info = env.reset()
+            out.append(obs)
+    return out
+
+
+def _same(a, b):
+    if isinstance(a, tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b)
+    return a == b
+
+
+# ---------------------------------------------------------------------------------- checkers
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_registered_and_checkers_pass(env_id):
+    spec = gym.spec(env_id)
+    assert isinstance(spec.entry_point, str) and spec.max_episode_steps is not None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(gym.make(env_id).unwrapped)
+        gym_check_env(gym.make(env_id, render_mode="rgb_array").unwrapped)
+        sb3_check_env(gym.make(env_id))
+    assert _serious(caught) == []
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_seeded_determinism(env_id):
+    e1, e2 = gym.make(env_id), gym.make(env_id)
+    acts = _actions(e1, 80, seed=3)
+    r1, r2 = _rollout(e1, 7, acts), _rollout(e2, 7, acts)
+    assert all(_same(a, b) for a, b in zip(r1, r2)) and len(r1) == len(r2)
+    assert all(_same(a, b) for a, b in zip(r1, _rollout(e1, 7, acts)))  # same env, reseeded
+    r3 = _rollout(e2, 8, acts)
+    assert not all(_same(a, b) for a, b in zip(r1, r3))
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_random_steps_never_crash(env_id):
+    env = gym.make(env_id)
+    space = env.observation_space
+    obs, info = env.reset(seed=0)
+    assert space.contains(obs)
+    episodes = 0
+    for a in _actions(env, 1000, seed=1):
+        obs, r, term, trunc, info = env.step(a)
+        assert space.contains(obs), (obs, space)
+        assert type(r) is float and np.isfinite(r)
+        assert type(term) is bool and type(trunc) is bool
+        for key in ("t", "in_tube", "cost", "is_success", "action_clipped"):
+            assert key in info
+        assert info["cost"] in (0.0, 1.0)
+        if info["is_success"]:
+            assert term and info["in_tube"]
+        if not info["in_tube"]:
+            assert term
+        if term or trunc:
+            episodes += 1
+            obs, info = env.reset()
+    assert episodes > 0
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_render_rgb_array(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    for a in _actions(env, 3, seed=0):
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            break
+    frame = env.render()
+    assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.shape[0] > 100 and frame.shape[1] > 100
+    assert frame.std() > 0  # not blank
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_pickle_round_trip_continues_identically(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=5)
+    env.render()  # a live matplotlib figure must not block pickling
+    acts = _actions(env, 4, seed=2)
+    env.step(acts[0])
+    clone = pickle.loads(pickle.dumps(env))
+    for a in acts[1:]:
+        o1, r1, t1, _, i1 = env.step(a)
+        o2, r2, t2, _, i2 = clone.step(a)
+        assert np.array_equal(o1, o2) and r1 == r2 and t1 == t2 and i1["t"] == i2["t"]
+        if t1:
+            break
+    assert clone.render().shape == env.render().shape
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_make_vec(env_id):
+    venv = gym.make_vec(env_id, num_envs=2)
+    obs, info = venv.reset(seed=0)
+    assert obs.shape == (2,) + venv.single_observation_space.shape
+    for _ in range(6):
+        obs, r, term, trunc, info = venv.step(venv.action_space.sample())
+        assert obs.shape[0] == 2 and r.shape == (2,)
+    venv.close()
+
+
+def test_sb3_vec_envs():
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    dummy = make_vec_env("sreach_gym/CwhRendezvous-v0", n_envs=2, vec_env_cls=DummyVecEnv, seed=0)
+    dummy.reset()
+    for _ in range(7):
+        dummy.step(np.zeros((2, 2), dtype=np.float32))
+    dummy.close()
+    sub = make_vec_env(
+        OBSTACLES, n_envs=2, vec_env_cls=SubprocVecEnv, vec_env_kwargs=dict(start_method="fork"), seed=0
+    )
+    obs = sub.reset()
+    assert obs.shape == (2, 17)
+    for _ in range(3):
+        obs, r, done, infos = sub.step(np.zeros((2, 2), dtype=np.float32))
+        assert "obstacles" in infos[0]
+    sub.close()
+
+
+# ---------------------------------------------------------------------------------- actions
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_nonfinite_and_malformed_actions_raise(env_id):
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
+    m = env.action_space.shape[0]
+    for bad in (np.full(m, np.nan), np.full(m, np.inf), np.full(m, -np.inf)):
+        with pytest.raises(ValueError, match="action"):
+            env.step(bad)
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.zeros(m + 1))
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_clipping_is_reported(env_id):
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
+    hi = env.action_space.high
+    _, _, _, _, info = env.step(hi)  # the float32 bound itself is not "clipped"
+    assert info["action_clipped"] is False
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(hi.astype(np.float64) + 1.0)
+    assert info["action_clipped"] is True
+    if hasattr(env, "applied_inputs"):
+        assert np.allclose(env.applied_inputs[0], env.problem.system.input_set.bounding_box()[1])
+
+
+@pytest.mark.filterwarnings("ignore:.*precision lowered by casting")
+def test_rescale_action_wrapper():
+    env = gym.wrappers.RescaleAction(gym.make("sreach_gym/Anesthesia-v0"), -1.0, 1.0)
+    env.reset(seed=0)
+    env.step(np.array([1.0], dtype=np.float32))
+    assert np.allclose(env.unwrapped.applied_inputs[0], [7.0])
+
+
+# ---------------------------------------------------------------------------------- the model
+@pytest.mark.parametrize("env_id", LINEAR_IDS)
+def test_step_applies_the_problem_exactly(env_id):
+    env = gym.make(env_id).unwrapped
+    assert isinstance(env, ReachEnv) and isinstance(env.problem, ReachProblem)
+    sys_ = env.problem.system
+    env.reset(seed=11)
+    for a in _actions(env, env.horizon, seed=4):
+        x, t = env.state, env.t
+        _, _, term, _, info = env.step(a)
+        u, w = env.applied_inputs[t], env.past_disturbances[t]
+        expect = sys_.state_matrix(t) @ x + sys_.input_matrix(t) @ u + sys_.disturbance_matrix(t) @ w
+        np.testing.assert_allclose(env.state, expect, rtol=0, atol=1e-12)
+        assert info["t"] == env.t == t + 1
+        tube, traj = env.problem.tube, env.trajectory
+        assert info["in_tube"] == all(bool(np.all(tube[k].A @ traj[k] <= tube[k].b)) for k in range(t + 2))
+        if term:
+            break
+
+
+def test_time_feature_and_bounds():
+    cwh = gym.make("sreach_gym/CwhRendezvous-v0").unwrapped
+    assert cwh.time_in_obs and cwh.observation_space.shape == (5,)
+    obs, _ = cwh.reset(seed=0)
+    assert obs[-1] == 1.0
+    obs, *_ = cwh.step(np.zeros(2))
+    assert np.isclose(obs[-1], 0.8)
+    ane = gym.make("sreach_gym/Anesthesia-v0").unwrapped
+    assert not ane.time_in_obs and ane.observation_space.shape == (3,)
+    assert gym.make("sreach_gym/Anesthesia-v0", tube="reach-avoid").unwrapped.time_in_obs
+    assert gym.make("sreach_gym/DubinsTube-v0").observation_space.shape == (3,)
+    big = gym.make("sreach_gym/ChainOfIntegrators-v0", dim=40)
+    assert big.observation_space.shape == (41,)
+    for e in (cwh, ane, big.unwrapped):
+        assert np.all(np.isfinite(e.observation_space.low)) and np.all(np.isfinite(e.observation_space.high))
+        assert e.observation_space.dtype == np.float32 and e.action_space.dtype == np.float32
+
+
+def test_reset_options_x0():
+    env = gym.make("sreach_gym/CwhRendezvous-v0")
+    obs, info = env.reset(seed=0, options={"x0": [-0.75, -0.75, 0, 0]})
+    np.testing.assert_array_equal(env.unwrapped.state, [-0.75, -0.75, 0.0, 0.0])
+    assert info["t"] == 0 and info["in_tube"]
+    for bad, msg in (([0.0, 0.0, 0.0], "x0"), ([np.nan, -1, 0, 0], "finite"), ([1.0, -0.5, 0, 0], "T_0")):
+        with pytest.raises(ValueError, match=msg):
+            env.reset(options={"x0": bad})
+    with pytest.raises(ValueError, match="unknown keys"):
+        env.reset(options={"x_0": [0, 0, 0, 0]})
+    # default distributions start inside T_0 and are seeded
+    u = env.unwrapped
+    starts = []
+    for s in range(20):
+        env.reset(seed=s)
+        assert u.problem.tube.contains_initial(u.state)
+        starts.append(u.state)
+    assert len({tuple(x) for x in starts}) == 20
+
+
+@pytest.mark.filterwarnings("ignore:.*not in the possible render_modes")
+def test_kwargs_build_the_matching_problem():
+    p2 = gym.make("sreach_gym/CwhRendezvous-v0", variant="P2").unwrapped
+    assert np.allclose(p2.action_space.high, 0.01)
+    p2.reset(seed=0)
+    assert np.allclose(p2.state[2:], 0.01)
+    long = gym.make("sreach_gym/CwhRendezvous-v0", horizon=8, max_episode_steps=8, u_max=0.05)
+    assert long.unwrapped.problem.horizon == 8 and np.allclose(long.action_space.high, 0.05)
+    quiet = gym.make("sreach_gym/ChainOfIntegrators-v0", noise_scale=0.0).unwrapped
+    quiet.reset(seed=0)
+    x = quiet.state
+    quiet.step(np.array([0.5]))
+    sys_ = quiet.problem.system
+    np.testing.assert_allclose(quiet.state, sys_.state_matrix(0) @ x + sys_.input_matrix(0) @ [0.5], atol=1e-15)
+    arch = gym.make("sreach_gym/Anesthesia-v0", noise="arch").unwrapped
+    assert arch.problem.disturbance_dim == 1
+    longer = gym.make("sreach_gym/DubinsTube-v0", horizon=60, max_episode_steps=60)
+    longer.reset(seed=0)
+    steps = 0
+    while True:
+        steps += 1
+        _, _, term, trunc, _ = longer.step(np.array([20.0 / 3.0], dtype=np.float32))
+        if term or trunc:
+            break
+    assert steps <= 60 and (not trunc or steps == 60)
+    for kwargs, msg in (
+        (dict(variant="P3"), "variant"),
+        (dict(noise_scale=-1.0), "noise_scale"),
+        (dict(horizon=0), "horizon"),
+        (dict(violation_penalty=float("nan")), "violation_penalty"),
+        (dict(render_mode="ascii"), "render_mode"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            gym.make("sreach_gym/CwhRendezvous-v0", **kwargs)
+
+
+def test_violation_penalty_and_cost():
+    env = gym.make("sreach_gym/ChainOfIntegrators-v0", violation_penalty=5.0).unwrapped
+    env.reset(seed=0, options={"x0": [0.99, 0.99]})
+    _, r, term, _, info = env.step(np.array([1.0]))  # pushed out of [-1, 1]^2
+    assert term and not info["in_tube"] and info["cost"] == 1.0 and not info["is_success"]
+    assert r < -4.0
+
+
+@pytest.mark.filterwarnings("ignore:.*Not able to test alternative render modes")
+def test_generic_reach_env_from_any_problem():
+    env = ReachEnv(problems.double_integrator(horizon=4))
+    gym_check_env(env)
+    obs, _ = env.reset(seed=0)
+    assert env.problem.tube.contains_initial(env.state)
+
+
+# ---------------------------------------------------------------------------------- soundness
+def _open_loop_controller(problem, x0):
+    """chance-open from [B] when available; else a bounded least-squares plan to the target."""
+    try:
+        from safety_filters.reach import sreach_point
+
+        res = sreach_point(problem, x0, method="chance-open")
+        if res.controller is not None and np.all(np.isfinite(res.controller.d)):
+            return np.asarray(res.controller.d, dtype=float), "chance-open"
+    except Exception:  # noqa: BLE001 - the upper layer is optional for this test
+        pass
+    from scipy.optimize import lsq_linear
+
+    Abar, H, _ = problem.lifted()
+    n, N, m = problem.state_dim, problem.horizon, problem.input_dim
+    lo, hi = problem.tube[N].bounding_box()
+    w = np.maximum(hi - lo, 1e-9)
+    A = np.vstack([H[-n:] / w[:, None], 1e-3 * np.eye(m * N)])
+    b = np.concatenate([((lo + hi) / 2 - Abar[-n:] @ x0) / w, np.zeros(m * N)])
+    ulo, uhi = problem.system.input_set.bounding_box()
+    return lsq_linear(A, b, bounds=(np.tile(ulo, N), np.tile(uhi, N))).x, "least-squares"
+
+
+def test_cwh_in_tube_rate_matches_simulator():
+    env = gym.make("sreach_gym/CwhRendezvous-v0")
+    problem = env.unwrapped.problem
+    x0 = np.array([-0.75, -0.75, 0.0, 0.0])
+    U, _ = _open_loop_controller(problem, x0)
+    N, m = problem.horizon, problem.input_dim
+    plan = U.reshape(N, m)
+    episodes, inside = 2000, 0
+    env.reset(seed=2024)
+    for _ in range(episodes):
+        env.reset(options={"x0": x0})
+        for t in range(N):
+            _, _, term, trunc, info = env.step(plan[t])
+            if term:
+                break
+        inside += info["in_tube"] and info["is_success"]
+    p_env = inside / episodes
+    sim = simulate(problem.system, x0, N, U, n_samples=100_000, rng=7, tube=problem.tube, keep_states=False)
+    p_sim = sim.probability
+    sigma = np.sqrt(max(p_sim * (1 - p_sim), 1e-4) * (1 / episodes + 1 / 100_000))
+    assert 0.05 < p_sim < 0.999  # a non-trivial check
+    assert abs(p_env - p_sim) <= 3 * sigma, (p_env, p_sim, sigma)
+
+
+# ---------------------------------------------------------------------------------- obstacles
+def test_obstacle_models_and_exact_linear_motion_between_contacts():
+    env = gym.make(OBSTACLES).unwrapped
+    models = env.obstacle_models
+    assert len(models) == 3 and all(isinstance(m, ObstacleModel) for m in models)
+    assert env.problem.state_dim == 4 and env.problem.horizon == 60
+    assert np.allclose(env.safe_separation, 2.0)
+    obs, info = env.reset(seed=3)
+    contacts = 0
+    for _ in range(60):
+        X = env.obstacle_states
+        _, _, term, _, info = env.step(np.zeros(2))
+        a = env.past_obstacle_accelerations[-1]
+        assert info["obstacles"].shape == (3, 4)
+        for j, mdl in enumerate(models):
+            if not info["obstacle_contact"][j]:
+                np.testing.assert_array_equal(info["obstacles"][j], mdl.step(X[j], a[j]))
+            else:
+                contacts += 1
+        if term:
+            break
+    # the models-layer view a shield uses: shapes augmented by the robot's radius
+    bodies = env.rigid_body_obstacles()
+    assert len(bodies) == 3 and np.isclose(bodies[0].shape.bounding_radius(), 2.0)
+    np.testing.assert_allclose(bodies[1].position_distribution(3).mean, models[1].predict(env.obstacle_states[1], 3)[0][-1][:2])
+    # the forward prediction matches the lifted system
+    m0 = models[0]
+    means, covs = m0.predict([10, 25, 0, 0], 5)
+    mean, cov = m0.as_system().lifted_mean_cov(np.array([10.0, 25, 0, 0]), 5)
+    np.testing.assert_allclose(means[-1], mean[-4:], atol=1e-12)
+    np.testing.assert_allclose(covs[-1], cov[-4:, -4:], atol=1e-12)
+
+
+def test_obstacle_walls_keep_obstacles_inside():
+    env = gym.make(OBSTACLES, time_scale=1.0).unwrapped  # the seed's fast scene: many contacts
+    region = env.safe_region
+    contacts = 0
+    for seed in range(3):
+        env.reset(seed=seed, options={"x0": [40.0, 2.0, 0.0, 0.0]})
+        for _ in range(60):
+            _, _, term, _, info = env.step(np.zeros(2))
+            contacts += int(info["obstacle_contact"].sum())
+            # centres may dip into a wall transiently while a contact resolves, never through
+            assert region.contains(info["obstacles"][:, :2], tol=0.5).all()
+            if term and info["collision"]:
+                break
+    assert contacts > 0
+
+
+def test_obstacle_collision_region_exit_and_goal():
+    env = gym.make(OBSTACLES).unwrapped
+    X = np.array([[12.5, 0.0, 0.0, 0.0], [35.0, 5.0, 0, 0], [44.0, 36.5, 0, 0]])
+    env.reset(seed=0, options={"obstacle_states": X, "x0": [10.0, 0.0, 4.0, 0.0]})
+    _, _, term, _, info = env.step(np.array([2.0, 0.0]))
+    assert term and info["collision"] and info["cost"] == 1.0
+    env.reset(seed=0, options={"x0": [10.0, -3.5, 0.0, -3.0]})
+    _, _, term, _, info = env.step(np.array([0.0, -2.0]))
+    assert term and not info["in_tube"] and not info["collision"]
+    env.reset(seed=0, options={"x0": [40.0, 32.5, 0.0, 4.0]})
+    _, r, term, _, info = env.step(np.zeros(2))
+    assert term and info["is_success"] and r > 0.9
+    with pytest.raises(ValueError, match="touches"):
+        env.reset(options={"x0": [35.5, 5.0, 0, 0]})
+    with pytest.raises(ValueError, match="does not fit"):
+        env.reset(options={"obstacle_states": np.array([[70.0, 80, 0, 0], [35, 5, 0, 0], [44, 36.5, 0, 0]])})
+
+
+def test_keep_out_sets_are_drawn():
+    env = gym.make(OBSTACLES, render_mode="rgb_array").unwrapped
+    env.reset(seed=0)
+    plain = env.render()
+    box = Polytope.box([20.0, 10.0], [30.0, 20.0])
+    box4 = Polytope.box([5.0, 30.0, -1.0, -1.0], [8.0, 33.0, 1.0, 1.0])
+    env.set_keep_out_sets([box, [box4]])
+    assert len(env.keep_out_sets) == 2
+    drawn = env.render()
+    assert drawn.shape == plain.shape and not np.array_equal(drawn, plain)
+    env.set_keep_out_sets(None)
+    assert env.keep_out_sets == []
+    with pytest.raises(TypeError):
+        env.set_keep_out_sets([1.0])
+
+
+def test_obstacle_continuous_collision_between_samples():
+    X = np.array([[22.5, 10.0, 0.0, 0.0], [35.0, 5.0, 0, 0], [44.0, 36.5, 0, 0]])
+    opts = {"x0": [20.0, 10.0, 20.0, 0.0], "obstacle_states": X}  # jumps 5 m past the obstacle
+    kw = dict(max_speed=30.0, noise_scale=0.0, time_scale=100.0)
+    sampled = gym.make(OBSTACLES, **kw).unwrapped
+    sampled.reset(seed=0, options=opts)
+    _, _, _, _, info = sampled.step(np.zeros(2))
+    assert not info["collision"]  # both sampling instants are 2.5 m away
+    swept = gym.make(OBSTACLES, continuous_collision=True, **kw).unwrapped
+    swept.reset(seed=0, options=opts)
+    _, _, term, _, info = swept.step(np.zeros(2))
+    assert term and info["collision"]
+    with pytest.raises(ValueError, match="obstacle_cov"):
+        gym.make(OBSTACLES, obstacle_cov=[[1.0, 2.0], [2.0, 1.0]])
