@@ -901,7 +901,7 @@ class GaussianPolytopeIntegrator:
     >>> G = np.vstack([np.eye(2), -np.eye(2)])
     >>> integ = GaussianPolytopeIntegrator(G, np.array([[1.0, 0.5], [0.5, 1.0]]), rng=0)
     >>> res = integ.probability(np.zeros(2), np.ones(4), accuracy=1e-4)
-    >>> abs(res.probability - 0.5224) < 2e-3
+    >>> abs(res.probability - 0.497972) < 1e-4
     True
     """
 

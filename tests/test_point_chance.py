@@ -1,0 +1,339 @@
+"""Chance-constrained point methods: chance-open (5.15), chance-affine (5.8)/(5.11), -uni.
+
+Every certificate is checked by Monte Carlo with a stated margin: certificate ≤ MC + 3σ,
+σ = sqrt(max(p(1−p), 0.25/n)/n) (the simulator's standard error).
+
+Affine controllers: the certificate 1 − Σα − Σβ bounds the probability of the event
+{X ∈ tube and U ∈ 𝒰^N} of the *unsaturated* affine controller, because on that event the
+saturated and unsaturated loops coincide (disturbance feedback); so it must be ≤ both the MC
+estimate of that joint event (``validate(saturate=False)``: ``in_tube & ~input_violation``)
+and the MC safety of the saturated loop (``validate(saturate=True)``). Both are checked. The
+SReachTools/Thm. 11 value 1 − Σα/(1 − Δ_U) bounds the conditional probability
+P{X ∈ tube | U ∈ 𝒰^N}; it is checked against that conditional MC estimate.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from sreach_gym.models import Gaussian, LinearSystem, Polytope, ReachProblem, TargetTube, problems
+from safety_filters.reach import Status, sreach_point
+from safety_filters.reach import chance_affine, chance_open
+from safety_filters.reach.chance import (
+    ChanceOpenLP,
+    boole_risk,
+    chance_data,
+    gaussian_tail,
+    pwa_quantile,
+    pwa_risk,
+    quantile,
+)
+
+CWH_X0 = np.array([-0.75, -0.75, 0.0, 0.0])
+
+
+def _se(p, n):
+    return float(np.sqrt(max(p * (1 - p), 0.25 / n) / n))
+
+
+def _check_mc(result, n, seed):
+    """Assert the certificate against MC (see module docstring); return the MC values."""
+    if result.controller is None:
+        assert result.probability == 0.0
+        return None
+    if result.method == "chance-open":
+        sim = result.validate(n, rng=seed)
+        assert not np.any(sim.input_violation)
+        assert result.probability <= sim.probability + 3 * sim.standard_error, (result, sim.probability)
+        return sim.probability
+    sat = result.validate(n, rng=seed, saturate=True)
+    raw = result.validate(n, rng=seed, saturate=False)
+    joint = float(np.mean(raw.in_tube & ~raw.input_violation))
+    assert result.probability <= sat.probability + 3 * sat.standard_error, (result, sat.probability)
+    assert result.probability <= joint + 3 * _se(joint, n), (result, joint)
+    ok = ~raw.input_violation
+    if "thm11_bound" in result.extra and ok.sum() > 1000:
+        cond = float(np.mean(raw.in_tube[ok]))
+        assert result.extra["thm11_bound"] <= cond + 3 * _se(cond, int(ok.sum()))
+    return sat.probability
+
+
+@pytest.fixture(scope="module")
+def cwh():
+    return problems.cwh()
+
+
+# ------------------------------------------------------------------------------------------
+# building blocks
+# ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("acc", [1e-5, 1e-4, 1e-3, 1e-2])
+def test_pwa_overapproximates_quantile(acc):
+    # SReachTools' computeNormCdfInvOverApproxTest: n_lin = 10, max_delta = 0.2
+    pwa = pwa_quantile(acc, 10, 0.2)
+    k = 100 if pwa.n_pieces < 300 else 20  # SReachTools uses 100 points per knot interval
+    pts = np.concatenate([[pwa.delta_lb]] + [np.linspace(a, b, k) for a, b in zip(pwa.knots[:-1], pwa.knots[1:])])
+    err = pwa(pts) - quantile(pts)
+    assert err.min() >= 0.0  # a true over-approximation (the intercepts carry a 1e-12 margin)
+    assert err.max() <= acc
+    assert pwa.delta_lb == max(acc / 10 / 10, 1e-8)
+    # inverse: the smallest δ with ℓ⁺(δ) ≤ z bounds the exact tail
+    z = np.linspace(0.0, 6.0, 50)
+    d = pwa.inverse(z)
+    fin = np.isfinite(d)
+    assert np.all(pwa(d[fin]) <= z[fin] + 1e-9)
+    assert np.all(d[fin] >= gaussian_tail(z[fin], np.ones(fin.sum())) - 1e-15)
+
+
+def test_pwa_validation():
+    with pytest.raises(ValueError, match="pwa_accuracy"):
+        pwa_quantile(0.0)
+    with pytest.raises(ValueError, match="max_delta"):
+        pwa_quantile(1e-3, 1, 0.7)
+
+
+def test_row_std_uses_psd_factor_with_singular_covariance():
+    rng = np.random.default_rng(3)
+    C = rng.normal(size=(3, 1))
+    cov = C @ C.T  # rank 1, not diagonal: an element-wise sqrt would be wrong
+    F = rng.normal(size=(2, 3))
+    sys = LinearSystem(np.eye(2) * 0.9, np.eye(2), input_set=Polytope.box([-1, -1], [1, 1]),
+                       disturbance=Gaussian(np.zeros(3), cov), F=F)
+    prob = ReachProblem(sys, TargetTube.viability(Polytope.box([-1, -1], [1, 1]), 3))
+    data = chance_data(prob)
+    _, _, E = prob.lifted()
+    covX = E @ np.kron(np.eye(3), cov) @ E.T
+    expected = np.sqrt(np.einsum("ij,jk,ik->i", data.G, covX, data.G))
+    assert np.allclose(data.sigma_open, expected, atol=1e-12)
+
+
+def test_boole_risk_bounds_monte_carlo(cwh):
+    r = chance_open.solve(cwh, CWH_X0)
+    risk = boole_risk(cwh, CWH_X0, r.controller)
+    assert risk.input == 0.0
+    assert np.isclose(risk.certificate, r.extra["boole_exact"])
+    assert risk.certificate >= r.probability  # exact tails ≤ PWA allocations
+    sim = r.validate(50_000, rng=7)
+    assert 1 - risk.state <= sim.probability + 3 * sim.standard_error
+    # per-row risks agree with a direct computation
+    mean, cov = cwh.open_loop_mean_cov(CWH_X0, r.controller.d)
+    G, h, _ = cwh.tube_constraints()
+    sig = np.sqrt(np.einsum("ij,jk,ik->i", G, cov, G))
+    assert np.allclose(risk.state_rows, gaussian_tail(h - G @ mean, sig), atol=1e-12)
+    assert np.all(pwa_risk(h - G @ mean, sig, pwa_quantile(1e-3, G.shape[0])) >= risk.state_rows)
+
+
+def test_lp_forms_agree(cwh):
+    """The λ (convex-hull) form and the printed epigraph form of (5.15) have one optimum."""
+    vals = []
+    for form in ("lambda", "epigraph"):
+        model = chance_open.ChanceOpenModel(cwh, 1e-3, form)
+        status, x, info = model.solve(CWH_X0)
+        assert status == "optimal"
+        parts = model.builder.unpack(x)
+        assert np.isclose(np.sum(parts["delta"]), info["objective"], atol=1e-9)
+        assert np.all(parts["z"] >= quantile(parts["delta"]) - 1e-9)  # z ≥ ℓ⁺(δ) ≥ Φ⁻¹(1−δ)
+        vals.append(info["objective"])
+    assert abs(vals[0] - vals[1]) < 1e-9
+
+
+def test_lp_builder_with_x0_as_variable(cwh):
+    """The same rows with x0 as a column reproduce the fixed-x0 LP (issue [C] reuse)."""
+    import highspy
+
+    lp = ChanceOpenLP(cwh, 1e-3, x0_variable=True, budget_row=True)
+    h = lp.to_highs()
+    assert lp.row_budget is not None and lp.cols_x0.stop == 4
+    for j, v in enumerate(CWH_X0):  # pin x0 by its column bounds
+        h.changeColBounds(lp.cols_x0.start + j, float(v), float(v))
+    h.run()
+    assert h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+    fixed = chance_open.solve(cwh, CWH_X0)
+    assert np.isclose(1 - h.getInfo().objective_function_value, fixed.extra["lp_bound"], atol=1e-7)
+    # a budget below the optimum makes the LP infeasible
+    h.changeRowBounds(lp.row_budget, -highspy.kHighsInf, 0.5 * (1 - fixed.extra["lp_bound"]))
+    h.run()
+    assert h.getModelStatus() == highspy.HighsModelStatus.kInfeasible
+
+
+# ------------------------------------------------------------------------------------------
+# CWH (§5.8.2, cwhSReachPoint.m)
+# ------------------------------------------------------------------------------------------
+def test_cwh_chance_open_matches_lp_optimum_and_mc(cwh):
+    r = sreach_point(cwh, CWH_X0, "chance-open")
+    assert r.status == Status.OPTIMAL and r.is_lower_bound
+    assert abs(r.probability - 0.866) < 2e-3  # SReachTools prints 0.87
+    assert abs(r.probability - r.extra["lp_bound"]) < 1e-7  # a-posteriori = LP optimum
+    assert r.extra["boole_exact"] >= r.probability
+    assert r.controller.is_open_loop
+    mc = _check_mc(r, 100_000, seed=11)
+    assert mc >= r.probability - 3 * _se(mc, 100_000)
+
+
+def test_cwh_chance_affine_at_least_chance_open(cwh):
+    co = sreach_point(cwh, CWH_X0, "chance-open")
+    ca = sreach_point(cwh, CWH_X0, "chance-affine", max_input_viol_prob=0.01)
+    assert ca.status == Status.OPTIMAL, ca.message
+    assert ca.probability >= co.probability
+    assert ca.probability > 0.99  # SReachTools: 1.00
+    assert not ca.controller.is_open_loop
+    assert ca.extra["sum_input_risk"] <= 0.01 + 1e-12
+    # both slacks were checked: the returned iterate is slack-free
+    best = [h for h in ca.extra["history"] if "bound" in h]
+    assert all(h["state_slack"] <= 1e-8 and h["input_slack"] <= 1e-8 for h in best)
+    _check_mc(ca, 50_000, seed=12)
+    # warm start from the previous result converges at once and is never worse
+    ws = chance_affine.solve(cwh, CWH_X0, max_input_viol_prob=0.01, warm_start=ca)
+    assert ws.probability >= ca.probability - 1e-12
+    uni = sreach_point(cwh, CWH_X0, "chance-affine-uni", max_input_viol_prob=0.01)
+    assert uni.status == Status.OPTIMAL
+    assert uni.probability > 0.99  # SReachTools: 1.00
+    assert np.isclose(uni.extra["thm11_bound"],
+                      (uni.extra["safety_level"] - uni.extra["input_violation_level"])
+                      / (1 - uni.extra["input_violation_level"]))
+    _check_mc(uni, 50_000, seed=13)
+
+
+def test_cwh_second_call_reuses_cached_model(cwh):
+    chance_open.clear_cache(cwh)
+    first = chance_open.solve(cwh, CWH_X0)
+    assert first.extra["cache_hit"] is False
+    times = []
+    for dx in np.linspace(0.0, 0.1, 6):
+        x0 = CWH_X0 + np.array([-dx, -2 * dx, 0.0, 0.0])  # stays in the cone
+        t = time.perf_counter()
+        r = chance_open.solve(cwh, x0)
+        times.append(time.perf_counter() - t)
+        assert r.extra["cache_hit"] is True and r.extra["build_time"] == 0.0
+        assert r.status == Status.OPTIMAL
+    assert np.median(times) < first.solve_time  # indicative on a loaded machine
+    a2 = chance_affine.solve(cwh, CWH_X0 + [-0.05, -0.1, 0, 0], max_input_viol_prob=0.01)
+    assert a2.extra["cache_hit"] is True  # built by test_cwh_chance_affine_at_least_chance_open
+
+
+# ------------------------------------------------------------------------------------------
+# statuses and argument checks
+# ------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def unreachable():
+    """1-D integrator that cannot reach [5, 6] in one step: every method is infeasible."""
+    sys = LinearSystem(np.eye(1), np.eye(1), input_set=Polytope.box([-0.1], [0.1]),
+                       disturbance=Gaussian([0.0], [[0.01]]))
+    tube = TargetTube([Polytope.box([-10], [10]), Polytope.box([-10], [10]), Polytope.box([5], [6])])
+    return ReachProblem(sys, tube)
+
+
+@pytest.mark.parametrize("method", ["chance-open", "chance-affine", "chance-affine-uni"])
+def test_infeasible_and_outside(unreachable, method, cwh):
+    opts = {} if method == "chance-open" else {"max_input_viol_prob": 0.1}
+    r = sreach_point(unreachable, [0.0], method, **opts)
+    assert r.status == Status.INFEASIBLE and r.probability == 0.0 and r.controller is None
+    out = sreach_point(cwh, [0.5, -0.1, 0, 0], method, **({} if method == "chance-open" else {"max_input_viol_prob": 0.01}))
+    assert out.status == Status.OUTSIDE_INITIAL_SET and out.probability == 0.0
+    # the module functions check T_0 themselves as well
+    mod = chance_open.solve if method == "chance-open" else (
+        chance_affine.solve if method == "chance-affine" else chance_affine.solve_uniform)
+    assert mod(cwh, [0.5, -0.1, 0, 0], **opts).status == Status.OUTSIDE_INITIAL_SET
+
+
+def test_argument_errors(cwh):
+    for method in ("chance-affine", "chance-affine-uni"):
+        with pytest.raises(ValueError, match="max_input_viol_prob"):
+            sreach_point(cwh, CWH_X0, method)
+        with pytest.raises(ValueError, match="max_input_viol_prob"):
+            sreach_point(cwh, CWH_X0, method, max_input_viol_prob=1.5)
+    with pytest.raises(ValueError, match="pwa_accuracy"):
+        chance_open.solve(cwh, CWH_X0, pwa_accuracy=-1)
+    with pytest.raises(ValueError, match="unknown option"):
+        chance_open.solve(cwh, CWH_X0, pwa_acuracy=1e-3)
+    with pytest.raises(ValueError, match="dc_scaling"):
+        chance_affine.solve(cwh, CWH_X0, max_input_viol_prob=0.01, dc_scaling="foo")
+    with pytest.raises(ValueError, match="x0"):
+        chance_open.solve(cwh, [0.0, 0.0])
+
+
+# ------------------------------------------------------------------------------------------
+# random problems: every certificate ≤ MC + 3σ
+# ------------------------------------------------------------------------------------------
+def _random_problem(seed):
+    """Random stable-ish LTI (2–4 states), random input box and tube, x0 inside T_0.
+
+    Three disturbance shapes: F = I with a full covariance; F ∈ R^{n×(n+1)} with a singular
+    non-diagonal covariance; a scalar disturbance through a random column F.
+    """
+    rng = np.random.default_rng(1000 + seed)
+    n = int(rng.integers(2, 5))
+    m = int(rng.integers(1, 3))
+    N = int(rng.integers(3, 6))
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    A = Q @ np.diag(rng.uniform(0.85, 1.05, n)) @ Q.T + 0.1 * rng.normal(size=(n, n))
+    B = 0.5 * rng.normal(size=(n, m))
+    u = rng.uniform(0.3, 1.0)
+    U = Polytope.box(-u * np.ones(m), u * np.ones(m))
+    kind = seed % 3
+    if kind == 0:
+        F, p = None, n
+        C = 0.1 * rng.normal(size=(n, n))
+        cov = C @ C.T + 1e-3 * np.eye(n)
+    elif kind == 1:
+        p = n + 1
+        F = rng.normal(size=(n, p))
+        C = 0.08 * rng.normal(size=(p, p - 2))
+        cov = C @ C.T
+    else:
+        p = 1
+        F = rng.normal(size=(n, 1))
+        cov = np.array([[rng.uniform(0.005, 0.03)]])
+    sys = LinearSystem(A, B, input_set=U, disturbance=Gaussian(0.01 * rng.normal(size=p), cov), F=F)
+    lo = -rng.uniform(0.8, 1.2, n)
+    hi = rng.uniform(0.8, 1.2, n)
+    safe = Polytope.box(lo, hi)
+    if seed % 2:
+        tube = TargetTube.reach_avoid(safe, Polytope.box(0.6 * lo, 0.6 * hi), N)
+    else:
+        tube = TargetTube.viability(safe, N)
+    x0 = rng.uniform(0.6 * lo, 0.6 * hi)
+    return ReachProblem(sys, tube, name=f"random-{seed}"), x0
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_random_problem_certificates_hold(seed):
+    prob, x0 = _random_problem(seed)
+    n_mc = 20_000
+    co = sreach_point(prob, x0, "chance-open")
+    ca = sreach_point(prob, x0, "chance-affine", max_input_viol_prob=0.05)
+    uni = sreach_point(prob, x0, "chance-affine-uni", max_input_viol_prob=0.05)
+    for r in (co, ca, uni):
+        assert r.is_lower_bound
+        assert r.status in (Status.OPTIMAL, Status.NOT_CONVERGED, Status.INFEASIBLE), r.message
+        assert 0.0 <= r.probability <= 1.0
+        if r.controller is not None:
+            assert r.extra["boole_exact"] >= r.probability - 1e-12
+        _check_mc(r, n_mc, seed)
+    # chance-affine starts from chance-open's (M = 0, U*) and keeps the best iterate
+    assert ca.probability >= co.probability - 1e-12
+
+
+def test_non_box_input_set():
+    """A polytopic (non-box) input set: input rows instead of column bounds / clipping."""
+    T = 0.5
+    A = np.array([[1, T, 0, 0], [0, 1, 0, 0], [0, 0, 1, T], [0, 0, 0, 1.0]])
+    B = np.array([[T**2 / 2, 0], [T, 0], [0, T**2 / 2], [0, T]])
+    diamond = Polytope(np.array([[1, 1], [1, -1], [-1, 1], [-1, -1.0]]), 0.5 * np.ones(4))
+    sys = LinearSystem(A, B, input_set=diamond, disturbance=Gaussian(np.zeros(4), 0.002 * np.eye(4)))
+    tube = TargetTube.reach_avoid(Polytope.box(-np.ones(4), np.ones(4)),
+                                  Polytope.box(-0.5 * np.ones(4), 0.5 * np.ones(4)), 4)
+    prob = ReachProblem(sys, tube)
+    x0 = np.array([0.6, 0.0, -0.5, 0.1])
+    co = sreach_point(prob, x0, "chance-open")
+    assert co.status == Status.OPTIMAL and co.probability > 0.5
+    U = co.controller.d.reshape(4, 2)
+    assert np.all(U @ diamond.A.T <= diamond.b + 1e-7)
+    _check_mc(co, 20_000, seed=5)
+    ca = sreach_point(prob, x0, "chance-affine", max_input_viol_prob=0.05)
+    assert ca.probability >= co.probability - 1e-12
+    raw = ca.validate(20_000, rng=6)  # no clipping for a diamond: check the joint event
+    joint = float(np.mean(raw.in_tube & ~raw.input_violation))
+    assert ca.probability <= joint + 3 * _se(joint, 20_000)
