@@ -17,6 +17,7 @@ from .tube import TargetTube
 from .problem import ReachProblem
 from .controller import AffineController
 from .simulation import SimulationResult, simulate, binomial_interval
+from .obstacle import ConvexShape, RigidBodyObstacle
 from . import problems
 
 __all__ = [
@@ -35,5 +36,7 @@ __all__ = [
     "SimulationResult",
     "simulate",
     "binomial_interval",
+    "ConvexShape",
+    "RigidBodyObstacle",
     "problems",
 ]

@@ -38,7 +38,7 @@ RigidBodyObstacle
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
+from typing import Optional
 
 import numpy as np
 
@@ -47,7 +47,6 @@ from .ellipsoid import Ellipsoid
 from .polytope import Polytope
 from .random_vectors import (
     AffineRandomVector,
-    Exponential,
     Gaussian,
     IndependentConcatenation,
     Laplace,
@@ -693,8 +692,8 @@ class RigidBodyObstacle:
     >>> F = np.vstack([Ts**2 / 2 * np.eye(2), Ts * np.eye(2)])
     >>> obs = RigidBodyObstacle(A, F, Gaussian([3, -3], [[2.6, .09], [.09, .58]]), shape=2.0,
     ...                         C=np.hstack([np.eye(2), np.zeros((2, 2))]), x0=[10, 25, 0, 0])
-    >>> obs.position_distribution(4).mean
-    array([10.75, 24.25])
+    >>> obs.position_distribution(4).mean  # x0 + μ_a T² τ² / 2
+    array([11.5, 23.5])
     """
 
     def __init__(
