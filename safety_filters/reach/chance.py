@@ -220,22 +220,8 @@ def pwa_quantile(accuracy: float = 1e-3, n_rows: int = 1, max_delta: float = 0.5
 # per-problem constants
 # ============================================================================================
 def _box_bounds(polytope):
-    """(lower, upper) if the polytope is an axis-aligned box with finite bounds, else None."""
-    A, b = polytope.A, polytope.b
-    m = polytope.dim
-    lower = np.full(m, -np.inf)
-    upper = np.full(m, np.inf)
-    for row, bi in zip(A, b):
-        nz = np.flatnonzero(row != 0)
-        if nz.size != 1:
-            return None
-        j = nz[0]
-        if row[j] > 0:
-            upper[j] = min(upper[j], bi / row[j])
-        else:
-            lower[j] = max(lower[j], bi / row[j])
-    return lower, upper
-
+    """(lower, upper) if the polytope is an axis-aligned box, else None (``Polytope.box_bounds``)."""
+    return polytope.box_bounds()
 
 class ChanceData:
     r"""Constants of the chance-constrained formulations of one :class:`ReachProblem`.

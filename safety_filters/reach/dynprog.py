@@ -129,8 +129,7 @@ def _kernel(means: np.ndarray, edges: np.ndarray, sigma: float) -> np.ndarray:
 
 
 def _is_box(P) -> bool:
-    A = np.asarray(P.A)
-    return A.shape[0] > 0 and bool(np.all(np.sum(np.abs(A) > 1e-14, axis=1) == 1))
+    return P.n_constraints > 0 and P.box_bounds() is not None
 
 
 def _cell_fractions(T, edges, Xg, n_sub: int = 3) -> np.ndarray:

@@ -75,19 +75,7 @@ def hoeffding_samples(accuracy: float, failure_probability: float) -> int:
 
 def _is_box(P: Polytope):
     """(lower, upper) with ±inf if P is an axis-aligned (possibly unbounded) box, else None."""
-    lower = np.full(P.dim, -np.inf)
-    upper = np.full(P.dim, np.inf)
-    for row, bi in zip(P.A, P.b):
-        nz = np.flatnonzero(np.abs(row) > 1e-14)
-        if nz.size != 1:
-            return None
-        j = nz[0]
-        if row[j] > 0:
-            upper[j] = min(upper[j], bi / row[j])
-        else:
-            lower[j] = max(lower[j], bi / row[j])
-    return lower, upper
-
+    return P.box_bounds()
 
 def _affine_pieces(system, k: int, inputs):
     """(Φ_k (n×n), c_U (n,), C_W (n×pk)) with x_k = Φ_k x0 + c_U + C_W W_{0:k}, for all j ≤ k

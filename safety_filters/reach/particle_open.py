@@ -109,21 +109,8 @@ def hoeffding_two_sided_error(n: int, failure_risk: float) -> float:
 # input-set helpers (shared with genzps_open)
 # --------------------------------------------------------------------------------------------
 def _box_bounds(P):
-    """(lower, upper) if the polytope is an axis-aligned box (each row one nonzero), else None."""
-    A, b = P.A, P.b
-    lower = np.full(P.dim, -np.inf)
-    upper = np.full(P.dim, np.inf)
-    for row, bi in zip(A, b):
-        nz = np.flatnonzero(np.abs(row) > 1e-14)
-        if nz.size != 1:
-            return None
-        j = nz[0]
-        if row[j] > 0:
-            upper[j] = min(upper[j], bi / row[j])
-        else:
-            lower[j] = max(lower[j], bi / row[j])
-    return lower, upper
-
+    """(lower, upper) if the polytope is an axis-aligned box, else None (``Polytope.box_bounds``)."""
+    return P.box_bounds()
 
 def _input_support(input_set, C: np.ndarray) -> np.ndarray:
     r"""σ_{𝒰^N}(c) = Σ_t σ_𝒰(c_t) for the rows c of ``C`` (k, mN), c_t the t-th m-block.

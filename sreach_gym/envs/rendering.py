@@ -25,25 +25,9 @@ _NON_INTERACTIVE = {"agg", "pdf", "ps", "svg", "pgf", "cairo", "template"}
 
 
 def box_bounds(P) -> Optional[Tuple[np.ndarray, np.ndarray]]:
-    """``(lower, upper)`` when ``P`` (an H-polytope) is an axis-aligned box, else ``None``.
-
-    Every row of ``P.A`` must have exactly one nonzero entry; coordinates without a bound get
-    ``±inf``.
-    """
-    A, b = np.asarray(P.A, dtype=float), np.asarray(P.b, dtype=float)
-    n = A.shape[1]
-    lower = np.full(n, -np.inf)
-    upper = np.full(n, np.inf)
-    for row, bi in zip(A, b):
-        nz = np.flatnonzero(np.abs(row) > 1e-14)
-        if nz.size != 1:
-            return None
-        j = nz[0]
-        if row[j] > 0:
-            upper[j] = min(upper[j], bi / row[j])
-        else:
-            lower[j] = max(lower[j], bi / row[j])
-    return lower, upper
+    """``(lower, upper)`` when ``P`` (an H-polytope) is an axis-aligned box, else ``None``
+    (see ``Polytope.box_bounds``)."""
+    return P.box_bounds()
 
 
 def order_polygon(V: np.ndarray) -> np.ndarray:

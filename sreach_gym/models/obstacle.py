@@ -69,21 +69,7 @@ def _order_ccw(V: np.ndarray) -> np.ndarray:
 
 def _is_box(P: Polytope):
     """``(lower, upper)`` if ``P`` is a bounded axis-aligned box, else ``None``."""
-    lower = np.full(P.dim, -np.inf)
-    upper = np.full(P.dim, np.inf)
-    for row, bi in zip(P.A, P.b):
-        nz = np.flatnonzero(np.abs(row) > 1e-14 * max(1.0, float(np.max(np.abs(row)))))
-        if nz.size != 1:
-            return None
-        j = int(nz[0])
-        if row[j] > 0:
-            upper[j] = min(upper[j], bi / row[j])
-        else:
-            lower[j] = max(lower[j], bi / row[j])
-    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
-        return None
-    return lower, upper
-
+    return P.box_bounds(bounded=True)
 
 class ConvexShape:
     r"""Compact convex body :math:`\mathcal{O}(0) = P \oplus E` with :math:`P` a polytope and

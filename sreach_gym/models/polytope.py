@@ -576,6 +576,38 @@ class Polytope:
         """
         return self.support_points(directions)[0]
 
+    def box_bounds(self, bounded: bool = False):
+        r"""``(lower, upper)`` when the H-representation is an axis-aligned box, else ``None``.
+
+        A box here means every row of ``A`` has exactly one nonzero entry (read off the
+        rows, no LP). Coordinates without a bound get ``±inf``; with ``bounded=True`` a box
+        with an infinite bound is reported as ``None``. The one place in the project where
+        "is this set a box?" is decided (input boxes, box targets, box obstacles).
+        """
+        if "box_bounds" not in self._cache:
+            A, b = self._A, self._b
+            lower = np.full(self._dim, -np.inf)
+            upper = np.full(self._dim, np.inf)
+            result = (lower, upper)
+            for row, bi in zip(A, b):
+                nz = np.flatnonzero(np.abs(row) > 1e-14 * max(1.0, float(np.max(np.abs(row)))))
+                if nz.size != 1:
+                    result = None
+                    break
+                j = int(nz[0])
+                if row[j] > 0:
+                    upper[j] = min(upper[j], bi / row[j])
+                else:
+                    lower[j] = max(lower[j], bi / row[j])
+            self._cache["box_bounds"] = result
+        res = self._cache["box_bounds"]
+        if res is None:
+            return None
+        lower, upper = res
+        if bounded and not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+            return None
+        return lower.copy(), upper.copy()
+
     def bounding_box(self):
         r"""Tightest axis-aligned box: ``(lower, upper)`` with
         :math:`u_i = h(e_i)`, :math:`l_i = -h(-e_i)`.

@@ -90,21 +90,7 @@ class SimulationResult:
 
 def _box_bounds(input_set):
     """(lower, upper) if the polytope is an axis-aligned box, else None."""
-    A, b = input_set.A, input_set.b
-    m = input_set.dim
-    lower = np.full(m, -np.inf)
-    upper = np.full(m, np.inf)
-    for row, bi in zip(A, b):
-        nz = np.flatnonzero(np.abs(row) > 1e-14)
-        if nz.size != 1:
-            return None
-        j = nz[0]
-        if row[j] > 0:
-            upper[j] = min(upper[j], bi / row[j])
-        else:
-            lower[j] = max(lower[j], bi / row[j])
-    return lower, upper
-
+    return input_set.box_bounds()
 
 def simulate(
     system,
