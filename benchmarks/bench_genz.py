@@ -10,8 +10,9 @@ Compares, for a few SReachTools-type integrals,
 * plain Monte Carlo with the same standard error, ``n = p (1 - p) / (1e-3 / 3)**2`` samples;
 * the time per query when 1000 means are evaluated in one batched call.
 
-Every time is the median of at least 3 runs.  Run ``python benchmarks/bench_genz.py``
-(``--quick`` for fewer repetitions, ``--profile`` to print a cProfile of case (a)).
+Every time is the median of at least 3 runs (fast ones are repeated for 0.5 s, up to 30
+runs).  Run ``python benchmarks/bench_genz.py`` (``--quick`` for fewer repetitions,
+``--profile`` to print a cProfile of case (a)).
 """
 
 from __future__ import annotations
@@ -109,10 +110,15 @@ def case_chain(n_int, bound, sigma, N=5, full_noise=False):
 # ----------------------------------------------------------------------------------------
 
 
-def median_time(fn, reps, budget=None):
-    """Median wall time of ``reps`` runs (fewer, at least one, if a run exceeds ``budget`` s)."""
+def median_time(fn, reps, budget=None, min_total=0.5, max_reps=30):
+    """Median wall time of at least ``reps`` runs.
+
+    Fast functions are repeated until ``min_total`` seconds (at most ``max_reps`` runs), so
+    that scheduling noise on a shared machine does not dominate; a run longer than
+    ``budget`` seconds stops the repetitions (at least one run).
+    """
     ts, out = [], None
-    for _ in range(reps):
+    while len(ts) < reps or (sum(ts) < min_total and len(ts) < max_reps):
         t0 = time.perf_counter()
         out = fn()
         ts.append(time.perf_counter() - t0)

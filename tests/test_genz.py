@@ -1,7 +1,6 @@
 """Tests for safety_filters.reach.genz (Gaussian probabilities of polytopes)."""
 
 import math
-import warnings
 
 import numpy as np
 import pytest
@@ -351,17 +350,21 @@ def test_fixed_points_closed_form_gradient():
 # ----------------------------------------------------------------------------------------
 
 
-def test_error_estimate_is_honest_over_seeds():
+@pytest.mark.parametrize("sequence", ["lattice", "sobol"])
+def test_error_estimate_is_honest_over_seeds(sequence):
     """Equicorrelated (rho = 1/2) orthant in R^5: P = 1/(d + 1) exactly."""
     d = 5
     cov = 0.5 * (np.eye(d) + np.ones((d, d)))
-    integ = GaussianPolytopeIntegrator(np.eye(d), cov, h=np.zeros(d))
-    misses = 0
+    # one integrator: the Sobol' engines are reused, with fresh digital shifts per call
+    integ = GaussianPolytopeIntegrator(np.eye(d), cov, h=np.zeros(d), sequence=sequence)
+    misses, estimates = 0, set()
     for seed in range(30):
         res = integ.probability(accuracy=1e-3, rng=seed)
         assert res.error <= 1e-3
         misses += abs(res.probability - 1.0 / (d + 1)) > res.error
+        estimates.add(res.probability)
     assert misses <= 3
+    assert len(estimates) == 30  # independent randomisations in every call
 
 
 def test_max_points_reports_achieved_error_and_warns():

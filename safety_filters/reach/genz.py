@@ -84,22 +84,27 @@ Method
    evaluates new points.
    Each randomisation is an independent uniform shift modulo 1 followed by the baker's
    (tent) transform :math:`x \mapsto |2x - 1|`.  ``sequence="sobol"``: independent
-   Owen-scrambled Sobol' sequences (``scipy.stats.qmc.Sobol``).  With :math:`R`
+   scrambled Sobol' sequences (``scipy.stats.qmc.Sobol``, linear matrix scrambling and a
+   digital shift) with a fresh random digital shift per call, so that an integrator can
+   reuse its engines (their set-up costs 0.2-2 ms).  In our tests both sequences needed
+   similar numbers of points for polytopes with many facets; Sobol' was better for box
+   tubes at small point counts.  With :math:`R`
    randomisations of :math:`n` points the estimate is the mean of the :math:`R` rule means,
    and the reported error is 3 standard errors of that mean.  The number of points grows
-   geometrically (by a factor predicted from the current error, between 1.25 and 8) until
+   geometrically (by a factor between 1.25 and 8 predicted from the smallest error of the
+   queries still active) until
    the error is :math:`\le` ``accuracy`` for every query of a batch; queries that
    have met it are frozen.  If ``max_points`` is reached first, the error actually achieved
    is reported and an :class:`AccuracyWarning` is issued.
 
    The error is an *estimate*: with 10 randomisations the standard error itself is known
    to about ±25 %, and stopping as soon as it falls below ``accuracy`` favours
-   underestimates.  Over 200 seeds the true error exceeded the reported one in 1.5 %
-   (``accuracy=1e-3``) and 4 % (``1e-4``) of the runs for the lattice and 1.5 % for
-   Sobol' (equicorrelated orthant in :math:`\mathbb{R}^5`), and in about 8 % (lattice) and
-   2-4 % (Sobol') for a polygon in :math:`\mathbb{R}^2`, whose integral is one-dimensional
-   and whose randomly shifted lattice error is far from normal.  :attr:`PolytopeProbability.lower` subtracts the reported error, as
-   SReachTools does.
+   underestimates.  Over 200 seeds the true error exceeded the reported one in 0.5-1.5 %
+   (``accuracy=1e-3``) and 4-5.5 % (``1e-4``) of the runs for the lattice and in 0.5-2 %
+   for Sobol' (equicorrelated orthant in :math:`\mathbb{R}^5`), and in about 8 % (lattice)
+   and 2-4 % (Sobol') for a polygon in :math:`\mathbb{R}^2`, whose integral is
+   one-dimensional and whose randomly shifted lattice error is far from normal.
+   :attr:`PolytopeProbability.lower` subtracts the reported error, as SReachTools does.
 
 Fixed points
 ------------
@@ -148,6 +153,7 @@ _LOG2_NMAX = 20  # lattice: at most 2**20 points per randomisation
 _CHUNK_ELEMS = 1 << 18  # ~2 MiB per (rows x columns) work array, to stay in cache
 _CHUNK_MIN, _CHUNK_MAX = 1 << 10, 1 << 15  # columns (queries x points) per evaluation
 _DEFAULT_MIN_PER_RAND = 1 << 8
+_GROWTH_EXP = 1.25  # next n = n * (err / accuracy) ** _GROWTH_EXP (assumed decay n ** -0.8)
 _DEFAULT_MAX_PER_RAND = 1 << _LOG2_NMAX
 
 
@@ -372,24 +378,44 @@ class _LatticeSequence:
 
 
 class _SobolSequence:
-    """Independent Owen-scrambled Sobol' sequences (``scipy.stats.qmc.Sobol``)."""
+    """Independently randomised scrambled Sobol' sequences (``scipy.stats.qmc.Sobol``).
+
+    Randomisation ``s`` is an engine with its own linear matrix scrambling and digital
+    shift (Matousek's LMS + shift), times a fresh random digital shift drawn for every
+    sequence.  The engines (whose set-up dominates the cost for small problems) may be
+    reused through ``engines``: conditionally on the scrambling matrices the fresh digital
+    shifts still make every point uniform and the randomisations independent, so the
+    estimate stays unbiased and its error estimate valid, and the variance is that of
+    the scrambled net on average over the matrices.
+    """
 
     max_points = 1 << 30
+    _BITS = 30
 
-    def __init__(self, dim, n_rand, rng):
+    def __init__(self, dim, n_rand, rng, engines=None):
         from scipy.stats import qmc
 
         self.dim, self.n_rand = dim, n_rand
-        self.engines = [qmc.Sobol(dim, scramble=True, rng=g) for g in rng.spawn(n_rand)]
+        if engines is None or len(engines) != n_rand:
+            engines = [qmc.Sobol(dim, scramble=True, bits=self._BITS, rng=g) for g in rng.spawn(n_rand)]
+        else:
+            for eng in engines:
+                eng.reset()
+        self.engines = engines
+        self.shift = rng.integers(0, 1 << self._BITS, size=(n_rand, dim), dtype=np.int64)
 
     def draw(self, count):
         """Next ``count`` points of every randomisation, shape (dim, n_rand, count)."""
         out = np.empty((self.dim, self.n_rand, count))
+        scale = float(1 << self._BITS)
         with warnings.catch_warnings():
-            # chunks of a power-of-two block are drawn in turn; the block is balanced
+            # the points are drawn in successive blocks; their union is balanced
             warnings.filterwarnings("ignore", message=".*balance properties of Sobol")
             for s, eng in enumerate(self.engines):
-                out[:, s, :] = eng.random(count).T
+                x = (eng.random(count).T * scale).astype(np.int64)  # exact: k / 2**30
+                x ^= self.shift[s][:, None]
+                out[:, s, :] = x
+        out *= 1.0 / scale
         return out
 
 
@@ -869,9 +895,17 @@ class GaussianPolytopeIntegrator:
 
     Everything that depends only on ``(G, cov)`` is computed once: the rank-r factor
     :math:`C`, the deterministic rows, the normalised constraint rows and the groups of
-    (anti)parallel rows.  Each call of :meth:`probability` then computes the variable
-    ordering and the lower-echelon system for its batch (``O(L r^2)``, negligible) and the
-    QMC sums.  See the module docstring for the method.
+    (anti)parallel rows.  Each call of :meth:`probability` then chooses the variable
+    ordering and the lower-echelon system for its batch (``O(L r^2)``; reused while the
+    batch's representative right-hand side stays within 0.25 of the previous one) and does
+    the QMC sums.  See the module docstring for the method.
+
+    Attributes
+    ----------
+    C : ndarray, shape (d, r)
+        Factor with ``X = mean + C Z``, ``Z ~ N(0, I_r)``.
+    rank : int
+        ``r``, the numerical rank of ``cov``.
 
     Parameters
     ----------
@@ -937,6 +971,7 @@ class GaussianPolytopeIntegrator:
         self._mean = None if mean is None else self._check_mean(mean)
         self._fixed_red = None
         self._red_cache = None
+        self._sobol_engines = {}  # scrambled Sobol' engines by dimension, reused by calls
         if reorder == "fixed":
             self._fixed_red = self._reduction_at(self._reference_bhat(self._mean, self._h))
 
@@ -957,7 +992,7 @@ class GaussianPolytopeIntegrator:
         sgn = np.sign(Ahat[np.arange(L), first])
         sgn[sgn == 0] = 1.0
         canon = np.ascontiguousarray(np.round(Ahat * sgn[:, None], _PARALLEL_DECIMALS) + 0.0)
-        keys = canon.view(np.dtype((np.void, canon.dtype.itemsize * max(r, 1)))).reshape(-1) if r else np.zeros(L)
+        keys = canon.view(np.dtype((np.void, canon.dtype.itemsize * r))).reshape(-1)
         _, gid = np.unique(keys, return_inverse=True)
         gid = gid.reshape(-1)
         order = np.argsort(gid, kind="stable")
@@ -1050,8 +1085,8 @@ class GaussianPolytopeIntegrator:
             Target for the error (3 standard errors) of every query.
         min_points, max_points : int, optional
             Points per query, all randomisations together, of the first round and the
-            cap (defaults ``256 * n_randomizations`` and ``2**20 * n_randomizations``),
-            rounded up to a multiple of ``n_randomizations``.
+            cap (defaults ``256 * n_randomizations`` and ``2**20 * n_randomizations``, which
+            is also the largest lattice), rounded up to a multiple of ``n_randomizations``.
         rng : numpy.random.Generator, int or None, optional
             Overrides the integrator's generator for this call.
 
@@ -1066,8 +1101,8 @@ class GaussianPolytopeIntegrator:
         cap = _SEQUENCES[self.sequence].max_points
         n0 = _per_rand_points(_check_int(min_points, "min_points", 1) if min_points is not None
                               else _DEFAULT_MIN_PER_RAND * R, R, "min_points", cap)
-        nmax = _per_rand_points(_check_int(max_points, "max_points", 1) if max_points is not None
-                                else min(_DEFAULT_MAX_PER_RAND, cap) * R, R, "max_points", cap)
+        nmax = min(_DEFAULT_MAX_PER_RAND, cap) * R if max_points is None else _check_int(max_points, "max_points", 1)
+        nmax = _per_rand_points(min(nmax, cap * R), R, "max_points", cap)
         if nmax < n0:
             raise ValueError(f"max_points: must be >= min_points ({n0 * R}), got {nmax * R}")
         K = mean.shape[0]
@@ -1093,16 +1128,20 @@ class GaussianPolytopeIntegrator:
 
         The point sets are extensible (radical-inverse lattice order, Sobol' order), so a
         round only evaluates new points.  After a round with ``n`` points per
-        randomisation and largest remaining error ``err``, the next total is
-        ``n * clip(1.05 (err / accuracy)**1.25, 1.25, 8)`` (an error decay of
-        ``n**-0.8`` is assumed; a slower decay only costs an extra round), capped at
-        ``nmax``.  Queries whose error is at most ``accuracy`` are frozen.
+        randomisation and smallest error ``err`` among the queries that are still active,
+        the next total is ``n * clip(1.05 (err / accuracy)**1.25, 1.25, 8)`` (an error
+        decay of ``n**-0.8`` is assumed; a slower decay only costs an extra round), capped
+        at ``nmax``.  Queries whose error is at most ``accuracy`` are frozen.
         """
         K = betaT.shape[1]
         if red.m == 1:  # closed form
             return np.clip(_integrand(red, betaT, None)[:, 0], 0.0, 1.0), np.zeros(K), 0
         R = self.n_randomizations
-        seq = _SEQUENCES[self.sequence](red.m - 1, R, gen)
+        if self.sequence == "sobol":
+            seq = _SobolSequence(red.m - 1, R, gen, self._sobol_engines.get(red.m - 1))
+            self._sobol_engines[red.m - 1] = seq.engines
+        else:
+            seq = _LatticeSequence(red.m - 1, R, gen)
         sums = np.zeros((K, R))
         n_q = np.zeros(K, dtype=np.int64)
         act = np.arange(K)
@@ -1120,7 +1159,9 @@ class GaussianPolytopeIntegrator:
             act = act[~done]
             if act.size == 0 or n_have >= nmax:
                 break
-            growth = min(8.0, max(1.25, 1.05 * (float(err[act].max()) / accuracy) ** 1.25))
+            # smallest predicted need among the active queries: nobody overshoots, and
+            # queries that need more simply take more (cheap) rounds
+            growth = min(8.0, max(1.25, 1.05 * (float(err[act].min()) / accuracy) ** _GROWTH_EXP))
             n_new = min(nmax, int(math.ceil(n_have * growth))) - n_have
         if act.size:
             warnings.warn(
