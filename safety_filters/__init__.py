@@ -1,4 +1,7 @@
 """Certified safety filters: the stochastic-reachability engine (:mod:`safety_filters.reach`)
-and shields built on it."""
+and shields built on it (:mod:`safety_filters.shields`, :class:`ShieldWrapper`)."""
 
 from . import reach  # noqa: F401
+from .wrappers import ShieldWrapper, ExecutedActionCallback  # noqa: F401
+
+__all__ = ["reach", "ShieldWrapper", "ExecutedActionCallback"]

@@ -1,0 +1,196 @@
+"""SB3 callbacks that log shield and safety metrics during training.
+
+:class:`ShieldMetricsCallback` reads the per-step shield keys (``shield/certificate``,
+``shield/intervened``, ``shield/solve_ms``) and the per-episode summary written by
+:class:`agents.envs.EpisodeStats` (episode cost, reset certificate, interventions) from the
+``infos`` of the ``VecEnv`` and
+
+- records rolling means with ``self.logger.record`` under ``shield/...`` and ``safety/...``
+  (they reach every output format of the model's SB3 logger; with a ``log_dir`` the callback
+  makes sure that logger writes CSV to ``log_dir/progress.csv`` and, when tensorboard is
+  installed, TensorBoard events to ``log_dir``), and
+- appends one row per finished episode to its own CSV file (``log_dir/episodes.csv``), the
+  data behind learning curves.
+
+It works with and without a shield (the shield columns are then empty).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from collections import deque
+from typing import Any, Deque, Dict, List, Optional
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from .envs import EPISODE_INFO_KEYS
+
+__all__ = ["ShieldMetricsCallback", "TqdmProgressCallback", "EPISODE_CSV_FIELDS", "tensorboard_available"]
+
+#: Columns of the per-episode CSV written by :class:`ShieldMetricsCallback`.
+EPISODE_CSV_FIELDS = ("timesteps", "env", "return", "length") + EPISODE_INFO_KEYS
+
+
+def tensorboard_available() -> bool:
+    """Whether SB3's TensorBoard output format can be used (``tensorboard`` importable)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _finite_mean(values) -> float:
+    vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+class ShieldMetricsCallback(BaseCallback):
+    """Log shield and safety metrics (rolling windows) and a per-episode CSV.
+
+    Parameters
+    ----------
+    log_dir : str, optional
+        Folder for ``episodes.csv`` (and ``progress.csv`` / TensorBoard events when the
+        model's logger does not write them yet); ``None``: no files (logger records only).
+    window : int
+        Number of recent episodes in the rolling means (SB3's ``stats_window_size``
+        default is 100).
+    step_window : int
+        Number of recent steps in the per-step means (certificate, intervention rate,
+        solve time).
+    verbose : int
+
+    Notes
+    -----
+    Logged keys: ``shield/certificate`` (mean per-step certificate), ``shield/intervention_rate``,
+    ``shield/solve_ms``, ``safety/episode_cost``, ``safety/safety_rate`` (fraction of recent
+    episodes that stayed in the tube), ``safety/reset_certificate`` and
+    ``safety/success_rate``.
+
+    Attributes
+    ----------
+    episodes : list of dict
+        Every finished episode's row (the CSV rows), also kept in memory.
+    """
+
+    def __init__(self, log_dir: Optional[str] = None, window: int = 100, step_window: int = 1000, verbose: int = 0):
+        super().__init__(verbose)
+        self.log_dir = log_dir
+        self.window = int(window)
+        self.episodes: List[Dict[str, Any]] = []
+        self._ep: Deque[Dict[str, Any]] = deque(maxlen=self.window)
+        self._cert: Deque[float] = deque(maxlen=int(step_window))
+        self._interv: Deque[float] = deque(maxlen=int(step_window))
+        self._ms: Deque[float] = deque(maxlen=int(step_window))
+        self._file = None
+        self._writer = None
+
+    # -------------------------------------------------------------- lifecycle
+    def _ensure_formats(self) -> None:
+        """CSV always, TensorBoard when installed: add the missing output formats to the
+        model's logger (an SB3 ``Logger`` keeps a plain list of writers)."""
+        from stable_baselines3.common.logger import CSVOutputFormat, TensorBoardOutputFormat
+
+        formats = getattr(self.logger, "output_formats", None)
+        if formats is None:
+            return
+        if not any(isinstance(f, CSVOutputFormat) for f in formats):
+            formats.append(CSVOutputFormat(os.path.join(self.log_dir, "progress.csv")))
+        if tensorboard_available() and not any(isinstance(f, TensorBoardOutputFormat) for f in formats):
+            formats.append(TensorBoardOutputFormat(self.log_dir))
+
+    def _on_training_start(self) -> None:
+        if self.log_dir is not None and self._writer is None:
+            os.makedirs(self.log_dir, exist_ok=True)
+            self._ensure_formats()
+            self._file = open(os.path.join(self.log_dir, "episodes.csv"), "w", newline="")
+            self._writer = csv.DictWriter(self._file, fieldnames=EPISODE_CSV_FIELDS)
+            self._writer.writeheader()
+
+    def _on_training_end(self) -> None:
+        self._record()
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+            self._writer = None
+
+    # -------------------------------------------------------------- per step
+    def _on_step(self) -> bool:
+        infos = self.locals.get("infos", [])
+        dones = self.locals.get("dones", np.zeros(len(infos), dtype=bool))
+        for i, info in enumerate(infos):
+            if "shield/certificate" in info:
+                self._cert.append(float(info["shield/certificate"]))
+                self._interv.append(float(bool(info.get("shield/intervened", False))))
+                ms = info.get("shield/solve_ms")
+                if ms is not None:
+                    self._ms.append(float(ms))
+            if dones[i] and "episode_cost" in info:
+                ep = info.get("episode", {})
+                row = {"timesteps": self.num_timesteps, "env": i, "return": ep.get("r"), "length": ep.get("l")}
+                row.update({k: info.get(k) for k in EPISODE_INFO_KEYS})
+                self.episodes.append(row)
+                self._ep.append(row)
+                if self._writer is not None:
+                    self._writer.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
+                                           for k, v in row.items()})
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self._record()
+        if self._file is not None:
+            self._file.flush()
+
+    def _record(self) -> None:
+        if self._cert:
+            self.logger.record("shield/certificate", float(np.mean(self._cert)))
+            self.logger.record("shield/intervention_rate", float(np.mean(self._interv)))
+        if self._ms:
+            self.logger.record("shield/solve_ms", float(np.mean(self._ms)))
+        if self._ep:
+            self.logger.record("safety/episode_cost", _finite_mean(r["episode_cost"] for r in self._ep))
+            self.logger.record("safety/safety_rate", _finite_mean(r["episode_safe"] for r in self._ep))
+            self.logger.record("safety/success_rate", _finite_mean(r["is_success"] for r in self._ep))
+            cert = _finite_mean(r["reset_certificate"] for r in self._ep)
+            if math.isfinite(cert):
+                self.logger.record("safety/reset_certificate", cert)
+
+
+class TqdmProgressCallback(BaseCallback):
+    """A plain tqdm progress bar over timesteps.
+
+    SB3's own ``progress_bar=True`` needs ``rich`` as well as tqdm; this one needs tqdm only.
+
+    Parameters
+    ----------
+    total_timesteps : int
+    desc : str
+    """
+
+    def __init__(self, total_timesteps: int, desc: str = "training", verbose: int = 0):
+        super().__init__(verbose)
+        self.total = int(total_timesteps)
+        self.desc = desc
+        self._bar = None
+        self._last = 0
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=self.total, desc=self.desc, unit="step", leave=False)
+        self._last = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        if self._bar is not None:
+            self._bar.update(self.num_timesteps - self._last)
+            self._last = self.num_timesteps
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None

@@ -1,0 +1,472 @@
+"""Certified safety rate: how often episodes really stay in the tube, next to what was certified.
+
+:func:`evaluate_certified_safety` runs ``episodes`` seeded episodes of a policy (an SB3 model,
+a callable, ``"certified"`` or ``"random"``), optionally behind a shield, and returns a
+:class:`SafetyRow`: the empirical safety rate with a Clopper–Pearson interval, the certificates
+the shield (or the certified controller) claimed at reset, and the usual RL numbers.
+
+The guarantee check
+    Each episode i has a reset certificate c_i ≤ P{episode i stays in the tube | x0_i}. The
+    number of safe episodes S is a sum of independent Bernoulli(p_i) with Σ p_i ≥ Σ c_i, so
+    E[S / n] ≥ mean(c). The guarantee is **violated** when the two-sided (1 − a)
+    Clopper–Pearson interval of S / n lies entirely below mean(c) (its upper end is below the
+    mean certificate): the observed rate is then incompatible with the certificate at that
+    confidence. A violation sets ``SafetyRow.guarantee_violated`` and emits a
+    :class:`GuaranteeViolationWarning` — both, always. (The Clopper–Pearson interval is exact
+    for a common p; with heterogeneous p_i the sum is less dispersed than a binomial with the
+    same mean, so the test stays conservative.)
+
+Episode i is reset with ``seed + i`` whatever the number of parallel envs, so rows are
+reproducible and two policies evaluated with the same seed face the same starts and the same
+disturbance sequences (common random numbers).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable, Dict, List, Optional, Sequence, Union
+
+import numpy as np
+
+from sreach_gym.models import binomial_interval
+
+from .envs import ShieldSpec, make_single_env, resolve_shield, shield_label
+from .training import torch_threads
+
+__all__ = [
+    "GuaranteeViolationWarning",
+    "EpisodeRecord",
+    "SafetyRow",
+    "guarantee_check",
+    "summarize_episodes",
+    "evaluate_certified_safety",
+    "ROW_FIELDS",
+]
+
+PolicyLike = Union[str, Callable[[np.ndarray], Any], Any]
+
+
+class GuaranteeViolationWarning(UserWarning):
+    """The empirical safety rate is below the certificate beyond its confidence interval."""
+
+
+@dataclass
+class EpisodeRecord:
+    """What one evaluation episode contributes to a :class:`SafetyRow`."""
+
+    safe: bool
+    success: bool
+    ret: float
+    length: int
+    cost: float
+    certificate: float = float("nan")  # reset certificate (NaN: none claimed)
+    certified: Optional[bool] = None  # start certified at the shield's alpha level
+    interventions: int = 0
+    shield_ms_sum: float = 0.0
+    shield_ms_n: int = 0
+    trajectory: Optional[np.ndarray] = field(default=None, repr=False)
+
+
+@dataclass
+class SafetyRow:
+    """One row of the certified-safety table.
+
+    Attributes
+    ----------
+    env_id, policy, shield : str
+        What was evaluated (``shield`` is ``"none"`` without one).
+    episodes, safe_episodes : int
+    safety_rate : float
+        Empirical fraction of episodes that stayed in the tube for the whole episode.
+    safety_ci_low, safety_ci_high : float
+        Two-sided Clopper–Pearson interval of ``safety_rate`` at ``confidence``.
+    confidence : float
+    certificate_mean, certificate_min : float or None
+        Mean and minimum reset certificate (``None`` when nothing was certified: an
+        unshielded learned or random policy).
+    certified_fraction : float or None
+        Fraction of starts certified at the shield's alpha level.
+    guarantee_violated : bool
+        ``safety_ci_high < certificate_mean`` (see the module docstring).
+    success_rate, mean_return, std_return, mean_length, mean_cost : float
+    intervention_rate : float or None
+        Shield interventions per step (``None`` without a shield).
+    shield_ms_per_step : float or None
+        Mean shield solve time per step, ms.
+    seed : int
+    wall_s : float
+        Wall-clock seconds of the evaluation.
+    trajectories : list of arrays
+        State trajectories of the first ``keep_trajectories`` episodes (not in
+        :meth:`as_dict`).
+    """
+
+    env_id: str
+    policy: str
+    shield: str
+    episodes: int
+    safe_episodes: int
+    safety_rate: float
+    safety_ci_low: float
+    safety_ci_high: float
+    confidence: float
+    certificate_mean: Optional[float]
+    certificate_min: Optional[float]
+    certified_fraction: Optional[float]
+    guarantee_violated: bool
+    success_rate: float
+    mean_return: float
+    std_return: float
+    mean_length: float
+    mean_cost: float
+    intervention_rate: Optional[float]
+    shield_ms_per_step: Optional[float]
+    seed: int = 0
+    wall_s: float = 0.0
+    trajectories: List[np.ndarray] = field(default_factory=list, repr=False)
+
+    def as_dict(self) -> Dict[str, Any]:
+        """The row as plain JSON-ready values (NaN as ``None``; trajectories left out)."""
+        d = asdict(self)
+        d.pop("trajectories")
+        for k, v in d.items():
+            if isinstance(v, (np.floating, float)):
+                d[k] = None if not math.isfinite(float(v)) else float(v)
+            elif isinstance(v, (np.integer,)):
+                d[k] = int(v)
+            elif isinstance(v, np.bool_):
+                d[k] = bool(v)
+        return d
+
+
+#: Field names of :meth:`SafetyRow.as_dict` (the columns of ``scripts/evaluate.py --csv``).
+ROW_FIELDS = tuple(f for f in SafetyRow.__dataclass_fields__ if f != "trajectories")
+
+
+def guarantee_check(safe_episodes: int, episodes: int, certificate_mean: Optional[float], confidence: float = 0.95):
+    """Clopper–Pearson interval of the safety rate and whether it refutes the certificate.
+
+    Parameters
+    ----------
+    safe_episodes, episodes : int
+    certificate_mean : float or None
+        Mean reset certificate; ``None``/NaN: nothing to check.
+    confidence : float
+        Two-sided confidence level of the interval.
+
+    Returns
+    -------
+    (low, high, violated) : (float, float, bool)
+        ``violated`` is ``high < certificate_mean``.
+    """
+    lo, hi = binomial_interval(int(safe_episodes), int(episodes), confidence, method="clopper-pearson")
+    violated = certificate_mean is not None and math.isfinite(certificate_mean) and hi < certificate_mean
+    return lo, hi, bool(violated)
+
+
+def _mean_or_none(values: Sequence[float]) -> Optional[float]:
+    vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    return float(np.mean(vals)) if vals else None
+
+
+def summarize_episodes(
+    records: Sequence[EpisodeRecord],
+    *,
+    env_id: str = "",
+    policy: str = "",
+    shield: str = "none",
+    seed: int = 0,
+    confidence: float = 0.95,
+    warn: bool = True,
+    wall_s: float = 0.0,
+) -> SafetyRow:
+    """Aggregate episode records into a :class:`SafetyRow` (with the guarantee check).
+
+    A violation (see :func:`guarantee_check`) always sets ``guarantee_violated``; with
+    ``warn=True`` (default) it also emits a :class:`GuaranteeViolationWarning`.
+    """
+    n = len(records)
+    if n == 0:
+        raise ValueError("records: expected at least one episode")
+    safe = int(sum(bool(r.safe) for r in records))
+    certs = [r.certificate for r in records if math.isfinite(r.certificate)]
+    cert_mean = float(np.mean(certs)) if certs else None
+    cert_min = float(np.min(certs)) if certs else None
+    lo, hi, violated = guarantee_check(safe, n, cert_mean, confidence)
+    flags = [r.certified for r in records if r.certified is not None]
+    steps = sum(r.length for r in records)
+    shielded = any(r.shield_ms_n for r in records) or (shield != "none")
+    ms_n = sum(r.shield_ms_n for r in records)
+    returns = np.array([r.ret for r in records], dtype=float)
+    row = SafetyRow(
+        env_id=env_id,
+        policy=policy,
+        shield=shield,
+        episodes=n,
+        safe_episodes=safe,
+        safety_rate=safe / n,
+        safety_ci_low=lo,
+        safety_ci_high=hi,
+        confidence=confidence,
+        certificate_mean=cert_mean,
+        certificate_min=cert_min,
+        certified_fraction=float(np.mean(flags)) if flags else None,
+        guarantee_violated=violated,
+        success_rate=float(np.mean([bool(r.success) for r in records])),
+        mean_return=float(returns.mean()),
+        std_return=float(returns.std()),
+        mean_length=steps / n,
+        mean_cost=float(np.mean([r.cost for r in records])),
+        intervention_rate=(sum(r.interventions for r in records) / max(steps, 1)) if shielded else None,
+        shield_ms_per_step=(sum(r.shield_ms_sum for r in records) / ms_n) if ms_n else None,
+        seed=int(seed),
+        wall_s=float(wall_s),
+        trajectories=[r.trajectory for r in records if r.trajectory is not None],
+    )
+    if violated and warn:
+        warnings.warn(
+            f"GUARANTEE VIOLATED: {policy!r} on {env_id} behind shield {shield!r}: empirical safety "
+            f"{row.safety_rate:.4f} ({safe}/{n}), {confidence:.0%} Clopper-Pearson interval "
+            f"[{lo:.4f}, {hi:.4f}], is below the mean certificate {cert_mean:.4f}",
+            GuaranteeViolationWarning,
+            stacklevel=3,
+        )
+    return row
+
+
+# ---------------------------------------------------------------------------- policies
+def _is_sb3_model(policy) -> bool:
+    return hasattr(policy, "predict") and hasattr(policy, "policy") and hasattr(policy, "action_space")
+
+
+def _policy_label(policy) -> str:
+    if isinstance(policy, str):
+        return policy
+    if _is_sb3_model(policy):
+        return type(policy).__name__
+    return getattr(policy, "__name__", type(policy).__name__)
+
+
+class _Actor:
+    """Batched actions in the env's (physical) units for the supported policy kinds."""
+
+    def __init__(self, policy: PolicyLike, action_space, seed: int, deterministic: bool, plan_options: Dict[str, Any]):
+        self.kind = "callable"
+        self.policy = policy
+        self.low = action_space.low.astype(np.float64)
+        self.high = action_space.high.astype(np.float64)
+        self.seed = int(seed)
+        self.deterministic = deterministic
+        self.plan_options = plan_options
+        self.vecnorm = None
+        self.map_from = None
+        if isinstance(policy, str):
+            if policy not in ("random", "certified"):
+                raise ValueError(f"policy: expected an SB3 model, a callable, 'random' or 'certified', got {policy!r}")
+            self.kind = policy
+        elif _is_sb3_model(policy):
+            self.kind = "sb3"
+            self.vecnorm = policy.get_vec_normalize_env()
+            ms = policy.action_space
+            if not (np.allclose(ms.low, self.low) and np.allclose(ms.high, self.high)):
+                self.map_from = (ms.low.astype(np.float64), ms.high.astype(np.float64))
+        elif not callable(policy):
+            raise TypeError(f"policy: expected an SB3 model, a callable, 'random' or 'certified', got {policy!r}")
+
+    def start(self, env, episode: int):
+        """Per-episode state: a generator for ``"random"`` (seeded with (seed, episode), so the
+        actions do not depend on how episodes are batched), the certified plan for
+        ``"certified"``, else ``None``. Returns (state, bound)."""
+        if self.kind == "random":
+            return np.random.default_rng([self.seed, episode]), float("nan")
+        if self.kind != "certified":
+            return None, float("nan")
+        from safety_filters.reach import sreach_point
+
+        u = env.unwrapped
+        r = sreach_point(u.problem, u.state, method="chance-open", **self.plan_options)
+        if not r.success:
+            return None, 0.0
+        return r.controller, float(r.probability) if r.is_lower_bound else float("nan")
+
+    def act(self, obs: np.ndarray, envs: Sequence, states: Sequence) -> np.ndarray:
+        k = obs.shape[0]
+        if self.kind == "random":
+            return np.stack([rng.uniform(self.low, self.high) for rng in states])
+        if self.kind == "certified":
+            out = np.empty((k, self.low.size))
+            mid = 0.5 * (self.low + self.high)
+            for i, (env, plan) in enumerate(zip(envs, states)):
+                u = env.unwrapped
+                out[i] = mid if plan is None else plan.input(u.t, u.past_disturbances)
+            return out
+        if self.kind == "sb3":
+            o = self.vecnorm.normalize_obs(obs) if self.vecnorm is not None else obs
+            a, _ = self.policy.predict(o, deterministic=self.deterministic)
+            a = np.asarray(a, dtype=np.float64).reshape(k, -1)
+            if self.map_from is not None:
+                lo, hi = self.map_from
+                a = np.clip(a, lo, hi)
+                a = self.low + (a - lo) / np.where(hi > lo, hi - lo, 1.0) * (self.high - self.low)
+            return a
+        return np.stack([np.asarray(self.policy(o), dtype=np.float64).reshape(-1) for o in obs])
+
+
+def evaluate_certified_safety(
+    env_id: str,
+    policy: PolicyLike,
+    shield: ShieldSpec = None,
+    episodes: int = 1000,
+    seed: int = 0,
+    *,
+    n_envs: int = 16,
+    confidence: float = 0.95,
+    deterministic: bool = True,
+    keep_trajectories: int = 0,
+    progress: bool = False,
+    warn: bool = True,
+    plan_options: Optional[Dict[str, Any]] = None,
+    **env_kwargs,
+) -> SafetyRow:
+    """Empirical safety rate of ``policy`` on ``env_id`` next to the certificate it was given.
+
+    Parameters
+    ----------
+    env_id : str
+        A registered id, e.g. ``"sreach_gym/CwhRendezvous-v0"``.
+    policy : SB3 model, callable, "certified" or "random"
+        - an SB3 model (``predict``; observations normalised with the model's
+          ``VecNormalize`` statistics when it has them, actions mapped from the model's action
+          space — [−1, 1] when trained with :func:`agents.training.train` — to the env's);
+        - a callable ``obs -> action`` (action in the env's units);
+        - ``"certified"``: the certified controller alone — a chance-open plan from each
+          episode's x0 (:func:`safety_filters.reach.sreach_point`) applied open loop; its
+          bound is the episode's certificate (unless a shield is given, whose certificate
+          is then used);
+        - ``"random"``: uniform on the action box (episode i draws from a generator seeded
+          with ``(seed, i)``).
+    shield : None, str or dict
+        ``None``: no shield; ``"chance-open"`` / ``"chance-affine"`` or a dict of
+        :class:`safety_filters.ShieldWrapper` kwargs.
+    episodes : int
+    seed : int
+        Episode i is reset with ``seed + i``.
+    n_envs : int
+        Envs stepped in lockstep in this process (policy calls are batched across them).
+    confidence : float
+        Level of the two-sided Clopper–Pearson interval (default 0.95).
+    deterministic : bool
+        For SB3 models: use the deterministic action.
+    keep_trajectories : int
+        Keep the state trajectories of the first that many episodes in
+        ``SafetyRow.trajectories``.
+    progress : bool
+        Show a tqdm bar over episodes.
+    warn : bool
+        Emit :class:`GuaranteeViolationWarning` on a violation (the flag is set regardless).
+    plan_options : dict, optional
+        Options of ``sreach_point`` for the ``"certified"`` policy.
+    **env_kwargs
+        Passed to ``gym.make``.
+
+    Returns
+    -------
+    SafetyRow
+    """
+    episodes = int(episodes)
+    if episodes < 1:
+        raise ValueError(f"episodes: expected a positive integer, got {episodes}")
+    t_start = time.perf_counter()
+    shield_kw = resolve_shield(shield)
+    k = int(max(1, min(n_envs, episodes)))
+    envs = [make_single_env(env_id, shield_kw, rescale_action=False, **env_kwargs) for _ in range(k)]
+    actor = _Actor(policy, envs[0].action_space, seed, deterministic, plan_options or {})
+
+    slot_ep: List[Optional[int]] = [None] * k
+    slot_obs: List[Optional[np.ndarray]] = [None] * k
+    slot_ret = [0.0] * k
+    slot_plan: List[Any] = [None] * k
+    slot_cert = [float("nan")] * k
+    results: Dict[int, EpisodeRecord] = {}
+    next_ep = 0
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, desc=f"evaluate {_policy_label(policy)} / {shield_label(shield_kw)}", leave=False)
+
+    def start(j: int) -> None:
+        nonlocal next_ep
+        ep = next_ep
+        next_ep += 1
+        obs, info = envs[j].reset(seed=seed + ep)
+        slot_ep[j], slot_obs[j], slot_ret[j] = ep, obs, 0.0
+        slot_cert[j] = float(info["shield/reset_certificate"]) if "shield/reset_certificate" in info else float("nan")
+        slot_plan[j], bound = actor.start(envs[j], ep)
+        if actor.kind == "certified" and shield_kw is None:
+            slot_cert[j] = bound
+
+    with torch_threads(1 if actor.kind == "sb3" else None):  # small MLPs: one thread is fastest
+        try:
+            for j in range(k):
+                start(j)
+            while any(e is not None for e in slot_ep):
+                active = [j for j in range(k) if slot_ep[j] is not None]
+                obs = np.stack([slot_obs[j] for j in active])
+                actions = actor.act(obs, [envs[j] for j in active], [slot_plan[j] for j in active])
+                for a, j in zip(actions, active):
+                    obs_j, r, terminated, truncated, info = envs[j].step(a.astype(np.float32))
+                    slot_obs[j] = obs_j
+                    slot_ret[j] += float(r)
+                    if not (terminated or truncated):
+                        continue
+                    env_u = envs[j].unwrapped
+                    steps = int(env_u.t)
+                    ms = float(info.get("shield_ms", float("nan")))
+                    if shield_kw is not None:
+                        flag = info.get("certified")
+                        certified = None if flag is None or not math.isfinite(float(flag)) else bool(flag)
+                    elif actor.kind == "certified":
+                        certified = slot_plan[j] is not None
+                    else:
+                        certified = None
+                    rec = EpisodeRecord(
+                        safe=bool(info.get("episode_safe", info.get("in_tube", True))),
+                        success=bool(info.get("is_success", False)),
+                        ret=slot_ret[j],
+                        length=steps,
+                        cost=float(info.get("episode_cost", info.get("cost", 0.0))),
+                        certificate=slot_cert[j],
+                        certified=certified,
+                        interventions=int(info.get("interventions", 0)),
+                        shield_ms_sum=ms * steps if math.isfinite(ms) else 0.0,
+                        shield_ms_n=steps if math.isfinite(ms) else 0,
+                        trajectory=env_u.trajectory if slot_ep[j] < keep_trajectories else None,
+                    )
+                    results[slot_ep[j]] = rec
+                    if bar is not None:
+                        bar.update(1)
+                    if next_ep < episodes:
+                        start(j)
+                    else:
+                        slot_ep[j] = None
+        finally:
+            if bar is not None:
+                bar.close()
+            for env in envs:
+                env.close()
+    records = [results[i] for i in range(episodes)]
+    return summarize_episodes(
+        records,
+        env_id=env_id,
+        policy=_policy_label(policy),
+        shield=shield_label(shield_kw),
+        seed=seed,
+        confidence=confidence,
+        warn=warn,
+        wall_s=time.perf_counter() - t_start,
+    )

@@ -1,0 +1,275 @@
+r"""Obstacle shield for ``StochasticObstacles-v0``: risk-budget tracking with linearised avoidance.
+
+Model. The robot is the env's ``problem`` (double integrator, box input, the viability tube
+safe region × velocity box; robot noise optional). Obstacle j follows its linear Gaussian
+model x⁺ = A x + F a, a ~ N(μ_j, Σ_j) (``env.unwrapped.obstacle_models``, (3.58)), so from
+its observed state at time t its position k steps ahead is Gaussian with mean μ_j(k) and
+covariance Σ_j(k) (forward reachability, :meth:`ObstacleModel.predict`).
+
+Avoidance rows. "Robot and obstacle j do not touch at time t+k" is ‖p_r − p_j‖ ≥ r_j
+(r_j = radius sum, ``env.unwrapped.safe_separation``: the obstacle's shape augmented by the
+robot's, §3.7.1). It is linearised as in successive convexification (§3.7): with a unit
+normal n (from the obstacle's predicted mean toward the previous plan's robot position),
+
+.. math::
+
+    n^\top (p_r - p_j) \ge r_j \;\Rightarrow\; \lVert p_r - p_j\rVert \ge r_j
+    \quad(\text{Cauchy–Schwarz}),
+
+so P{touch} ≤ P{nᵀ p_j − nᵀ p_r > −r_j} = 1 − Φ(margin/σ), margin = nᵀ(p̄_r − μ_j(k)) − r_j,
+σ² = nᵀ(Σ_j(k) + Σ_r(k)) n (robot and obstacles independent). These rows join the tube
+rows in the same risk-allocation LP (5.15) (epigraph form, :class:`._solvers.RiskLP`, the ℓ⁺
+chords of Alg. 5), and their exact tails join the exact Boole risk.
+
+Budget tracking with re-linearisation (why it stays a supermartingale). A plan is (U,
+normals): the half-spaces are part of the plan. Under a fixed plan each row's conditional
+violation probability is a martingale (the obstacles' accelerations are i.i.d. and
+independent of the robot), exactly as in :mod:`.base`. At t+1 the shield re-observes the
+obstacles and re-linearises each remaining row about the previous plan's remainder; per row it
+keeps whichever normal (old or new) gives the smaller conditional violation probability of
+the remainder. The budget b_{t+1} is the sum of these minima: E[b_{t+1} + c_{t+1} | F_t] ≤
+E[old-normal continuation + c_{t+1} | F_t] = R_t(π_t) ≤ b_t, and every row's event contains
+the touching event of its (obstacle, time). Hence
+
+    P{the robot touches an obstacle at a sampling instant, or leaves the tube, by N} ≤ b_0
+
+for any agent, **under the linear Gaussian obstacle models**.
+
+What the certificate covers — exactly. Horizon: the env's whole episode t = 0..N
+(plans always run to N). Events: robot outside safe region × velocity box at t = 1..N, or
+centre distance < r_j at a sampling instant t = 1..N (the env's ``collision`` without
+``continuous_collision``). Model: robot linear (exact in the env); obstacles linear Gaussian
+*between contacts*. Outside the model: pymunk contacts between obstacles and with the walls
+(they change obstacle velocities). After a contact the shield re-observes the obstacle, so
+the plan adapts, but the probability statement made before the contact is about the model,
+not the pymunk scene; benchmarks/bench_shields.py measures the effect (collision rate among
+episodes with and without obstacle contacts vs. the certificate).
+
+Reset synthesis: successive convexification from a zero-input plan — linearise, solve the
+min-risk LP, re-linearise about its solution, a few rounds; keep the plan with the smallest
+exact risk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from safety_filters.reach.chance import boole_risk, chance_data, gaussian_tail, pwa_quantile
+
+from ._solvers import RiskLP
+from .base import Shield, sub_problem
+from .chance_open import norm_rows
+
+__all__ = ["ObstacleShield", "simulate_model_exact"]
+
+
+class ObstacleShield(Shield):
+    """Risk-budget shield for a robot among linear-Gaussian obstacles (module docstring).
+
+    Parameters
+    ----------
+    problem : ReachProblem
+        The robot (state [p_x, p_y, v_x, v_y, ...]: positions are the first two coordinates).
+    obstacle_models : sequence of ObstacleModel
+        A, F, noise and radius of each obstacle (``env.unwrapped.obstacle_models``).
+    separations : (J,) array
+        Touching distances r_j (``env.unwrapped.safe_separation``).
+    alpha : float
+    convexification_rounds : int
+        Rounds of successive convexification at reset (default 4).
+    norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget
+        See :class:`~safety_filters.shields.base.Shield`.
+
+    Call :meth:`set_obstacles` with the observed obstacle states before :meth:`reset` and
+    before every :meth:`observe` (``ShieldWrapper`` does).
+    """
+
+    method = "chance-open-obstacles"
+
+    def __init__(self, problem, obstacle_models, separations, alpha: float = 0.8, *,
+                 convexification_rounds: int = 4, **kwargs):
+        super().__init__(problem, alpha, **kwargs)
+        self.models = list(obstacle_models)
+        if not self.models:
+            raise ValueError("obstacle_models: expected at least one obstacle")
+        self.J = len(self.models)
+        sep = np.asarray(separations, dtype=float).reshape(-1)
+        if sep.size != self.J or np.any(~np.isfinite(sep)) or np.any(sep <= 0):
+            raise ValueError(f"separations: expected {self.J} positive numbers, got {separations!r}")
+        self.sep = sep
+        self.rounds = int(convexification_rounds)
+        if problem.state_dim < 2:
+            raise ValueError("problem: the robot state must start with its 2-D position")
+        self._X_obs = None
+        self._pred = None
+
+    # -------------------------------------------------------------- obstacle predictions
+    def set_obstacles(self, X) -> None:
+        """Observed obstacle states (J, 4); predictions are recomputed on the next use."""
+        X = np.array(X, dtype=float)
+        if X.shape[0] != self.J or not np.all(np.isfinite(X)):
+            raise ValueError(f"obstacles: expected {self.J} finite obstacle states, got shape {X.shape}")
+        self._X_obs = X
+        self._pred = None
+
+    def _predictions(self, t):
+        """(means (K, J, 2), covs (K, J, 2, 2)) of the obstacle positions at times t+1..N."""
+        if self._pred is not None and self._pred[0] == t:
+            return self._pred[1], self._pred[2]
+        if self._X_obs is None:
+            raise RuntimeError("ObstacleShield: call set_obstacles(X) first")
+        K = self.N - t
+        means = np.empty((K, self.J, 2))
+        covs = np.empty((K, self.J, 2, 2))
+        for j, mdl in enumerate(self.models):
+            mu, S = mdl.predict(self._X_obs[j], K)
+            means[:, j] = mu[1:, :2]
+            covs[:, j] = S[1:, :2, :2]
+        self._pred = (t, means, covs)
+        return means, covs
+
+    def _robot(self, t, x, U):
+        """Mean robot positions (K, 2) at t+1..N, and their covariances (K, 2, 2)."""
+        data = chance_data(sub_problem(self.problem, t))
+        n = data.n
+        mean = data.Abar @ x + data.H @ U + data.E @ data.mu_W
+        K = data.N
+        pos = mean.reshape(K, n)[:, :2]
+        if not hasattr(data, "_shield_pos_cov"):
+            XS = data.XS.reshape(K, n, -1)[:, :2, :]
+            data._shield_pos_cov = np.einsum("kir,kjr->kij", XS, XS)
+        return pos, data._shield_pos_cov
+
+    def _rows(self, t, x, U, normals):
+        """margin (K, J), σ (K, J) of the avoidance rows of plan (U, normals) from x at t."""
+        means, covs = self._predictions(t)
+        pr, Sr = self._robot(t, x, U)
+        diff = pr[:, None, :] - means
+        margin = np.einsum("kjd,kjd->kj", normals, diff) - self.sep[None, :]
+        S = covs + Sr[:, None]
+        sig = np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, S, normals), 0.0))
+        return margin, sig
+
+    def _normals_about(self, t, x, U):
+        means, _ = self._predictions(t)
+        pr, _ = self._robot(t, x, U)
+        diff = pr[:, None, :] - means
+        nrm = np.linalg.norm(diff, axis=2, keepdims=True)
+        fallback = np.array([1.0, 0.0])
+        return np.where(nrm > 1e-12, diff / np.maximum(nrm, 1e-300), fallback)
+
+    # -------------------------------------------------------------- plan type: (U, normals)
+    def _exact_risk(self, t, x, plan):
+        U, normals = plan
+        tube = boole_risk(sub_problem(self.problem, t), x, U).total
+        margin, sig = self._rows(t, x, U, normals)
+        return tube + float(np.sum(gaussian_tail(margin.ravel(), sig.ravel())))
+
+    def _first_input(self, plan):
+        return plan[0][: self.m]
+
+    def _clip_plan(self, plan):
+        U, normals = plan
+        k = U.size // self.m
+        return (np.minimum(np.maximum(U, np.tile(self.u_lo, k)), np.tile(self.u_hi, k)), normals)
+
+    def _trivial_plan(self, t, x):
+        U = np.tile(np.clip(np.zeros(self.m), self.u_lo, self.u_hi), self.N - t)
+        return (U, self._normals_about(t, x, U))
+
+    def _lp(self, t, x, normals) -> RiskLP:
+        sub = sub_problem(self.problem, t)
+        data = chance_data(sub)
+        n, K, m = data.n, data.N, self.m
+        means, covs = self._predictions(t)
+        _, Sr = self._robot(t, x, np.zeros(m * K))
+        base = data.Abar @ x + data.E @ data.mu_W
+        Hpos = data.H.reshape(K, n, m * K)[:, :2, :]  # (K, 2, mK)
+        bpos = base.reshape(K, n)[:, :2]
+        # row (k, j): −nᵀ H_pos(k) U + σ z ≤ −r_j − nᵀ μ_j(k) + nᵀ base_pos(k)
+        G_obs = -np.einsum("kjd,kdc->kjc", normals, Hpos).reshape(K * self.J, m * K)
+        rhs_obs = (-self.sep[None, :] - np.einsum("kjd,kjd->kj", normals, means)
+                   + np.einsum("kjd,kd->kj", normals, bpos)).ravel()
+        S = covs + Sr[:, None]
+        sig_obs = np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, S, normals), 0.0)).ravel()
+        rhs_tube = data.h - data.GA @ x - data.Gc
+        pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L + K * self.J, 1), 0.5)
+        G = sp.vstack([sp.csr_matrix(data.GH), sp.csr_matrix(G_obs)], format="csr")
+        return RiskLP(G, np.concatenate([rhs_tube, rhs_obs]), np.concatenate([data.sigma_open, sig_obs]),
+                      pwa, np.tile(self.u_lo, K), np.tile(self.u_hi, K))
+
+    def _synthesise(self, x0):
+        U = np.tile(np.clip(np.zeros(self.m), self.u_lo, self.u_hi), self.N)
+        best, best_r = None, np.inf
+        for _ in range(max(1, self.rounds)):
+            normals = self._normals_about(0, x0, U)
+            plan = (U, normals)
+            r = self._exact_risk(0, x0, plan)
+            if r < best_r:
+                best, best_r = plan, r
+            code, d = self._lp(0, x0, normals).solve_min_risk()
+            if d is None:
+                break
+            U = np.minimum(np.maximum(d, np.tile(self.u_lo, self.N)), np.tile(self.u_hi, self.N))
+            plan = (U, normals)
+            r = self._exact_risk(0, x0, plan)
+            if r < best_r:
+                best, best_r = plan, r
+        return best, f"successive convexification: exact risk {best_r:.6g}"
+
+    def _shift(self, t, plan, x, u, x_next):
+        U, normals = plan
+        U1, n_old = np.array(U[self.m:]), normals[1:]
+        t1 = t + 1
+        n_new = self._normals_about(t1, x_next, U1)
+        m_old, s_old = self._rows(t1, x_next, U1, n_old)
+        m_new, s_new = self._rows(t1, x_next, U1, n_new)
+        p_old = gaussian_tail(m_old.ravel(), s_old.ravel()).reshape(m_old.shape)
+        p_new = gaussian_tail(m_new.ravel(), s_new.ravel()).reshape(m_new.shape)
+        keep_new = (p_new < p_old)[..., None]
+        return (U1, np.where(keep_new, n_new, n_old))
+
+    def _fixed_first(self, t, x, u, plan):
+        code, d = self._lp(t, x, plan[1]).solve_fixed(self.m, u)
+        return code, (None if d is None else (d, plan[1]))
+
+    def _project(self, t, x, u, budget, plan):
+        D, s_of_row, n_s = norm_rows(self.m, self.norm, self.weights)
+        code, d = self._lp(t, x, plan[1]).solve_project(self.m, u, budget, D, s_of_row, n_s)
+        return code, (None if d is None else (d, plan[1]))
+
+
+def simulate_model_exact(shield: ObstacleShield, x0, X0, policy, rng, episodes: int = 1):
+    """Run the shield against the *linear* obstacle models (no pymunk, no contacts).
+
+    The robot follows ``shield.problem.system`` exactly; obstacle j follows
+    x⁺ = A x + F a, a ~ N(μ_j, Σ_j) — the model the certificate is about. ``policy(x, X, t, rng)``
+    proposes the robot input. Returns ``(violations, mean reset certificate, collisions)``;
+    a violation is leaving the tube or touching an obstacle at a sampling instant.
+    """
+    P = shield.problem
+    sys_ = P.system
+    models, sep = shield.models, shield.sep
+    viol = coll = 0
+    certs = []
+    for _ in range(episodes):
+        x = np.array(x0, dtype=float)
+        X = np.array(X0, dtype=float)
+        shield.set_obstacles(X)
+        certs.append(shield.reset(x)["shield/reset_certificate"])
+        for t in range(P.horizon):
+            u, _ = shield.filter(policy(x, X, t, rng))
+            x = sys_.state_matrix(t) @ x + sys_.input_matrix(t) @ u
+            if sys_.disturbance is not None and np.any(sys_.disturbance.cov):
+                x = x + sys_.disturbance_matrix(t) @ sys_.disturbance.sample(1, rng)[0]
+            for j, mdl in enumerate(models):
+                X[j] = mdl.A @ X[j] + mdl.F @ rng.multivariate_normal(mdl.noise.mean, mdl.noise.cov)
+            hit = bool(np.any(np.linalg.norm(X[:, :2] - x[:2], axis=1) < sep))
+            if hit or not bool(P.tube[t + 1].contains(x)):
+                viol += 1
+                coll += int(hit)
+                break
+            shield.set_obstacles(X)
+            shield.observe(x)
+    return viol, float(np.mean(certs)), coll

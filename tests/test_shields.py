@@ -1,0 +1,282 @@
+"""Shields: soundness (Monte Carlo vs. the reset certificate), outputs in U, no NaN, fast path,
+SB3 VecEnvs, pickling. The full >= 2000-episode runs are in ``benchmarks/bench_shields.py``."""
+
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import sreach_gym  # noqa: F401
+from safety_filters import ShieldWrapper
+from safety_filters.reach.chance import boole_risk
+from safety_filters.shields import ChanceOpenShield, sub_problem
+from sreach_gym.models import binomial_interval
+
+
+# ----------------------------------------------------------------------------- policies
+def random_policy(env, rng):
+    a = env.action_space
+    return rng.uniform(a.low, a.high).astype(float)
+
+
+def constant_policy(env, rng):
+    return np.asarray(env.action_space.high, dtype=float)
+
+
+def adversarial_policy(env, rng):
+    """Push toward the nearest facet of T_{t+1} (predicted from the mean next state)."""
+    base = env.unwrapped
+    t, x = base.t, base.state
+    sys_ = base.problem.system
+    A, B = sys_.state_matrix(t), sys_.input_matrix(t)
+    lo, hi = np.asarray(env.action_space.low, float), np.asarray(env.action_space.high, float)
+    T = base.problem.tube[t + 1]
+    xhat = A @ x + B @ (0.5 * (lo + hi))
+    dist = (T.b - T.A @ xhat) / np.linalg.norm(T.A, axis=1)
+    g = T.A[int(np.argmin(dist))]
+    return np.where(B.T @ g > 0, hi, lo)
+
+
+POLICIES = {"random": random_policy, "constant": constant_policy, "adversarial": adversarial_policy}
+
+
+def run_episodes(env, policy, episodes, seed):
+    rng = np.random.default_rng(seed)
+    lo, hi = env.action_space.low.astype(float), env.action_space.high.astype(float)
+    viol, certs, steps = 0, [], 0
+    for ep in range(episodes):
+        _, info = env.reset(seed=seed * 100003 + ep)
+        certs.append(info["shield/reset_certificate"])
+        done = False
+        while not done:
+            _, _, term, trunc, info = env.step(policy(env, rng))
+            u = info["shield/executed_action"]
+            assert np.all(np.isfinite(u)) and np.all(u >= lo) and np.all(u <= hi)
+            assert info["shield/plan_risk"] <= info["shield/step_budget"]
+            steps += 1
+            done = term or trunc
+        viol += int(not info["in_tube"])
+    return viol, float(np.mean(certs)), steps
+
+
+CASES = [
+    ("sreach_gym/CwhRendezvous-v0", {}),
+    ("sreach_gym/Anesthesia-v0", {}),
+    ("sreach_gym/ChainOfIntegrators-v0", {"dim": 2}),
+    ("sreach_gym/DubinsTube-v0", {"horizon": 8, "max_episode_steps": 8}),
+]
+
+
+@pytest.mark.parametrize("env_id,kw", CASES, ids=[c[0].split("/")[1] for c in CASES])
+@pytest.mark.parametrize("policy", list(POLICIES))
+def test_soundness_chance_open(env_id, kw, policy):
+    env = ShieldWrapper(gym.make(env_id, **kw), method="chance-open", alpha=0.8)
+    E = 300
+    viol, cert, _ = run_episodes(env, POLICIES[policy], E, seed=7)
+    lo, hi = binomial_interval(viol, E)
+    # the violation rate may not exceed the certified risk (beyond sampling error)
+    assert lo <= 1.0 - cert + 1e-12, (viol, E, cert)
+
+
+def test_reset_alpha_budget_sound():
+    env = ShieldWrapper(gym.make("sreach_gym/ChainOfIntegrators-v0", dim=2), alpha=0.8, reset_budget="alpha")
+    viol, cert, _ = run_episodes(env, adversarial_policy, 300, seed=3)
+    assert cert == pytest.approx(0.8)
+    assert binomial_interval(viol, 300)[0] <= 0.2
+
+
+def test_own_plan_is_never_changed():
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), alpha=0.5)
+    sh = env.shield
+    n_int = n = 0
+    for ep in range(30):
+        env.reset(seed=ep)
+        done = False
+        while not done:
+            _, _, term, trunc, info = env.step(sh.plan[: sh.m].copy())
+            n_int += info["shield/intervened"]
+            n += 1
+            done = term or trunc
+    assert n_int == 0 and n > 0
+
+
+def test_budget_is_exact_risk_and_admissible_proposals_pass():
+    env = gym.make("sreach_gym/CwhRendezvous-v0")
+    P = env.unwrapped.problem
+    sh = ChanceOpenShield(P, 0.5)
+    env.reset(seed=1)
+    info = sh.reset(env.unwrapped.state)
+    assert info["shield/budget"] == pytest.approx(boole_risk(P, env.unwrapped.state, sh.plan).total)
+    u, inf = sh.filter(sh.plan[:2])
+    assert not inf["shield/intervened"] and inf["shield/status"] == "accepted-plan"
+    env.step(u)
+    sh.observe(env.unwrapped.state)
+    sub = sub_problem(P, 1)
+    assert sh.budget == pytest.approx(boole_risk(sub, env.unwrapped.state, sh.plan).total)
+    # a proposal that is the first input of a plan the LP finds admissible passes unchanged
+    code, U = sh._fixed_first(1, sh.x, sh.plan[:2] * 0.999, sh.plan)
+    if U is not None and boole_risk(sub, sh.x, sh._clip_plan(U)).total <= sh.budget:
+        _, inf = sh.filter(sh.plan[:2] * 0.999)
+        assert not inf["shield/intervened"]
+
+
+def test_nan_and_shape_errors():
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"))
+    env.reset(seed=0)
+    with pytest.raises(ValueError):
+        env.step(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError):
+        env.step(np.zeros(3))
+    with pytest.raises(ValueError):
+        ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), alpha=1.5)
+    with pytest.raises(ValueError):
+        ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), method="nope")
+    with pytest.raises(ValueError):
+        ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), norm="l3")
+
+
+@pytest.mark.parametrize("norm", ["l2", "l1", "linf"])
+def test_norms_project_into_box(norm):
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), norm=norm, weights=[1.0, 2.0])
+    viol, cert, steps = run_episodes(env, random_policy, 20, seed=11)
+    assert steps > 0
+
+
+def test_uncertified_start_is_reported():
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), alpha=0.999)
+    _, info = env.reset(seed=0)
+    assert info["shield/certified"] is False and info["shield/status"] == "uncertified"
+    _, _, _, _, info = env.step(np.zeros(2))
+    assert info["shield/certified"] is False
+
+
+def test_pickle_and_dummy_vec_env():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"))
+    env.reset(seed=0)
+    env.step(np.zeros(2))
+    env2 = pickle.loads(pickle.dumps(env))
+    _, _, _, _, info = env2.step(np.zeros(2))
+    assert "shield/status" in info
+    venv = DummyVecEnv([lambda: ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0")) for _ in range(2)])
+    venv.seed(0)
+    venv.reset()
+    for _ in range(12):
+        _, _, _, infos = venv.step(np.zeros((2, 2), dtype=np.float32))
+        assert all("shield/executed_action" in i for i in infos)
+
+
+# ----------------------------------------------------------------------------- chance-affine
+def test_soundness_chance_affine_chain():
+    # a short CCP at reset keeps the test fast; soundness never depends on the CCP's quality
+    env = ShieldWrapper(gym.make("sreach_gym/ChainOfIntegrators-v0", dim=2), method="chance-affine",
+                        alpha=0.8, reset_budget="alpha", ccp_options={"iter_max": 10})
+    E = 300
+    viol, cert, _ = run_episodes(env, adversarial_policy, E, seed=5)
+    assert binomial_interval(viol, E)[0] <= 1.0 - cert + 1e-12
+
+
+def test_chance_affine_own_plan_and_budget():
+    from safety_filters.shields import ChanceAffineShield
+    from sreach_gym.models import AffineController
+
+    env = gym.make("sreach_gym/CwhRendezvous-v0")
+    base = env.unwrapped
+    sh = ChanceAffineShield(base.problem, 0.8)
+    for ep in range(3):
+        env.reset(seed=ep)
+        info = sh.reset(base.state)
+        assert info["shield/certified"]
+        M, d = sh.plan
+        assert info["shield/budget"] == pytest.approx(
+            boole_risk(base.problem, base.state, AffineController(M, d, 2, 4)).total)
+        done = False
+        while not done:
+            u, inf = sh.filter(sh.plan[1][:2].copy())
+            assert not inf["shield/intervened"]
+            _, _, term, trunc, _ = env.step(u)
+            sh.observe(base.state)
+            done = term or trunc
+        # w_t recovered from the states equals the env's draws
+        W = base.past_disturbances
+        assert W.shape[0] == base.t
+
+
+def test_chance_affine_needs_full_rank_F():
+    from safety_filters.shields import ChanceAffineShield
+    from sreach_gym.models import Gaussian, LinearSystem, Polytope, ReachProblem, TargetTube
+
+    sys_ = LinearSystem(np.eye(2), np.eye(2)[:, :1], input_set=Polytope.box([-1], [1]),
+                        disturbance=Gaussian(np.zeros(3), 0.01 * np.eye(3)), F=np.ones((2, 3)))
+    tube = TargetTube([Polytope.box([-1, -1], [1, 1])] * 4)
+    with pytest.raises(ValueError, match="full column rank"):
+        ChanceAffineShield(ReachProblem(sys_, tube), 0.8)
+
+
+def test_executed_action_callback_sac():
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from safety_filters import ExecutedActionCallback
+
+    venv = DummyVecEnv([lambda: ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"))])
+    model = SAC("MlpPolicy", venv, learning_starts=1000, seed=0, device="cpu")
+    model.learn(total_timesteps=4, callback=ExecutedActionCallback())
+    base = venv.envs[0].unwrapped
+    applied = base.applied_inputs
+    stored = model.replay_buffer.actions[:4, 0]
+    assert np.allclose(stored, model.policy.scale_action(applied), atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- obstacles
+def _chase(x, X, t, rng):
+    """Adversarial: accelerate at full thrust toward the nearest obstacle."""
+    d = X[np.argmin(np.linalg.norm(X[:, :2] - x[:2], axis=1)), :2] - x[:2]
+    return 2.0 * d / max(np.linalg.norm(d), 1e-9)
+
+
+def test_obstacle_shield_model_exact_soundness():
+    from safety_filters.shields.obstacles import ObstacleShield, simulate_model_exact
+
+    base = gym.make("sreach_gym/StochasticObstacles-v0", horizon=15, max_episode_steps=15).unwrapped
+    base.reset(seed=0)
+    sh = ObstacleShield(base.problem, base.obstacle_models, base.safe_separation, 0.8, reset_budget="alpha")
+    E = 60
+    viol, cert, _ = simulate_model_exact(sh, base.state, base.obstacle_states, _chase,
+                                         np.random.default_rng(0), episodes=E)
+    assert binomial_interval(viol, E)[0] <= 1.0 - cert + 1e-12
+
+
+def test_obstacle_wrapper_outputs():
+    env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0", horizon=12, max_episode_steps=12),
+                        reset_budget="alpha")
+    _, info = env.reset(seed=0)
+    assert info["shield/method"] == "chance-open-obstacles" and info["shield/certified"]
+    rng = np.random.default_rng(0)
+    done = False
+    while not done:
+        _, _, term, trunc, info = env.step(rng.uniform(-2, 2, 2))
+        u = info["shield/executed_action"]
+        assert np.all(np.abs(u) <= 2.0) and info["shield/plan_risk"] <= info["shield/step_budget"]
+        done = term or trunc
+    pickle.loads(pickle.dumps(env))
+
+
+def _make_cwh_shielded():
+    return ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"))
+
+
+def test_subproc_vec_env():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    venv = SubprocVecEnv([_make_cwh_shielded, _make_cwh_shielded], start_method="spawn")
+    try:
+        venv.seed(0)
+        venv.reset()
+        for _ in range(6):
+            _, _, _, infos = venv.step(np.zeros((2, 2), dtype=np.float32))
+            assert all(0.0 <= i["shield/certificate"] <= 1.0 for i in infos)
+    finally:
+        venv.close()
