@@ -57,6 +57,9 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.special import ndtr, ndtri
 
+from sreach_gym.models._highs import highs_model
+from sreach_gym.models._highs import new_highs as _new_highs
+
 __all__ = [
     "quantile",
     "quantile_hessian",
@@ -465,17 +468,8 @@ def boole_risk(problem, x0, controller) -> BooleRisk:
 # HiGHS helpers and the chance-open LP builder (5.15)
 # ============================================================================================
 def new_highs():
-    """A silent ``highspy.Highs`` (the one-time banner of the first instance is suppressed)."""
-    try:  # the model layer already knows how to silence the banner
-        from sreach_gym.models.polytope import _new_highs
-
-        h = _new_highs()
-    except Exception:  # pragma: no cover - fallback
-        import highspy
-
-        h = highspy.Highs()
-    h.setOptionValue("output_flag", False)
-    return h
+    """A silent ``highspy.Highs`` (see :func:`sreach_gym.models._highs.new_highs`)."""
+    return _new_highs()
 
 
 class ChanceOpenLP:
@@ -647,8 +641,6 @@ class ChanceOpenLP:
         ``options`` are HiGHS options (defaults: dual simplex, no presolve, feasibility
         tolerances 1e-9).
         """
-        import highspy
-
         h = new_highs()
         opts = {
             "presolve": "off",
@@ -660,32 +652,13 @@ class ChanceOpenLP:
         opts.update(options)
         for k, v in opts.items():
             h.setOptionValue(k, v)
-        lp = highspy.HighsLp()
-        lp.num_col_ = self.n_cols
-        lp.num_row_ = self.n_rows
-        lp.col_cost_ = self.cost
-        inf = highspy.kHighsInf
-        lp.col_lower_ = np.where(np.isfinite(self.col_lower), self.col_lower, -inf)
-        lp.col_upper_ = np.where(np.isfinite(self.col_upper), self.col_upper, inf)
         upper = np.array(self.row_upper)
         if x0 is not None:
             upper[self.rows_tube] = self.tube_row_upper(x0)
-        lp.row_lower_ = np.where(np.isfinite(self.row_lower), self.row_lower, -inf)
-        lp.row_upper_ = np.where(np.isfinite(upper), upper, inf)
-        A = self.A.tocsc()
-        A.sort_indices()
-        mat = lp.a_matrix_
-        mat.format_ = highspy.MatrixFormat.kColwise
-        mat.num_col_ = self.n_cols
-        mat.num_row_ = self.n_rows
-        mat.start_ = A.indptr.astype(np.int32)
-        mat.index_ = A.indices.astype(np.int32)
-        mat.value_ = A.data.astype(float)
-        lp.sense_ = highspy.ObjSense.kMinimize
-        status = h.passModel(lp)
-        if status == highspy.HighsStatus.kError:
-            raise RuntimeError("HiGHS rejected the chance-open LP (passModel failed)")
-        return h
+        try:
+            return highs_model(self.A, self.cost, self.col_lower, self.col_upper, self.row_lower, upper, highs=h)
+        except RuntimeError as exc:
+            raise RuntimeError("HiGHS rejected the chance-open LP (passModel failed)") from exc
 
     def unpack(self, col_value):
         """Split a solution vector into ``x0`` (or None), ``U``, ``delta``, ``z`` (per random row)."""

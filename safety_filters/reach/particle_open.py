@@ -68,7 +68,7 @@ import scipy.sparse as sp
 
 from sreach_gym.models import AffineController
 from sreach_gym.models._validation import as_generator, check_positive_int, check_probability
-from sreach_gym.models.polytope import _new_highs
+from sreach_gym.models._highs import highs_model
 
 from .result import PointResult, Status
 
@@ -169,28 +169,9 @@ def _highs_lp(c, A, row_upper, col_lower, col_upper, maximize=False):
     import highspy
 
     try:
-        A = sp.csr_matrix(A)
-        A.eliminate_zeros()
-        nr, nc = A.shape
-        h = _new_highs()
-        h.setOptionValue("output_flag", False)
-        h.setOptionValue("primal_feasibility_tolerance", 1e-9)
-        lp = highspy.HighsLp()
-        lp.num_col_, lp.num_row_ = nc, nr
-        lp.col_cost_ = np.asarray(c, dtype=float)
-        inf = highspy.kHighsInf
-        lp.col_lower_ = np.where(np.isfinite(col_lower), col_lower, -inf).astype(float)
-        lp.col_upper_ = np.where(np.isfinite(col_upper), col_upper, inf).astype(float)
-        lp.row_lower_ = np.full(nr, -inf)
-        lp.row_upper_ = np.asarray(row_upper, dtype=float)
-        lp.sense_ = highspy.ObjSense.kMaximize if maximize else highspy.ObjSense.kMinimize
-        mat = lp.a_matrix_
-        mat.format_ = highspy.MatrixFormat.kRowwise
-        mat.num_col_, mat.num_row_ = nc, nr
-        mat.start_ = A.indptr.astype(np.int32)
-        mat.index_ = A.indices.astype(np.int32)
-        mat.value_ = A.data.astype(float)
-        h.passModel(lp)
+        nr = np.shape(A)[0]
+        h = highs_model(A, c, col_lower, col_upper, np.full(nr, -np.inf), row_upper, maximize=maximize,
+                        options={"primal_feasibility_tolerance": 1e-9})
         h.run()
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
@@ -329,35 +310,29 @@ def _scenario_milp(problem, data: _Data, x0, D, weights, big_m, time_limit,
     A.eliminate_zeros()
     row_up = np.concatenate(row_up)
 
-    h = _new_highs()
-    h.setOptionValue("output_flag", False)
-    h.setOptionValue("time_limit", float(time_limit))
-    h.setOptionValue("mip_rel_gap", float(mip_rel_gap))
-    # the objective is a multiple of 1/n_samples: a gap below that proves optimality
-    h.setOptionValue("mip_abs_gap", 0.999 * float(np.min(weights)) if np.size(weights) else 1e-6)
-    h.setOptionValue("primal_feasibility_tolerance", 1e-9)
-    h.setOptionValue("mip_feasibility_tolerance", 1e-9)
-    lp = highspy.HighsLp()
-    lp.num_col_ = mN + K
-    lp.num_row_ = A.shape[0]
-    lp.col_cost_ = np.concatenate([np.zeros(mN), np.asarray(weights, dtype=float)])
-    lp.col_lower_ = np.concatenate([np.full(mN, -highspy.kHighsInf), np.zeros(K)])
+    options = {
+        "time_limit": float(time_limit),
+        "mip_rel_gap": float(mip_rel_gap),
+        # the objective is a multiple of 1/n_samples: a gap below that proves optimality
+        "mip_abs_gap": 0.999 * float(np.min(weights)) if np.size(weights) else 1e-6,
+        "primal_feasibility_tolerance": 1e-9,
+        "mip_feasibility_tolerance": 1e-9,
+    }
     col_up = np.ones(K)
     col_up[hopeless] = 0.0
-    lp.col_upper_ = np.concatenate([np.full(mN, highspy.kHighsInf), col_up])
-    lp.row_lower_ = np.full(A.shape[0], -highspy.kHighsInf)
-    lp.row_upper_ = row_up
-    lp.sense_ = highspy.ObjSense.kMaximize
-    mat = lp.a_matrix_
-    mat.format_ = highspy.MatrixFormat.kRowwise
-    mat.num_col_ = mN + K
-    mat.num_row_ = A.shape[0]
-    mat.start_ = A.indptr.astype(np.int32)
-    mat.index_ = A.indices.astype(np.int32)
-    mat.value_ = A.data.astype(float)
-    lp.integrality_ = [highspy.HighsVarType.kContinuous] * mN + [highspy.HighsVarType.kInteger] * K
+    milp = dict(
+        A=A,
+        cost=np.concatenate([np.zeros(mN), np.asarray(weights, dtype=float)]),
+        col_lower=np.concatenate([np.full(mN, -np.inf), np.zeros(K)]),
+        col_upper=np.concatenate([np.full(mN, np.inf), col_up]),
+        row_lower=np.full(A.shape[0], -np.inf),
+        row_upper=row_up,
+        maximize=True,
+        integrality=np.concatenate([np.zeros(mN, dtype=bool), np.ones(K, dtype=bool)]),
+        options=options,
+    )
     try:
-        h.passModel(lp)
+        h = highs_model(**milp)
         h.run()
         st = h.getModelStatus()
         info = h.getInfo()

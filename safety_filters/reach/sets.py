@@ -130,7 +130,9 @@ import scipy.sparse as sp
 from sreach_gym.models import AffineController
 from sreach_gym.models.polytope import Polytope
 
-from .chance import ChanceOpenLP, chance_data, new_highs
+from sreach_gym.models._highs import highs_model
+
+from .chance import ChanceOpenLP, chance_data
 from .directions import circle_directions, sphere_directions
 
 __all__ = ["sreach_set", "SetResult", "SET_METHODS", "COMPUTE_STYLES"]
@@ -405,31 +407,12 @@ def _t0_in_slice(problem, sl: _Slice):
 def _pass_lp(cost, col_lo, col_hi, A, row_lo, row_hi, strategy=1):
     """A silent HiGHS instance holding min cᵀx s.t. row_lo ≤ A x ≤ row_hi, col bounds
     (simplex; ``strategy`` 1 = dual, 4 = primal)."""
-    import highspy
-
-    h = new_highs()
-    for k, v in {"presolve": "off", "solver": "simplex", "simplex_strategy": int(strategy),
-                 "primal_feasibility_tolerance": 1e-9, "dual_feasibility_tolerance": 1e-9}.items():
-        h.setOptionValue(k, v)
-    inf = highspy.kHighsInf
-    lp = highspy.HighsLp()
-    A = sp.csc_matrix(A)
-    A.sort_indices()
-    lp.num_col_, lp.num_row_ = A.shape[1], A.shape[0]
-    fix = lambda v, s: np.where(np.isfinite(v), v, s * inf)  # noqa: E731
-    lp.col_cost_ = np.asarray(cost, dtype=float)
-    lp.col_lower_, lp.col_upper_ = fix(col_lo, -1), fix(col_hi, 1)
-    lp.row_lower_, lp.row_upper_ = fix(row_lo, -1), fix(row_hi, 1)
-    mat = lp.a_matrix_
-    mat.format_ = highspy.MatrixFormat.kColwise
-    mat.num_col_, mat.num_row_ = A.shape[1], A.shape[0]
-    mat.start_ = A.indptr.astype(np.int32)
-    mat.index_ = A.indices.astype(np.int32)
-    mat.value_ = A.data.astype(float)
-    lp.sense_ = highspy.ObjSense.kMinimize
-    if h.passModel(lp) == highspy.HighsStatus.kError:
-        raise RuntimeError("HiGHS rejected a set LP (passModel failed)")
-    return h
+    try:
+        return highs_model(A, cost, col_lo, col_hi, row_lo, row_hi, options={
+            "presolve": "off", "solver": "simplex", "simplex_strategy": int(strategy),
+            "primal_feasibility_tolerance": 1e-9, "dual_feasibility_tolerance": 1e-9})
+    except RuntimeError as exc:
+        raise RuntimeError("HiGHS rejected a set LP (passModel failed)") from exc
 
 
 class _Composed:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from sreach_gym.models._highs import highs_model
+
 __all__ = ["run_highs", "RiskLP", "highs_lp", "INF"]
 
 INF = np.inf
@@ -125,34 +127,9 @@ class RiskLP:
 
 def highs_lp(A, row_lower, row_upper, col_lower, col_upper, cost):
     """A HiGHS model of min costᵀx s.t. row_lower ≤ A x ≤ row_upper, col bounds (dual simplex)."""
-    import highspy
-
-    from safety_filters.reach.chance import new_highs
-
-    h = new_highs()
-    for k, v in {"presolve": "off", "solver": "simplex", "simplex_strategy": 1,
-                 "primal_feasibility_tolerance": 1e-9, "dual_feasibility_tolerance": 1e-9}.items():
-        h.setOptionValue(k, v)
-    inf = highspy.kHighsInf
-    lp = highspy.HighsLp()
-    A = sp.csc_matrix(A)
-    A.sort_indices()
-    lp.num_col_, lp.num_row_ = A.shape[1], A.shape[0]
-    lp.col_cost_ = np.asarray(cost, float)
-
-    def fin(v, s):
-        v = np.asarray(v, float)
-        return np.where(np.isfinite(v), v, s * inf)
-
-    lp.col_lower_, lp.col_upper_ = fin(col_lower, -1), fin(col_upper, 1)
-    lp.row_lower_, lp.row_upper_ = fin(row_lower, -1), fin(row_upper, 1)
-    mat = lp.a_matrix_
-    mat.format_ = highspy.MatrixFormat.kColwise
-    mat.num_col_, mat.num_row_ = A.shape[1], A.shape[0]
-    mat.start_ = A.indptr.astype(np.int32)
-    mat.index_ = A.indices.astype(np.int32)
-    mat.value_ = A.data.astype(float)
-    lp.sense_ = highspy.ObjSense.kMinimize
-    if h.passModel(lp) == highspy.HighsStatus.kError:
-        raise RuntimeError("HiGHS rejected the shield's risk LP")
-    return h
+    try:
+        return highs_model(A, cost, col_lower, col_upper, row_lower, row_upper, options={
+            "presolve": "off", "solver": "simplex", "simplex_strategy": 1,
+            "primal_feasibility_tolerance": 1e-9, "dual_feasibility_tolerance": 1e-9})
+    except RuntimeError as exc:
+        raise RuntimeError("HiGHS rejected the shield's risk LP") from exc

@@ -27,37 +27,7 @@ _LP_TOL = 1e-9
 # --------------------------------------------------------------------------------------------
 # LP helper: one HiGHS model {x : A x <= b} whose objective (and row bounds) can be changed.
 # --------------------------------------------------------------------------------------------
-_HIGHS_BANNER_DONE = False
-
-
-def _new_highs():
-    """A silent ``highspy.Highs``; the one-time licence banner printed by the first instance
-    of a process is sent to /dev/null."""
-    global _HIGHS_BANNER_DONE
-    import highspy
-
-    if _HIGHS_BANNER_DONE:
-        return highspy.Highs()
-    import os
-    import sys
-
-    _HIGHS_BANNER_DONE = True
-    try:
-        sys.stdout.flush()
-        fd = sys.__stdout__.fileno() if sys.__stdout__ is not None else 1
-        saved = os.dup(fd)
-    except (OSError, ValueError, AttributeError):
-        return highspy.Highs()
-    try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), fd)
-            try:
-                h = highspy.Highs()
-            finally:
-                os.dup2(saved, fd)
-    finally:
-        os.close(saved)
-    return h
+from ._highs import highs_model  # noqa: E402  (shared HiGHS glue)
 
 
 class _LP:
@@ -69,35 +39,11 @@ class _LP:
         self._hs = highspy
         m, n = A.shape
         self.n = n
-        h = _new_highs()
-        h.setOptionValue("output_flag", False)
-        h.setOptionValue("presolve", "off")
-        h.setOptionValue("primal_feasibility_tolerance", 1e-9)
-        h.setOptionValue("dual_feasibility_tolerance", 1e-9)
-        lp = highspy.HighsLp()
-        lp.num_col_ = n
-        lp.num_row_ = m
-        lp.col_cost_ = np.zeros(n)
-        if extra_cols_bounds is None:
-            lp.col_lower_ = np.full(n, -highspy.kHighsInf)
-            lp.col_upper_ = np.full(n, highspy.kHighsInf)
-        else:
-            lo, hi = extra_cols_bounds
-            lp.col_lower_ = np.asarray(lo, dtype=float)
-            lp.col_upper_ = np.asarray(hi, dtype=float)
-        lp.row_lower_ = np.full(m, -highspy.kHighsInf)
-        lp.row_upper_ = np.asarray(b, dtype=float).copy()
-        mat = lp.a_matrix_
-        mat.format_ = highspy.MatrixFormat.kRowwise
-        mat.num_col_ = n
-        mat.num_row_ = m
-        mask = A != 0
-        mat.start_ = np.concatenate([[0], np.cumsum(mask.sum(axis=1))]).astype(np.int32)
-        mat.index_ = np.nonzero(mask)[1].astype(np.int32)
-        mat.value_ = A[mask].astype(float)
-        lp.sense_ = highspy.ObjSense.kMaximize
-        h.passModel(lp)
-        self.h = h
+        lo, hi = (np.full(n, -np.inf), np.full(n, np.inf)) if extra_cols_bounds is None else extra_cols_bounds
+        self.h = highs_model(
+            A, np.zeros(n), lo, hi, np.full(m, -np.inf), np.asarray(b, dtype=float), maximize=True,
+            options={"presolve": "off", "primal_feasibility_tolerance": 1e-9, "dual_feasibility_tolerance": 1e-9},
+        )
         self.m = m
 
     def set_row_upper(self, i: int, value: float) -> None:
