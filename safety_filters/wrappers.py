@@ -71,13 +71,21 @@ class ShieldWrapper(gym.Wrapper):
         Per-input weights of the norm.
     executed_action_in_info : bool
         Put ``shield/executed_action`` in ``info`` (default True).
+    keep_out_alpha : float
+        Obstacle env only: the occupancy level of the keep-out polytopes attached to the env
+        for rendering (Alg. 4, Boole-split over the obstacles (3.62); default 1e-3 as in
+        §3.7.3). Rendering only — the shield's own avoidance rows are what it certifies.
+    keep_out_steps : int
+        Obstacle env only: how many future steps of keep-out sets to draw (default 13, the
+        seed's control horizon).
     **shield_kwargs
         Passed to the shield class (``pwa_accuracy``, ``step_pwa_accuracy``, ``match_tol``;
         chance-affine: ``max_input_viol_prob``, ...).
     """
 
     def __init__(self, env: gym.Env, method: str = "chance-open", alpha: float = 0.8, norm: str = "l2",
-                 weights=None, executed_action_in_info: bool = True, **shield_kwargs):
+                 weights=None, executed_action_in_info: bool = True, keep_out_alpha: float = 1e-3,
+                 keep_out_steps: int = 13, **shield_kwargs):
         super().__init__(env)
         base = env.unwrapped
         problem = getattr(base, "problem", None)
@@ -99,6 +107,12 @@ class ShieldWrapper(gym.Wrapper):
             self.shield = make_shield(problem, method, alpha=alpha, norm=norm, weights=weights, **shield_kwargs)
         self._obstacles = hasattr(self.shield, "set_obstacles")
         self.executed_action_in_info = bool(executed_action_in_info)
+        self.keep_out_alpha = float(keep_out_alpha)
+        self.keep_out_steps = int(keep_out_steps)
+        if self._obstacles and not (0.0 < self.keep_out_alpha <= 1.0):
+            raise ValueError(f"keep_out_alpha: expected a probability in (0, 1], got {keep_out_alpha!r}")
+        if self._obstacles and self.keep_out_steps < 1:
+            raise ValueError(f"keep_out_steps: expected a positive integer, got {keep_out_steps!r}")
 
     @property
     def problem(self):
@@ -131,6 +145,20 @@ class ShieldWrapper(gym.Wrapper):
         if not self.executed_action_in_info:
             info.pop("shield/executed_action", None)
         return obs, reward, terminated, truncated, info
+
+    def render(self):
+        """Render the env; on the obstacle env first attach the current keep-out polytopes
+        (Alg. 4 outer sets of every obstacle for the next ``keep_out_steps`` steps, computed
+        from the obstacles' current states — only when rendering, never on the step path)."""
+        base = self.env.unwrapped
+        if self._obstacles and getattr(base, "render_mode", None) is not None and base.t is not None:
+            from .reach.occupancy import keep_out_sets
+
+            steps = max(1, min(self.keep_out_steps, base.horizon - base.t))
+            sets = keep_out_sets(base.rigid_body_obstacles(), self.keep_out_alpha, range(1, steps + 1),
+                                 method="minkowski")
+            base.set_keep_out_sets([s.outer for per_tau in sets.values() for s in per_tau])
+        return self.env.render()
 
 
 def executed_actions(infos, proposed) -> np.ndarray:
