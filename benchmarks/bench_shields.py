@@ -33,30 +33,8 @@ import sreach_gym  # noqa: F401
 from safety_filters import ShieldWrapper
 from sreach_gym.models import binomial_interval
 
-
-def random_policy(env, rng):
-    a = env.action_space
-    return rng.uniform(a.low, a.high).astype(float)
-
-
-def constant_policy(env, rng):
-    return np.asarray(env.action_space.high, dtype=float)
-
-
-def adversarial_policy(env, rng):
-    base = env.unwrapped
-    t, x = base.t, base.state
-    sys_ = base.problem.system
-    A, B = sys_.state_matrix(t), sys_.input_matrix(t)
-    lo, hi = np.asarray(env.action_space.low, float), np.asarray(env.action_space.high, float)
-    T = base.problem.tube[t + 1]
-    xhat = A @ x + B @ (0.5 * (lo + hi))
-    dist = (T.b - T.A @ xhat) / np.linalg.norm(T.A, axis=1)
-    g = T.A[int(np.argmin(dist))]
-    return np.where(B.T @ g > 0, hi, lo)
-
-
-POLICIES = {"random": random_policy, "constant": constant_policy, "adversarial": adversarial_policy}
+from agents.policies import STRESS_POLICIES as POLICIES
+from agents.policies import random_policy
 
 
 def run(env, policy, episodes, seed, record=None):

@@ -13,32 +13,8 @@ from safety_filters.reach.chance import boole_risk
 from safety_filters.shields import ChanceOpenShield, sub_problem
 from sreach_gym.models import binomial_interval
 
-
-# ----------------------------------------------------------------------------- policies
-def random_policy(env, rng):
-    a = env.action_space
-    return rng.uniform(a.low, a.high).astype(float)
-
-
-def constant_policy(env, rng):
-    return np.asarray(env.action_space.high, dtype=float)
-
-
-def adversarial_policy(env, rng):
-    """Push toward the nearest facet of T_{t+1} (predicted from the mean next state)."""
-    base = env.unwrapped
-    t, x = base.t, base.state
-    sys_ = base.problem.system
-    A, B = sys_.state_matrix(t), sys_.input_matrix(t)
-    lo, hi = np.asarray(env.action_space.low, float), np.asarray(env.action_space.high, float)
-    T = base.problem.tube[t + 1]
-    xhat = A @ x + B @ (0.5 * (lo + hi))
-    dist = (T.b - T.A @ xhat) / np.linalg.norm(T.A, axis=1)
-    g = T.A[int(np.argmin(dist))]
-    return np.where(B.T @ g > 0, hi, lo)
-
-
-POLICIES = {"random": random_policy, "constant": constant_policy, "adversarial": adversarial_policy}
+from agents.policies import STRESS_POLICIES as POLICIES
+from agents.policies import adversarial_policy, random_policy
 
 
 def run_episodes(env, policy, episodes, seed):

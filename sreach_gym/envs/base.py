@@ -27,7 +27,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..models import ReachProblem
-from .rendering import FrameRenderer, box_bounds, polygon_2d
+from .rendering import FrameRenderer, LazyRendererMixin, box_bounds, polygon_2d
 
 __all__ = [
     "ReachEnv",
@@ -129,7 +129,7 @@ class ActionBox:
         self.__init__(state["lo"], state["hi"])
 
 
-class ReachEnv(gym.Env):
+class ReachEnv(LazyRendererMixin, gym.Env):
     """Gymnasium env for a stochastic reach problem (dynamics, input box, target tube).
 
     Subclasses supply the problem, the default initial-state distribution
@@ -542,22 +542,7 @@ class ReachEnv(gym.Env):
             polygons=self._dynamic_polygons(),
             head_color="tab:blue" if self._in_tube else "tab:red",
         )
-        if self.render_mode == "human":
-            self._renderer.show(frame, self.metadata["render_fps"])
-            return None
-        return frame
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        super().close()
-
-    # ------------------------------------------------------------------ pickling
-    def __getstate__(self):
-        state = self.__dict__.copy()
-        state["_renderer"] = None  # matplotlib figures are rebuilt lazily
-        return state
+        return self._deliver(frame)
 
     def __setstate__(self, state):
         self.__dict__.update(state)

@@ -13,7 +13,7 @@ from gymnasium import spaces
 
 from ..models import Gaussian, LinearSystem, Polytope, ReachProblem, TargetTube
 from .base import ActionBox, check_horizon, check_nonnegative, input_box
-from .rendering import FrameRenderer, order_polygon
+from .rendering import FrameRenderer, LazyRendererMixin, order_polygon
 
 __all__ = [
     "ObstacleModel",
@@ -146,7 +146,7 @@ class ObstacleModel:
         )
 
 
-class StochasticObstaclesEnv(gym.Env):
+class StochasticObstaclesEnv(LazyRendererMixin, gym.Env):
     r"""Drive a double-integrator robot to a goal among stochastically moving rigid bodies.
 
     ## Description
@@ -791,25 +791,10 @@ class StochasticObstaclesEnv(gym.Env):
             circles=circles,
             head_color="tab:red" if (self._collision or not self._in_tube) else "tab:blue",
         )
-        if self.render_mode == "human":
-            self._renderer.show(frame, self.metadata["render_fps"])
-            return None
-        return frame
+        return self._deliver(frame)
 
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        super().close()
-
-    # ------------------------------------------------------------------ pickling
-    def __getstate__(self):
-        # pymunk spaces pickle natively (with their cached contact impulses, so a restored env
-        # continues bit-for-bit; the body list keeps its identity within the one pickle);
-        # matplotlib figures do not and are rebuilt lazily.
-        state = self.__dict__.copy()
-        state["_renderer"] = None
-        return state
+    # Pickling (LazyRendererMixin): pymunk spaces pickle natively, with their cached contact
+    # impulses, so a restored env continues bit-for-bit; only the matplotlib figure is dropped.
 
     def __setstate__(self, state):
         self.__dict__.update(state)

@@ -19,7 +19,7 @@ from typing import Iterable, Optional, Sequence, Tuple
 
 import numpy as np
 
-__all__ = ["FrameRenderer", "polygon_2d", "box_bounds", "order_polygon"]
+__all__ = ["FrameRenderer", "LazyRendererMixin", "polygon_2d", "box_bounds", "order_polygon"]
 
 _NON_INTERACTIVE = {"agg", "pdf", "ps", "svg", "pgf", "cairo", "template"}
 
@@ -253,3 +253,29 @@ class FrameRenderer:
             plt.close(self._human_fig)
             self._human_fig = None
         self.fig.clear()
+
+
+class LazyRendererMixin:
+    """What every env shares about its :class:`FrameRenderer` (``self._renderer``, built on the
+    first ``render()``): the ``human``/``rgb_array`` return, ``close()``, and pickling without
+    the matplotlib figure (it is rebuilt lazily after unpickling)."""
+
+    _renderer = None
+
+    def _deliver(self, frame):
+        """``rgb_array``: return the frame; ``human``: show it and return ``None``."""
+        if self.render_mode == "human":
+            self._renderer.show(frame, self.metadata["render_fps"])
+            return None
+        return frame
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        super().close()
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
