@@ -92,6 +92,7 @@ def test_train_tiny_unshielded(algo, tmp_path):
     assert type(loaded) is type(model) and loaded.get_vec_normalize_env() is not None
     row = evaluate_certified_safety(ENV, loaded, episodes=20, seed=1)
     assert row.episodes == 20 and row.certificate_mean is None and not row.guarantee_violated
+    model.get_env().close()  # closes the Monitor CSV files
 
 
 @needs_shield
@@ -111,6 +112,7 @@ def test_train_tiny_shielded(algo, tmp_path):
         assert np.all(np.abs(stored) <= 1.0 + 1e-6)
         assert model.replay_buffer.n_replaced > 0  # the shield intervened, and the buffer saw it
         assert json.loads((tmp_path / "run.json").read_text())["learn_executed_action"] is True
+    model.get_env().close()
 
 
 # ------------------------------------------------------------------------------- evaluation

@@ -24,7 +24,10 @@ BENIGN = ("symmetric and normalized", "cannot open a window")
 
 
 def _serious(caught):
-    return [str(w.message) for w in caught if not any(b in str(w.message) for b in BENIGN)]
+    # ResourceWarnings come from the garbage collector finalising objects of *other* tests
+    # (e.g. SB3 Monitor files), whenever it happens to run; they say nothing about this env.
+    return [str(w.message) for w in caught
+            if not issubclass(w.category, ResourceWarning) and not any(b in str(w.message) for b in BENIGN)]
 
 
 def _actions(env, n, seed=0):
