@@ -25,14 +25,13 @@ from safety_filters.reach.occupancy import OccupancyFunction, keep_out_sets, occ
 from safety_filters.reach.target_capture import capture_problem, target_capture  # noqa: E402
 from sreach_gym.models import Gaussian, Polytope  # noqa: E402
 from sreach_gym.models.obstacle import ConvexShape, RigidBodyObstacle  # noqa: E402
+from sreach_gym.models.polytope import order_ccw  # noqa: E402
 
 
 def _poly(ax, P, **kw):
     if P is None or P.is_empty():
         return
-    V = P.vertices()
-    c = V.mean(axis=0)
-    V = V[np.argsort(np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0]))]
+    V = order_ccw(P.vertices())
     ax.add_patch(MplPolygon(V, closed=True, **kw))
 
 

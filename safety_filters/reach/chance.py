@@ -57,8 +57,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.special import ndtr, ndtri
 
-from sreach_gym.models._highs import highs_model
-from sreach_gym.models._highs import new_highs as _new_highs
+from sreach_gym.models.highs import highs_model
+from sreach_gym.models.highs import new_highs as _new_highs
 
 __all__ = [
     "quantile",
@@ -222,10 +222,6 @@ def pwa_quantile(accuracy: float = 1e-3, n_rows: int = 1, max_delta: float = 0.5
 # ============================================================================================
 # per-problem constants
 # ============================================================================================
-def _box_bounds(polytope):
-    """(lower, upper) if the polytope is an axis-aligned box, else None (``Polytope.box_bounds``)."""
-    return polytope.box_bounds()
-
 class ChanceData:
     r"""Constants of the chance-constrained formulations of one :class:`ReachProblem`.
 
@@ -287,7 +283,7 @@ class ChanceData:
         if system.input_set is not None and m:
             P, q = problem.input_constraints()
             n_u = system.input_set.A.shape[0]
-            self.input_box = _box_bounds(system.input_set)
+            self.input_box = system.input_set.box_bounds()
         else:
             P, q, n_u = np.zeros((0, m * N)), np.zeros(0), 0
             self.input_box = None
@@ -468,7 +464,7 @@ def boole_risk(problem, x0, controller) -> BooleRisk:
 # HiGHS helpers and the chance-open LP builder (5.15)
 # ============================================================================================
 def new_highs():
-    """A silent ``highspy.Highs`` (see :func:`sreach_gym.models._highs.new_highs`)."""
+    """A silent ``highspy.Highs`` (see :func:`sreach_gym.models.highs.new_highs`)."""
     return _new_highs()
 
 

@@ -61,7 +61,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from sreach_gym.models import AffineController
-from sreach_gym.models._validation import as_vector
+from sreach_gym.models.validation import as_vector
 
 from .chance import (
     DETERMINISTIC_MARGIN,

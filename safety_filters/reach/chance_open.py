@@ -29,7 +29,7 @@ from typing import Optional
 import numpy as np
 
 from sreach_gym.models import AffineController
-from sreach_gym.models._validation import as_vector
+from sreach_gym.models.validation import as_vector
 
 from .chance import ChanceOpenLP, boole_risk, chance_data
 from .result import PointResult, Status

@@ -28,7 +28,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from sreach_gym.models._validation import as_generator, check_positive_int
+from sreach_gym.models.validation import as_generator, check_positive_int
 
 __all__ = ["circle_directions", "sphere_directions"]
 

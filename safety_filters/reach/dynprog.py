@@ -74,7 +74,7 @@ from typing import List, Tuple
 
 import numpy as np
 
-from sreach_gym.models._validation import as_generator, as_points, check_positive_int
+from sreach_gym.models.validation import as_generator, as_points, check_positive_int
 from sreach_gym.models.polytope import Polytope
 
 __all__ = ["sreach_dynprog", "DynProgResult", "dynprog_memory_estimate"]
@@ -128,10 +128,6 @@ def _kernel(means: np.ndarray, edges: np.ndarray, sigma: float) -> np.ndarray:
     return K
 
 
-def _is_box(P) -> bool:
-    return P.n_constraints > 0 and P.box_bounds() is not None
-
-
 def _cell_fractions(T, edges, Xg, n_sub: int = 3) -> np.ndarray:
     """Fraction of each node's cell lying in the tube set ``T``, shape (G,).
 
@@ -142,7 +138,7 @@ def _cell_fractions(T, edges, Xg, n_sub: int = 3) -> np.ndarray:
     n = len(edges)
     lo_e = [e[:-1] for e in edges]
     hi_e = [e[1:] for e in edges]
-    if _is_box(T):
+    if T.n_constraints > 0 and T.box_bounds() is not None:
         lo, hi = T.bounding_box()
         fr = None
         for d in range(n):
@@ -442,7 +438,7 @@ class DynProgResult:
         ----------
         alpha : float in (0, 1]
         """
-        from sreach_gym.models._validation import check_probability
+        from sreach_gym.models.validation import check_probability
 
         alpha = check_probability(alpha, "alpha", open_right=False)
         V0 = self.values[0].reshape(-1)

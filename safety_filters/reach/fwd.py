@@ -31,7 +31,7 @@ from typing import Optional
 import numpy as np
 
 from sreach_gym.models import AffineController, Gaussian, Polytope, TargetTube
-from sreach_gym.models._validation import as_generator, as_vector, check_probability
+from sreach_gym.models.validation import as_generator, as_vector, check_probability
 from sreach_gym.models.random_vectors import RandomVector, concatenate
 
 from .charfun import box_probability_from_cf
@@ -73,9 +73,6 @@ def hoeffding_samples(accuracy: float, failure_probability: float) -> int:
     return int(math.ceil(math.log(2.0 / failure_probability) / (2.0 * accuracy**2)))
 
 
-def _is_box(P: Polytope):
-    """(lower, upper) with ±inf if P is an axis-aligned (possibly unbounded) box, else None."""
-    return P.box_bounds()
 
 def _affine_pieces(system, k: int, inputs):
     """(Φ_k (n×n), c_U (n,), C_W (n×pk)) with x_k = Φ_k x0 + c_U + C_W W_{0:k}, for all j ≤ k
@@ -233,7 +230,7 @@ def sreach_fwd(
             raise ValueError("target: the target set is empty")
         if k == 0 and x0_vec is not None:
             return ForwardProbability(float(target.contains(x0_vec)), 0.0, "exact"), rv
-        return _probability(rv, target.A, target.b, method, accuracy, rng, failure_probability, _is_box(target)), rv
+        return _probability(rv, target.A, target.b, method, accuracy, rng, failure_probability, target.box_bounds()), rv
 
     # concat-prob: x_j ∈ T_j for j = 0..k
     if not isinstance(target, TargetTube):

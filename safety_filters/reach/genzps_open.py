@@ -54,10 +54,10 @@ import numpy as np
 from scipy import optimize
 
 from sreach_gym.models import AffineController
-from sreach_gym.models._validation import as_generator, as_vector, check_positive_int
+from sreach_gym.models.validation import as_generator, as_vector, check_positive_int
 
 from .genz import AccuracyWarning, GaussianPolytopeIntegrator
-from .particle_open import _box_bounds, _highs_lp, _restore_input_feasibility
+from .particle_open import _highs_lp, _restore_input_feasibility
 from .result import PointResult, Status
 
 __all__ = ["solve", "l1_slack_input"]
@@ -81,7 +81,7 @@ class _Data:
         self.P, self.q = problem.input_constraints()
         self.integrator = GaussianPolytopeIntegrator(self.G, self.cov)
         m, N = problem.input_dim, problem.horizon
-        box = _box_bounds(problem.system.input_set)
+        box = problem.system.input_set.box_bounds()
         self.box = box
         if box is not None:
             lo, hi = np.tile(box[0], N), np.tile(box[1], N)

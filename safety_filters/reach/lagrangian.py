@@ -80,7 +80,7 @@ from typing import List, Optional
 
 import numpy as np
 
-from sreach_gym.models._validation import as_generator
+from sreach_gym.models.validation import as_generator
 from sreach_gym.models.ellipsoid import Ellipsoid
 from sreach_gym.models.polytope import Polytope
 

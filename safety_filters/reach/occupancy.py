@@ -70,7 +70,7 @@ import numpy as np
 from scipy import optimize, special
 
 from sreach_gym.models import Gaussian, Polytope
-from sreach_gym.models._validation import as_generator, as_points, check_positive_int, check_probability
+from sreach_gym.models.validation import as_generator, as_points, check_positive_int, check_probability
 from sreach_gym.models.obstacle import ConvexShape, RigidBodyObstacle
 from sreach_gym.models.random_vectors import (
     AffineRandomVector,

@@ -67,8 +67,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from sreach_gym.models import AffineController
-from sreach_gym.models._validation import as_generator, check_positive_int, check_probability
-from sreach_gym.models._highs import highs_model
+from sreach_gym.models.validation import as_generator, check_positive_int, check_probability
+from sreach_gym.models.highs import highs_model
 
 from .result import PointResult, Status
 
@@ -108,9 +108,6 @@ def hoeffding_two_sided_error(n: int, failure_risk: float) -> float:
 # --------------------------------------------------------------------------------------------
 # input-set helpers (shared with genzps_open)
 # --------------------------------------------------------------------------------------------
-def _box_bounds(P):
-    """(lower, upper) if the polytope is an axis-aligned box, else None (``Polytope.box_bounds``)."""
-    return P.box_bounds()
 
 def _input_support(input_set, C: np.ndarray) -> np.ndarray:
     r"""σ_{𝒰^N}(c) = Σ_t σ_𝒰(c_t) for the rows c of ``C`` (k, mN), c_t the t-th m-block.
@@ -121,7 +118,7 @@ def _input_support(input_set, C: np.ndarray) -> np.ndarray:
     k, mN = C.shape
     m = input_set.dim
     blocks = C.reshape(k * (mN // m), m)
-    box = _box_bounds(input_set)
+    box = input_set.box_bounds()
     if box is not None:
         lo, hi = box
         with np.errstate(invalid="ignore"):
@@ -145,7 +142,7 @@ def _restore_input_feasibility(U: np.ndarray, problem, anchor: Optional[np.ndarr
     if system.input_set is None or U.size == 0:
         return U
     m, N = problem.input_dim, problem.horizon
-    box = _box_bounds(system.input_set)
+    box = system.input_set.box_bounds()
     if box is not None:
         return np.clip(U.reshape(N, m), box[0], box[1]).reshape(-1)
     P, q = problem.input_constraints()

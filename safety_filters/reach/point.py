@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from sreach_gym.models import ReachProblem
-from sreach_gym.models._validation import as_vector
+from sreach_gym.models.validation import as_vector
 
 from .result import PointResult, Status
 

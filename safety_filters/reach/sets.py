@@ -130,7 +130,7 @@ import scipy.sparse as sp
 from sreach_gym.models import AffineController
 from sreach_gym.models.polytope import Polytope
 
-from sreach_gym.models._highs import highs_model
+from sreach_gym.models.highs import highs_model
 
 from .chance import ChanceOpenLP, chance_data
 from .directions import circle_directions, sphere_directions

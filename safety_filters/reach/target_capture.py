@@ -41,7 +41,7 @@ import numpy as np
 from scipy import optimize
 
 from sreach_gym.models import Exponential, Gaussian, LinearSystem, Polytope
-from sreach_gym.models._validation import as_generator, as_matrix, as_vector, check_positive_int
+from sreach_gym.models.validation import as_generator, as_matrix, as_vector, check_positive_int
 from sreach_gym.models.obstacle import ConvexShape, RigidBodyObstacle
 
 from .occupancy import OccupancyFunction
@@ -293,9 +293,8 @@ def _solve_tau(phi: OccupancyFunction, reach: Polytope, grid: int):
         return -math.log(v), -np.asarray(g) / v
 
     box = None
-    from sreach_gym.models.obstacle import _is_box
 
-    box = _is_box(reach)
+    box = reach.box_bounds(bounded=True)
     if box is not None:
         res = optimize.minimize(f, y0, jac=True, method="L-BFGS-B", bounds=list(zip(box[0], box[1])),
                                 options=dict(maxiter=200, ftol=1e-15, gtol=1e-12))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from sreach_gym.models._highs import highs_model
+from sreach_gym.models.highs import highs_model
 
 __all__ = ["run_highs", "RiskLP", "highs_lp", "INF"]
 

@@ -245,9 +245,7 @@ class Shield:
             raise ValueError(f"reset_budget: expected 'plan' or 'alpha', got {reset_budget!r}")
         self.reset_budget = reset_budget
         iset = problem.system.input_set
-        from safety_filters.reach.chance import _box_bounds  # the one box detector
-
-        bb = _box_bounds(iset) if iset is not None else None
+        bb = iset.box_bounds() if iset is not None else None
         if bb is None or not (np.all(np.isfinite(bb[0])) and np.all(np.isfinite(bb[1]))):
             raise ValueError("problem: the shields need a bounded axis-aligned box input set")
         self.u_lo, self.u_hi = np.asarray(bb[0], float), np.asarray(bb[1], float)

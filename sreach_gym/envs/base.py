@@ -27,7 +27,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..models import ReachProblem
-from .rendering import FrameRenderer, LazyRendererMixin, box_bounds, polygon_2d
+from .rendering import FrameRenderer, LazyRendererMixin, polygon_2d
 
 __all__ = [
     "ReachEnv",
@@ -69,7 +69,7 @@ def check_horizon(value, name: str = "horizon") -> int:
 
 def input_box(input_set, name: str = "problem") -> Tuple[np.ndarray, np.ndarray]:
     """``(lower, upper)`` of an axis-aligned, bounded box input set; ``ValueError`` otherwise."""
-    bb = box_bounds(input_set)
+    bb = input_set.box_bounds()
     if bb is None:
         raise ValueError(
             f"{name}: the input set must be an axis-aligned box (clipping is the projection "
@@ -332,7 +332,7 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         L = np.full(n, np.inf)
         H = np.full(n, -np.inf)
         for T in tube:
-            bb = box_bounds(T)
+            bb = T.box_bounds()
             lo, hi = bb if bb is not None else T.bounding_box()
             if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
                 raise ValueError(

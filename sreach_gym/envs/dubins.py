@@ -9,7 +9,6 @@ import numpy as np
 
 from ..models import problems
 from .base import ReachEnv, check_horizon, check_nonnegative
-from .rendering import box_bounds
 
 __all__ = ["DubinsTubeEnv"]
 
@@ -115,7 +114,7 @@ class DubinsTubeEnv(ReachEnv):
             plot_dims=(0, 1),
             axis_labels=("x (m)", "y (m)"),
         )
-        boxes = [box_bounds(T) for T in problem.tube]
+        boxes = [T.box_bounds() for T in problem.tube]
         self._centres = np.array([0.5 * (lo + hi) for lo, hi in boxes])
         self._half_widths = np.array([0.5 * float(hi[0] - lo[0]) for lo, hi in boxes])
         self._centres_l, self._half_widths_l = self._centres.tolist(), self._half_widths.tolist()

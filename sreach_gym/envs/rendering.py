@@ -19,15 +19,11 @@ from typing import Iterable, Optional, Sequence, Tuple
 
 import numpy as np
 
-__all__ = ["FrameRenderer", "LazyRendererMixin", "polygon_2d", "box_bounds", "order_polygon"]
+from ..models.polytope import order_ccw
+
+__all__ = ["FrameRenderer", "LazyRendererMixin", "polygon_2d", "order_polygon"]
 
 _NON_INTERACTIVE = {"agg", "pdf", "ps", "svg", "pgf", "cairo", "template"}
-
-
-def box_bounds(P) -> Optional[Tuple[np.ndarray, np.ndarray]]:
-    """``(lower, upper)`` when ``P`` (an H-polytope) is an axis-aligned box, else ``None``
-    (see ``Polytope.box_bounds``)."""
-    return P.box_bounds()
 
 
 def order_polygon(V: np.ndarray) -> np.ndarray:
@@ -35,9 +31,7 @@ def order_polygon(V: np.ndarray) -> np.ndarray:
     V = np.asarray(V, dtype=float)
     if V.shape[0] < 3:
         return V
-    c = V.mean(axis=0)
-    ang = np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0])
-    V = V[np.argsort(ang)]
+    V = order_ccw(V)
     keep = np.ones(len(V), dtype=bool)
     keep[1:] = np.any(np.abs(np.diff(V, axis=0)) > 1e-12, axis=1)
     return V[keep]
@@ -61,7 +55,7 @@ def polygon_2d(P, dims: Sequence[int] = (0, 1)) -> Optional[np.ndarray]:
     if n == 2 and d in ([0, 1], [1, 0]):
         S = P if d == [0, 1] else P.slice(d, None)
     else:
-        bb = box_bounds(P)
+        bb = P.box_bounds()
         if bb is not None:
             lo, hi = bb[0][d], bb[1][d]
             if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(hi < lo):

@@ -11,7 +11,7 @@ from typing import Optional
 
 import numpy as np
 
-from ._validation import as_matrix, as_points, as_vector, check_positive_int
+from .validation import as_matrix, as_points, as_vector, check_positive_int
 
 __all__ = ["AffineController"]
 

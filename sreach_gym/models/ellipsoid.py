@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validation import as_matrix, as_points, as_vector, check_probability
+from .validation import as_matrix, as_points, as_vector, check_probability
 
 __all__ = ["Ellipsoid"]
 
@@ -269,7 +269,7 @@ class Ellipsoid:
 
     def sample_uniform(self, n_samples: int, rng=None) -> np.ndarray:
         """Uniform samples ``c + Q^{1/2} u`` with ``u`` uniform in the unit ball, ``(n_samples, n)``."""
-        from ._validation import as_generator, check_positive_int
+        from .validation import as_generator, check_positive_int
 
         n_samples = check_positive_int(n_samples, "n_samples", minimum=0)
         rng = as_generator(rng)

@@ -42,9 +42,9 @@ from typing import Optional
 
 import numpy as np
 
-from ._validation import as_generator, as_matrix, as_points, as_vector, check_positive_int
+from .validation import as_generator, as_matrix, as_points, as_vector, check_positive_int
 from .ellipsoid import Ellipsoid
-from .polytope import Polytope
+from .polytope import Polytope, order_ccw
 from .random_vectors import (
     AffineRandomVector,
     Gaussian,
@@ -60,16 +60,6 @@ __all__ = ["ConvexShape", "RigidBodyObstacle", "is_centrally_symmetric_law"]
 _TOL = 1e-9
 
 
-def _order_ccw(V: np.ndarray) -> np.ndarray:
-    """Vertices of a convex polygon in counter-clockwise order (around their centroid)."""
-    c = V.mean(axis=0)
-    ang = np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0])
-    return V[np.argsort(ang)]
-
-
-def _is_box(P: Polytope):
-    """``(lower, upper)`` if ``P`` is a bounded axis-aligned box, else ``None``."""
-    return P.box_bounds(bounded=True)
 
 class ConvexShape:
     r"""Compact convex body :math:`\mathcal{O}(0) = P \oplus E` with :math:`P` a polytope and
@@ -131,7 +121,7 @@ class ConvexShape:
         if polytope is not None:
             V = np.asarray(polytope.vertices(), dtype=float)
             if self._dim == 2:
-                V = _order_ccw(V)
+                V = order_ccw(V)
             V = np.array(V)
             V.setflags(write=False)
             self._V = V
@@ -280,7 +270,7 @@ class ConvexShape:
         if self._P is not None and self._E is not None:
             return "sum"
         if self._P is not None:
-            return "box" if _is_box(self._P) is not None else "polytope"
+            return "box" if self._P.box_bounds(bounded=True) is not None else "polytope"
         Q = self._E.shape
         return "ball" if np.allclose(Q, Q[0, 0] * np.eye(self._dim), rtol=1e-12, atol=0) else "ellipsoid"
 
@@ -288,7 +278,7 @@ class ConvexShape:
         """``(lower, upper)`` if the shape is an axis-aligned box, else ``None``."""
         if self._E is not None:
             return None
-        return _is_box(self._P)
+        return self._P.box_bounds(bounded=True)
 
     def is_polytope(self) -> bool:
         return self._E is None
@@ -347,7 +337,7 @@ class ConvexShape:
                 "implemented in dimensions 1 and 2; use an outer polytope "
                 "(ConvexShape.outer_polytope) in higher dimensions"
             )
-        Vp = _order_ccw(Vp)
+        Vp = order_ccw(Vp)
         x, y = np.ascontiguousarray(Wp[:, 0]), np.ascontiguousarray(Wp[:, 1])
         inside = np.ones(x.shape[0], dtype=bool)
         d2 = np.full(x.shape[0], np.inf)

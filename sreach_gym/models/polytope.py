@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from ._validation import as_matrix, as_points, as_vector, check_positive_int
+from .validation import as_matrix, as_points, as_vector, check_positive_int
 
 __all__ = ["Polytope"]
 
@@ -27,7 +27,7 @@ _LP_TOL = 1e-9
 # --------------------------------------------------------------------------------------------
 # LP helper: one HiGHS model {x : A x <= b} whose objective (and row bounds) can be changed.
 # --------------------------------------------------------------------------------------------
-from ._highs import highs_model  # noqa: E402  (shared HiGHS glue)
+from .highs import highs_model  # noqa: E402  (shared HiGHS glue)
 
 
 class _LP:
@@ -95,8 +95,10 @@ def _dedupe_rows(X: np.ndarray, tol: float) -> np.ndarray:
     return X[keep]
 
 
-def _order_2d(V: np.ndarray) -> np.ndarray:
-    """Order 2-D points counter-clockwise around their centroid."""
+def order_ccw(V) -> np.ndarray:
+    """2-D points (k, 2) in counter-clockwise order around their centroid (the one polygon
+    sort of the project: rendering, obstacle shapes, plots)."""
+    V = np.asarray(V, dtype=float)
     c = V.mean(axis=0)
     ang = np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0])
     return V[np.argsort(ang)]
@@ -1163,7 +1165,7 @@ class Polytope:
         ValueError
             If the set is empty, unbounded or lower-dimensional (zero volume).
         """
-        from ._validation import as_generator
+        from .validation import as_generator
 
         n_samples = check_positive_int(n_samples, "n_samples", minimum=0)
         rng = as_generator(rng)
@@ -1241,7 +1243,7 @@ class Polytope:
             raise ValueError("plot: the (sliced) polytope is unbounded; intersect it with a box")
         V = S.vertices()
         if V.shape[0] >= 3:
-            V = _order_2d(V)
+            V = order_ccw(V)
         opts = {"alpha": 0.4}
         opts.update(kwargs)
         patch = _MplPolygon(V, closed=True, **opts)

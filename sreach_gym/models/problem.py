@@ -11,7 +11,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from ._validation import as_vector
+from .validation import as_vector
 from .system import LinearSystem
 from .tube import TargetTube
 

@@ -58,7 +58,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ._validation import as_generator, as_matrix, as_points, as_vector, check_positive_int
+from .validation import as_generator, as_matrix, as_points, as_vector, check_positive_int
 
 __all__ = [
     "RandomVector",

@@ -18,7 +18,7 @@ from typing import Optional
 import numpy as np
 from scipy import stats
 
-from ._validation import as_generator, as_points, as_vector, check_positive_int
+from .validation import as_generator, as_points, as_vector, check_positive_int
 from .controller import AffineController
 
 __all__ = ["SimulationResult", "simulate", "binomial_interval"]
@@ -88,9 +88,6 @@ class SimulationResult:
         return binomial_interval(int(np.sum(self.in_tube)), self.n_samples, confidence, method)
 
 
-def _box_bounds(input_set):
-    """(lower, upper) if the polytope is an axis-aligned box, else None."""
-    return input_set.box_bounds()
 
 def simulate(
     system,
@@ -143,7 +140,7 @@ def simulate(
     Abar, H, E = system.lifted(N)
     box = None
     if m and system.input_set is not None:
-        box = _box_bounds(system.input_set)
+        box = system.input_set.box_bounds()
         if saturate and box is None:
             raise ValueError("saturate: only box input sets can be saturated by clipping")
         P_in, q_in = system.input_set.A, system.input_set.b

@@ -21,7 +21,7 @@ from typing import Optional, Sequence, Tuple, Union
 import numpy as np
 import scipy.linalg
 
-from ._validation import as_matrix, as_points, check_positive_int
+from .validation import as_matrix, as_points, check_positive_int
 
 __all__ = ["LinearSystem", "c2d"]
 

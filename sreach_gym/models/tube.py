@@ -15,7 +15,7 @@ from typing import List, Sequence, Tuple
 
 import numpy as np
 
-from ._validation import as_points, check_positive_int
+from .validation import as_points, check_positive_int
 
 __all__ = ["TargetTube"]
 
