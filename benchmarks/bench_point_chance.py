@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sreach_gym.models import problems  # noqa: E402
 from safety_filters.reach import chance_affine, chance_open  # noqa: E402
-from safety_filters.reach.chance import chance_data, pwa_quantile  # noqa: E402
+from safety_filters.reach.chance import pwa_quantile  # noqa: E402
 
 PUBLISHED = {
     # (problem, method): (probability, MC, time s, source)
@@ -58,7 +58,7 @@ def cvxpy_lp(problem, pwa_accuracy, x0=None):
     """The LP (5.15) written plainly in cvxpy (x0 a Parameter when ``x0`` is None)."""
     import cvxpy as cp
 
-    d = chance_data(problem)
+    d = problem.compile()
     pwa = pwa_quantile(pwa_accuracy, d.L)
     rnd = np.flatnonzero(d.random_rows)
     det = np.flatnonzero(~d.random_rows)

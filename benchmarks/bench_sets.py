@@ -3,7 +3,7 @@ ARCH-COMP 2020 integrator-chain runs of SReachTools (sreachtools.md §5.8).
 
 Run: ``python benchmarks/bench_sets.py [--quick]``. Prints one table; no asserts.
 
-Columns: ``cold`` = first call (includes the per-problem ChanceData build and, for the first
+Columns: ``cold`` = first call (includes the per-problem ``problem.compile()`` and, for the first
 problem, imports), ``warm`` = a second identical call, ``#V`` = vertices, ``volume`` = the
 area/volume of the set in its slice coordinates, ``sound`` = the vertex-soundness figure
 (min vertex certificate; for the 2-D chain also the min grid-DP value at the vertices; for

@@ -70,16 +70,13 @@ def cvxpy_resolve_ms(problem, shield, samples):
     """Median ms of re-solving recorded projection steps with freshly built cvxpy problems."""
     import cvxpy as cp
 
-    from safety_filters.shields.chance_open import step_model
-
     ts = []
     for t, x, r, b in samples:
         t0 = time.perf_counter()
-        mdl = step_model(problem, t, shield.step_pwa_accuracy, shield.norm, shield.weights)
-        B = mdl.builder
+        B = shield.step_lp(t).lp  # the shield's own ChanceLP of step t
         v = cp.Variable(B.n_cols)
         ub = np.array(B.row_upper)
-        ub[B.rows_tube] = B.tube_row_upper(x)
+        ub[B.rows_chance] = B.chance_upper(shield.data(t).GA @ x)
         ub[B.row_budget] = b
         cons = []
         fin = np.isfinite(ub)
@@ -90,8 +87,8 @@ def cvxpy_resolve_ms(problem, shield, samples):
         lo_c, hi_c = B.col_lower, B.col_upper
         il, iu = np.flatnonzero(np.isfinite(lo_c)), np.flatnonzero(np.isfinite(hi_c))
         cons += [v[il] >= lo_c[il], v[iu] <= hi_c[iu]]
-        u0 = v[B.cols_U.start:B.cols_U.start + shield.m]
-        obj = cp.norm(cp.multiply(np.sqrt(shield.weights), u0 - r), 2) + 1e-6 * (B.cost @ v)
+        u0 = v[B.cols_d.start:B.cols_d.start + shield.m]
+        obj = cp.norm(cp.multiply(np.sqrt(shield.weights), u0 - r), 2) + 1e-6 * (B.risk_cost @ v)
         prob = cp.Problem(cp.Minimize(obj), cons)
         try:
             prob.solve(solver=cp.CLARABEL)

@@ -6,10 +6,21 @@ r"""``ShieldWrapper``: a Gymnasium wrapper that puts a risk-budget shield in fro
 >>> obs, info = env.reset(seed=0)
 >>> info["shield/reset_certificate"]      # P{episode stays in the tube} >= this, any agent
 
-The shield is built from ``env.unwrapped.problem`` alone and steps with the env's exact
-state ``env.unwrapped.state``; the guarantee and its assumptions are in
+The shield is built from ``env.unwrapped`` alone (the class comes from
+:mod:`safety_filters.shields.registry`) and steps with the env's exact state
+``env.unwrapped.state``; the guarantee and its assumptions are in
 :mod:`safety_filters.shields.base`: **P{the episode leaves the tube} ≤ 1 −
 info["shield/reset_certificate"] whatever actions the agent proposes**, under the env's model.
+
+The wrapper checks the assumptions it can see, instead of documenting them:
+
+- no action-changing wrapper between it and the base env (a ``gymnasium.ActionWrapper``
+  below the shield — e.g. ``RescaleAction`` — raises ``ValueError`` at construction: put it
+  above the ``ShieldWrapper``);
+- after every step the base env applied exactly the input the shield chose
+  (``env.unwrapped.applied_inputs``), else ``RuntimeError``;
+- before every step the env is at the time and the state the shield certified (a reset or a
+  step behind the wrapper's back raises ``RuntimeError``).
 
 ``info`` keys
 -------------
@@ -26,13 +37,9 @@ the probability that the rest of the episode stays in the tube), ``shield/budget
 
 Off-policy learning from the executed action
 --------------------------------------------
-The env executes ``info["shield/executed_action"]``, not the agent's proposal. For SB3's
-off-policy algorithms (SAC, TD3, DDPG, DQN-free continuous ones) pass
-:class:`ExecutedActionCallback` to ``learn``: it overwrites the action about to be stored
-in the replay buffer with the executed one (scaled to the policy's [−1, 1] range when the
-policy squashes its output), so the critic learns Q(s, executed a). On-policy algorithms
-(PPO/A2C) must keep the proposal (their log-probabilities are of the proposal); treat the
-shield as part of the environment there.
+The env executes ``info["shield/executed_action"]``, not the agent's proposal. SB3 glue lives
+in :mod:`agents` (``agents.training.ExecutedActionReplayBuffer`` stores the executed action
+for SAC); ``safety_filters.ExecutedActionCallback`` is a deprecated alias.
 
 Vectorised envs: the wrapper is picklable (the shield state is plain arrays and the
 problem; solver models live in per-process caches and are rebuilt on first use), so
@@ -41,14 +48,26 @@ problem; solver models live in per-process caches and are rebuilt on first use),
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, Optional
 
 import gymnasium as gym
 import numpy as np
 
-from .shields import SHIELD_METHODS, make_shield
+from .shields import SHIELD_METHODS, shield_for_env
 
-__all__ = ["ShieldWrapper", "ExecutedActionCallback", "executed_actions"]
+__all__ = ["ShieldWrapper", "executed_actions"]
+
+
+def _action_wrappers_below(env: gym.Env):
+    """Names of the action-changing wrappers between ``env`` and its base env."""
+    out = []
+    e = env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, gym.ActionWrapper):
+            out.append(type(e).__name__)
+        e = e.env
+    return out
 
 
 class ShieldWrapper(gym.Wrapper):
@@ -58,12 +77,14 @@ class ShieldWrapper(gym.Wrapper):
     ----------
     env : gymnasium.Env
         ``env.unwrapped`` must expose ``problem`` (a :class:`ReachProblem` with a Gaussian
-        disturbance and a box input set), ``state`` and ``t``. Wrappers between this one
-        and the base env must not change the action (no ``RescaleAction`` below the shield;
-        put it above).
+        disturbance and a box input set), ``state``, ``t`` and ``applied_inputs``. Wrappers
+        between this one and the base env must not change the action (``ValueError``
+        otherwise; put ``RescaleAction`` & co. above the shield).
     method : {"chance-open", "chance-affine"}
-        On ``StochasticObstacles-v0`` (an env with ``obstacle_models``), "chance-open" gives
-        the :class:`~safety_filters.shields.ObstacleShield`.
+        The shield family; the class is looked up in
+        :data:`~safety_filters.shields.registry.SHIELDS` by (method, kind of env), e.g. on
+        ``StochasticObstacles-v0`` "chance-open" is the
+        :class:`~safety_filters.shields.ObstacleShield`.
     alpha : float
         Required reset certificate (``info["shield/certified"]``).
     norm : {"l2", "l1", "linf"}
@@ -71,47 +92,35 @@ class ShieldWrapper(gym.Wrapper):
         Per-input weights of the norm.
     executed_action_in_info : bool
         Put ``shield/executed_action`` in ``info`` (default True).
-    keep_out_alpha : float
-        Obstacle env only: the occupancy level of the keep-out polytopes attached to the env
-        for rendering (Alg. 4, Boole-split over the obstacles (3.62); default 1e-3 as in
-        §3.7.3). Rendering only — the shield's own avoidance rows are what it certifies.
-    keep_out_steps : int
-        Obstacle env only: how many future steps of keep-out sets to draw (default 13, the
-        seed's control horizon).
+    keep_out_alpha, keep_out_steps : float, int
+        Rendering of shields that draw overlays (the obstacle shield: the keep-out polytopes of
+        Alg. 4 at occupancy level ``keep_out_alpha`` for the next ``keep_out_steps`` steps,
+        default 1e-3 and 13 as in §3.7.3). Rendering only: never on the step path.
     **shield_kwargs
-        Passed to the shield class (``pwa_accuracy``, ``step_pwa_accuracy``, ``match_tol``;
-        chance-affine: ``max_input_viol_prob``, ...).
+        Passed to the shield class (``pwa_accuracy``, ``step_pwa_accuracy``, ``match_tol``,
+        ``reset_budget``; chance-affine: ``max_input_viol_prob``, ...).
     """
 
     def __init__(self, env: gym.Env, method: str = "chance-open", alpha: float = 0.8, norm: str = "l2",
                  weights=None, executed_action_in_info: bool = True, keep_out_alpha: float = 1e-3,
                  keep_out_steps: int = 13, **shield_kwargs):
         super().__init__(env)
-        base = env.unwrapped
-        problem = getattr(base, "problem", None)
-        if problem is None:
-            raise TypeError("env: the unwrapped env must expose `problem` (a sreach_gym ReachEnv)")
+        below = _action_wrappers_below(env)
+        if below:
+            raise ValueError(
+                f"env: {', '.join(below)} changes the action below the ShieldWrapper, so the base env "
+                "would not apply the input the shield certified; put it above the ShieldWrapper "
+                "(e.g. RescaleAction(ShieldWrapper(env), -1, 1))")
         if method not in SHIELD_METHODS:
             raise ValueError(f"method: expected one of {SHIELD_METHODS}, got {method!r}")
         self.method = method
-        if getattr(base, "obstacle_models", None) is not None:
-            # StochasticObstaclesEnv: the obstacle shield (open-loop plans + avoidance rows)
-            if method != "chance-open":
-                raise ValueError("method: the obstacle env is shielded with method='chance-open' "
-                                 "(open-loop plans with linearised avoidance rows)")
-            from .shields import ObstacleShield
-
-            self.shield = ObstacleShield(problem, base.obstacle_models, base.safe_separation, alpha=alpha,
-                                         norm=norm, weights=weights, **shield_kwargs)
-        else:
-            self.shield = make_shield(problem, method, alpha=alpha, norm=norm, weights=weights, **shield_kwargs)
-        self._obstacles = hasattr(self.shield, "set_obstacles")
+        self.shield = shield_for_env(env, method, alpha=alpha, norm=norm, weights=weights, **shield_kwargs)
         self.executed_action_in_info = bool(executed_action_in_info)
         self.keep_out_alpha = float(keep_out_alpha)
         self.keep_out_steps = int(keep_out_steps)
-        if self._obstacles and not (0.0 < self.keep_out_alpha <= 1.0):
+        if not (0.0 < self.keep_out_alpha <= 1.0):
             raise ValueError(f"keep_out_alpha: expected a probability in (0, 1], got {keep_out_alpha!r}")
-        if self._obstacles and self.keep_out_steps < 1:
+        if self.keep_out_steps < 1:
             raise ValueError(f"keep_out_steps: expected a positive integer, got {keep_out_steps!r}")
 
     @property
@@ -122,42 +131,49 @@ class ShieldWrapper(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         base = self.env.unwrapped
         info = dict(info)
-        if self._obstacles:
-            self.shield.set_obstacles(base.obstacle_states)
+        self.shield.sync(self.env)
         info.update(self.shield.reset(base.state))
         return obs, info
 
+    def _check_in_step(self, base) -> None:
+        sh = self.shield
+        if sh.t is None:
+            raise RuntimeError("step: call reset() before step()")
+        if base.t != sh.t or not np.array_equal(base.state, sh.x):
+            raise RuntimeError(
+                f"ShieldWrapper: the env is at t={base.t} with a state other than the one the shield "
+                f"certified at t={sh.t} (was the env reset or stepped behind the wrapper's back?); "
+                "call reset() on the ShieldWrapper")
+
     def step(self, action: Any):
         base = self.env.unwrapped
-        if self.shield.t is None:
-            raise RuntimeError("step: call reset() before step()")
-        if base.t != self.shield.t:
-            raise RuntimeError(
-                f"ShieldWrapper: the env is at t={base.t} but the shield at t={self.shield.t} "
-                "(was the env stepped or reset behind the wrapper's back?)")
+        self._check_in_step(base)
         u, sinfo = self.shield.filter(action)
         obs, reward, terminated, truncated, info = self.env.step(u)
+        applied = np.asarray(base.applied_inputs)
+        if applied.shape[0] != self.shield.t + 1 or not np.array_equal(applied[-1], u):
+            raise RuntimeError(
+                f"ShieldWrapper: the env applied {applied[-1] if applied.size else None} instead of the "
+                f"shield's input {u}: something below the shield changed the action")
         info = dict(info)
         info.update(sinfo)
-        if self._obstacles:
-            self.shield.set_obstacles(base.obstacle_states)
+        self.shield.sync(self.env)
         info.update(self.shield.observe(base.state))
         if not self.executed_action_in_info:
             info.pop("shield/executed_action", None)
         return obs, reward, terminated, truncated, info
 
     def render(self):
-        """Render the env; on the obstacle env first attach the current keep-out polytopes
-        (Alg. 4 outer sets of every obstacle for the next ``keep_out_steps`` steps, computed
-        from the obstacles' current states — only when rendering, never on the step path)."""
+        """Render the env, with the shield's overlays (e.g. keep-out polytopes) drawn on top of
+        the frame when the shield has any — computed only here, never on the step path, and
+        never written into the env."""
         base = self.env.unwrapped
-        if self._obstacles and getattr(base, "render_mode", None) is not None and base.t is not None:
-            from .reach.occupancy import keep_out_sets
-
-            steps = max(1, min(self.keep_out_steps, base.horizon - base.t))
-            sets = keep_out_sets(base.rigid_body_obstacles(), self.keep_out_alpha, range(1, steps + 1),
-                                 method="minkowski")
-            base.set_keep_out_sets([s.outer for per_tau in sets.values() for s in per_tau])
+        if getattr(base, "render_mode", None) is not None and base.t is not None:
+            polys = self.shield.overlays(self.env, alpha=self.keep_out_alpha, steps=self.keep_out_steps)
+            if polys and hasattr(base, "render_overlay"):
+                return base.render_overlay(polys)
+            if polys and hasattr(base, "set_keep_out_sets"):  # envs without an overlay renderer
+                base.set_keep_out_sets(polys)
         return self.env.render()
 
 
@@ -171,7 +187,9 @@ def executed_actions(infos, proposed) -> np.ndarray:
 
 
 def ExecutedActionCallback(*args, **kwargs):
-    """SB3 callback: store the shield's executed action in the replay buffer.
+    """Deprecated: SB3 glue lives in :mod:`agents` (use ``agents.training.ExecutedActionReplayBuffer``).
+
+    SB3 callback: store the shield's executed action in the replay buffer.
 
     SB3's off-policy ``collect_rollouts`` calls the callback after ``env.step`` and before
     ``_store_transition(replay_buffer, buffer_actions, ...)``; this callback overwrites
@@ -179,6 +197,9 @@ def ExecutedActionCallback(*args, **kwargs):
     ``policy.scale_action`` when the policy squashes its output, as SAC/TD3 do).
     """
     from stable_baselines3.common.callbacks import BaseCallback
+
+    warnings.warn("safety_filters.ExecutedActionCallback is deprecated: SB3 glue lives in agents "
+                  "(agents.training.ExecutedActionReplayBuffer)", DeprecationWarning, stacklevel=2)
 
     class _ExecutedActionCallback(BaseCallback):
         def _on_step(self) -> bool:

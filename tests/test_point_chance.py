@@ -130,12 +130,12 @@ def test_lp_forms_agree(cwh):
     vals = []
     for form in ("lambda", "epigraph"):
         model = chance_open.ChanceOpenModel(cwh, 1e-3, form)
-        status, x, info = model.solve(CWH_X0)
-        assert status == "optimal"
-        parts = model.builder.unpack(x)
-        assert np.isclose(np.sum(parts["delta"]), info["objective"], atol=1e-9)
+        sol = model.solve(CWH_X0)
+        assert sol.status == "optimal"
+        parts = model.builder.unpack(sol.x)
+        assert np.isclose(np.sum(parts["delta"]), sol.objective, atol=1e-9)
         assert np.all(parts["z"] >= quantile(parts["delta"]) - 1e-9)  # z ≥ ℓ⁺(δ) ≥ Φ⁻¹(1−δ)
-        vals.append(info["objective"])
+        vals.append(sol.objective)
     assert abs(vals[0] - vals[1]) < 1e-9
 
 
@@ -196,21 +196,24 @@ def test_cwh_chance_affine_at_least_chance_open(cwh):
     _check_mc(uni, 50_000, seed=13)
 
 
-def test_cwh_second_call_reuses_cached_model(cwh):
-    chance_open.clear_cache(cwh)
+def test_cwh_second_call_reuses_cached_model():
+    """Models are kept with the problem's compiled data: a fresh problem builds them once,
+    later calls reuse them (no order dependence: this test makes its own problem)."""
+    cwh = problems.cwh()
     first = chance_open.solve(cwh, CWH_X0)
-    assert first.extra["cache_hit"] is False
-    times = []
+    assert first.extra["cache_hit"] is False and first.extra["build_time"] > 0
     for dx in np.linspace(0.0, 0.1, 6):
         x0 = CWH_X0 + np.array([-dx, -2 * dx, 0.0, 0.0])  # stays in the cone
-        t = time.perf_counter()
         r = chance_open.solve(cwh, x0)
-        times.append(time.perf_counter() - t)
         assert r.extra["cache_hit"] is True and r.extra["build_time"] == 0.0
         assert r.status == Status.OPTIMAL
-    assert np.median(times) < first.solve_time  # indicative on a loaded machine
-    a2 = chance_affine.solve(cwh, CWH_X0 + [-0.05, -0.1, 0, 0], max_input_viol_prob=0.01)
-    assert a2.extra["cache_hit"] is True  # built by test_cwh_chance_affine_at_least_chance_open
+        again = chance_open.solve(problems.cwh(), x0)  # a new problem object: its own model
+        assert again.extra["cache_hit"] is False and np.isclose(again.probability, r.probability, atol=1e-9)
+    a1 = chance_affine.solve(cwh, CWH_X0, max_input_viol_prob=0.01, iter_max=2)
+    a2 = chance_affine.solve(cwh, CWH_X0 + [-0.05, -0.1, 0, 0], max_input_viol_prob=0.01, iter_max=2)
+    assert a1.extra["cache_hit"] is False and a2.extra["cache_hit"] is True
+    chance_open.clear_cache(cwh)
+    assert chance_open.solve(cwh, CWH_X0).extra["cache_hit"] is False
 
 
 # ------------------------------------------------------------------------------------------
@@ -246,8 +249,17 @@ def test_argument_errors(cwh):
             sreach_point(cwh, CWH_X0, method, max_input_viol_prob=1.5)
     with pytest.raises(ValueError, match="pwa_accuracy"):
         chance_open.solve(cwh, CWH_X0, pwa_accuracy=-1)
-    with pytest.raises(ValueError, match="unknown option"):
-        chance_open.solve(cwh, CWH_X0, pwa_acuracy=1e-3)
+    # one options convention for every method: TypeError naming the valid options
+    for method, opts in (("chance-open", {}), ("chance-affine", {"max_input_viol_prob": 0.01}),
+                         ("chance-affine-uni", {"max_input_viol_prob": 0.01}), ("genzps-open", {}),
+                         ("particle-open", {}), ("voronoi-open", {})):
+        with pytest.raises(TypeError, match=r"unknown option\(s\) \['pwa_acuracy'\]; valid options"):
+            sreach_point(cwh, CWH_X0, method, pwa_acuracy=1e-3, **opts)
+    # options are validated before the x0 ∉ T_0 shortcut
+    with pytest.raises(ValueError, match="pwa_accuracy"):
+        sreach_point(cwh, [0.5, -0.1, 0, 0], "chance-open", pwa_accuracy=float("nan"))
+    with pytest.raises(TypeError, match="bogus"):
+        sreach_point(cwh, [0.5, -0.1, 0, 0], "chance-open", bogus=1)
     with pytest.raises(ValueError, match="dc_scaling"):
         chance_affine.solve(cwh, CWH_X0, max_input_viol_prob=0.01, dc_scaling="foo")
     with pytest.raises(ValueError, match="x0"):

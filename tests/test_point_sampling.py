@@ -205,7 +205,7 @@ def test_bad_options_raise_value_errors_naming_them(cwh):
         sreach_point(cwh, CWH_X0, "genzps-open", accuracy=0.0)
     with pytest.raises(ValueError, match="thresh"):
         sreach_point(cwh, CWH_X0, "genzps-open", accuracy=0.1, thresh=0.05)
-    with pytest.raises(ValueError, match="bogus"):
+    with pytest.raises(TypeError, match="bogus"):  # unknown options: TypeError, every method
         sreach_point(cwh, CWH_X0, "genzps-open", bogus=1)
     with pytest.raises(ValueError, match="refine"):
         sreach_point(cwh, CWH_X0, "particle-open", refine="sometimes")

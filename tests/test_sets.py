@@ -95,17 +95,17 @@ def test_chance_open_empty_above_most_safe(di):
     r = sreach_set(di, 0.95, "chance-open", circle_directions(8), progress=False)
     assert r.status == "empty" and r.is_empty and r.polytope.is_empty()
     assert r.most_safe_probability < 0.95
-    r1 = sreach_set(di, 1.0, "chance-open", circle_directions(8), progress=False)
-    assert r1.is_empty
+    with pytest.raises(ValueError, match="alpha"):  # one rule for alpha everywhere: (0, 1)
+        sreach_set(di, 1.0, "chance-open", circle_directions(8), progress=False)
 
 
 def test_hull_points_have_certified_mixed_controllers(di, sets):
     """Any point of the hull, with the convex combination of the vertex controllers, keeps a
     certificate >= alpha (the LP feasible set is convex) -- checked a posteriori."""
-    from safety_filters.reach.sets import _alpha_builder
+    from safety_filters.reach.sets import alpha_level_lp
 
     res = sets[0.8]
-    b = _alpha_builder(di, 0.8, 1e-3)
+    b = alpha_level_lp(di, 0.8, 1e-3)
     rng = np.random.default_rng(3)
     Us = np.array([c.d for c in res.vertex_controllers])
     for _ in range(20):
@@ -250,9 +250,9 @@ def test_lagrangian_dispatch(dp):
 
 
 # ----------------------------------------------------------------------------- bad input
-@pytest.mark.parametrize("alpha", [0.0, -0.1, 1.5, float("nan"), "high"])
+@pytest.mark.parametrize("alpha", [0.0, -0.1, 1.0, 1.5, float("nan"), "high"])
 def test_bad_alpha(di, alpha):
-    with pytest.raises(ValueError, match="alpha"):
+    with pytest.raises(TypeError if isinstance(alpha, str) else ValueError, match="alpha"):
         sreach_set(di, alpha, "chance-open", progress=False)
 
 
@@ -297,7 +297,7 @@ def test_bad_options(di):
         sreach_set(di, 0.8, "chance-closed", progress=False)
     with pytest.raises(ValueError, match="compute_style"):
         sreach_set(di, 0.8, "chance-open", compute_style="best", progress=False)
-    with pytest.raises(ValueError, match="options"):
+    with pytest.raises(TypeError, match=r"unknown option\(s\) \['tol_bisect'\]; valid options"):
         sreach_set(di, 0.8, "chance-open", tol_bisect=0.1, progress=False)
     with pytest.raises(ValueError, match="time_budget"):
         sreach_set(di, 0.8, "chance-open", time_budget=-1, progress=False)

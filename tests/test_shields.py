@@ -70,7 +70,7 @@ def test_own_plan_is_never_changed():
         env.reset(seed=ep)
         done = False
         while not done:
-            _, _, term, trunc, info = env.step(sh.plan[: sh.m].copy())
+            _, _, term, trunc, info = env.step(sh.plan.first_input())
             n_int += info["shield/intervened"]
             n += 1
             done = term or trunc
@@ -83,17 +83,19 @@ def test_budget_is_exact_risk_and_admissible_proposals_pass():
     sh = ChanceOpenShield(P, 0.5)
     env.reset(seed=1)
     info = sh.reset(env.unwrapped.state)
-    assert info["shield/budget"] == pytest.approx(boole_risk(P, env.unwrapped.state, sh.plan).total)
-    u, inf = sh.filter(sh.plan[:2])
+    assert info["shield/budget"] == pytest.approx(boole_risk(P, env.unwrapped.state, sh.plan.U).total)
+    u, inf = sh.filter(sh.plan.first_input())
     assert not inf["shield/intervened"] and inf["shield/status"] == "accepted-plan"
     env.step(u)
     sh.observe(env.unwrapped.state)
-    sub = sub_problem(P, 1)
-    assert sh.budget == pytest.approx(boole_risk(sub, env.unwrapped.state, sh.plan).total)
+    sub = P.tail_problem(1)
+    assert sub is sub_problem(P, 1)  # the deprecated name is the same cached tail
+    assert sh.budget == pytest.approx(boole_risk(sub, env.unwrapped.state, sh.plan.U).total)
     # a proposal that is the first input of a plan the LP finds admissible passes unchanged
-    code, U = sh._fixed_first(1, sh.x, sh.plan[:2] * 0.999, sh.plan)
-    if U is not None and boole_risk(sub, sh.x, sh._clip_plan(U)).total <= sh.budget:
-        _, inf = sh.filter(sh.plan[:2] * 0.999)
+    u1 = sh.plan.first_input() * 0.999
+    code, plan = sh.plan_with_first(1, sh.x, u1, sh.plan)
+    if plan is not None and sh.risk(1, sh.x, sh.clip(plan)) <= sh.budget:
+        _, inf = sh.filter(u1)
         assert not inf["shield/intervened"]
 
 
@@ -165,12 +167,12 @@ def test_chance_affine_own_plan_and_budget():
         env.reset(seed=ep)
         info = sh.reset(base.state)
         assert info["shield/certified"]
-        M, d = sh.plan
+        M, d = sh.plan.M, sh.plan.d
         assert info["shield/budget"] == pytest.approx(
             boole_risk(base.problem, base.state, AffineController(M, d, 2, 4)).total)
         done = False
         while not done:
-            u, inf = sh.filter(sh.plan[1][:2].copy())
+            u, inf = sh.filter(sh.plan.first_input())
             assert not inf["shield/intervened"]
             _, _, term, trunc, _ = env.step(u)
             sh.observe(base.state)

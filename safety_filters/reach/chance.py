@@ -20,16 +20,20 @@ Contents
 --------
 :func:`quantile`, :func:`pwa_quantile` / :class:`PWAQuantile`
     Φ⁻¹(1−δ) and its PWA over-approximation (Alg. 5).
-:func:`chance_data` / :class:`ChanceData`
-    The per-problem constants (lifted matrices times G, the factor of cov W, open-loop
-    standard deviations), built once and cached per problem.
+:func:`as_data`
+    The per-problem constants are :class:`~sreach_gym.models.ProblemData`
+    (``problem.compile()``: lifted matrices times G, the factor of cov W, open-loop standard
+    deviations), built once and cached on the problem.
 :func:`gaussian_tail`, :func:`pwa_risk`, :func:`boole_risk` / :class:`BooleRisk`
     Exact per-row Gaussian tails and the exact Boole risk of an open-loop or affine plan
     (the function a shield calls every step), and the a-posteriori PWA-consistent risk
     allocation that turns a solver's output into a rigorous certificate.
-:class:`ChanceOpenLP`
-    A sparse LP "builder" for (5.15) in which x0 (and an optional risk budget) enters only
-    right-hand sides; x0 may also be made a decision variable (set methods, Alg. 6).
+:class:`ChanceRows`, :class:`LinearRows`, :class:`ChanceLP`, :class:`ChanceOpenLP`
+    The one chance-constraint LP family (5.15): blocks of Gaussian chance rows (open-loop
+    tube rows, fixed-gain affine tube and input rows, linearised obstacle rows) turned into
+    sparse LP rows by risk allocation and the PWA quantile, with x0 in the right-hand sides
+    or as columns, an optional budget row and the caller's extra columns and rows. Point
+    methods, set methods and shields all build their LPs here.
 
 Improvements over SReachTools
 -----------------------------
@@ -48,8 +52,6 @@ from __future__ import annotations
 
 import functools
 import math
-import threading
-import weakref
 from dataclasses import dataclass
 from typing import Optional
 
@@ -57,21 +59,25 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.special import ndtr, ndtri
 
-from sreach_gym.models.highs import highs_model
-from sreach_gym.models.highs import new_highs as _new_highs
+from sreach_gym.models.highs import highs_model, new_highs
 
 __all__ = [
     "quantile",
     "quantile_hessian",
     "PWAQuantile",
     "pwa_quantile",
-    "ChanceData",
+    "as_data",
     "chance_data",
     "gaussian_tail",
     "pwa_risk",
     "BooleRisk",
     "boole_risk",
     "affine_moments",
+    "ChanceRows",
+    "LinearRows",
+    "hard_row_rhs",
+    "pwa_epigraph_rows",
+    "ChanceLP",
     "ChanceOpenLP",
     "new_highs",
     "DETERMINISTIC_MARGIN",
@@ -219,107 +225,6 @@ def pwa_quantile(accuracy: float = 1e-3, n_rows: int = 1, max_delta: float = 0.5
     return _pwa_cached(accuracy, int(n_rows), max_delta)
 
 
-# ============================================================================================
-# per-problem constants
-# ============================================================================================
-class ChanceData:
-    r"""Constants of the chance-constrained formulations of one :class:`ReachProblem`.
-
-    With X = Ā x0 + H U + E W (2.26), W ~ N(μ_W, S_W S_Wᵀ), S_W = I_N ⊗ S_w (S_w the PSD
-    factor of one step's covariance, p × r, orthogonal columns), and the tube G X ≤ h:
-
-    Attributes
-    ----------
-    G, h, time : tube rows (times 1..N), as ``problem.tube_constraints()``
-    GA : (L, n) = G Ā;  GH : (L, mN) = G H;  Gc : (L,) = G E μ_W
-    XS : (nN, rN) = E S_W, a factor of cov X for open-loop inputs
-    sigma_open : (L,) open-loop σ_i = ‖(E S_W)ᵀ g_i‖ = ‖S_Wᵀ Eᵀ g_i‖
-    S_w, S_w_pinv : (p, r), (r, p) one step's factor and its pseudo-inverse
-    mu_W, S_W
-    P, q : lifted input constraints; ``input_time[j]`` is the step of input row j
-    input_box : (lower, upper) of one step's input set when it is a box, else None
-    row_block : (L,) block row t = time − 1 of each tube row;  row_coeffs : (L, n) its a_i
-    """
-
-    def __init__(self, problem):
-        system = problem.system
-        dist = system.disturbance
-        if dist is not None and not getattr(dist, "is_gaussian", False):
-            raise ValueError(
-                "problem: chance-constrained methods need a Gaussian disturbance, got "
-                f"{type(dist).__name__} (use particle-open / voronoi-open for other laws)"
-            )
-        N, n, m, p = problem.horizon, problem.state_dim, problem.input_dim, problem.disturbance_dim
-        self.N, self.n, self.m, self.p = N, n, m, p
-        Abar, H, E = problem.lifted()
-        G, h, time = problem.tube_constraints()
-        self.Abar, self.H, self.E = Abar, H, E
-        self.G, self.h, self.time = G, h, time
-        self.L = G.shape[0]
-        if dist is None:
-            S_w = np.zeros((p, 0))
-            mu_w = np.zeros(p)
-        else:
-            S_w = np.asarray(dist.sqrt_cov, dtype=float)
-            mu_w = np.asarray(dist.mean, dtype=float)
-        self.r = S_w.shape[1]
-        self.S_w = S_w
-        self.S_w_pinv = np.linalg.pinv(S_w) if self.r else np.zeros((0, p))
-        self.mu_W = np.tile(mu_w, N)
-        self.S_W = np.kron(np.eye(N), S_w)
-        self.GA = G @ Abar
-        self.GH = G @ H
-        self.Gc = G @ (E @ self.mu_W)
-        self.XS = E @ self.S_W
-        self.GXS = G @ self.XS
-        self.sigma_open = np.linalg.norm(self.GXS, axis=1)
-        self.random_rows = self.sigma_open > 0
-        # time blocks of the tube rows (G is block diagonal by construction)
-        self.row_block = np.asarray(time, dtype=int) - 1
-        self.row_coeffs = np.zeros((self.L, n))
-        for i in range(self.L):
-            t = self.row_block[i]
-            self.row_coeffs[i] = G[i, n * t : n * (t + 1)]
-        if system.input_set is not None and m:
-            P, q = problem.input_constraints()
-            n_u = system.input_set.A.shape[0]
-            self.input_box = system.input_set.box_bounds()
-        else:
-            P, q, n_u = np.zeros((0, m * N)), np.zeros(0), 0
-            self.input_box = None
-        self.P, self.q = P, q
-        self.n_u_rows = n_u
-        self.input_time = np.repeat(np.arange(N), n_u)
-        self.input_coeffs = np.tile(system.input_set.A, (N, 1)) if n_u else np.zeros((0, m))
-        self.state_matrices = [system.state_matrix(t) for t in range(N)]
-        self.input_matrices = [system.input_matrix(t) for t in range(N)]
-        for arr in (self.GA, self.GH, self.Gc, self.XS, self.GXS, self.sigma_open, self.mu_W, self.S_W):
-            arr.setflags(write=False)
-
-    # ---------------------------------------------------------------- open-loop quantities
-    def x0_offset(self, x0) -> np.ndarray:
-        """G(Ā x0 + E μ_W): the part of G μ_X that does not depend on the inputs."""
-        return self.GA @ np.asarray(x0, dtype=float) + self.Gc
-
-    def open_loop_margins(self, x0, U) -> np.ndarray:
-        """h − G μ_X for the open-loop input sequence U."""
-        return self.h - self.x0_offset(x0) - self.GH @ np.asarray(U, dtype=float)
-
-
-_DATA: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-_DATA_LOCK = threading.Lock()
-
-
-def chance_data(problem) -> ChanceData:
-    """The cached :class:`ChanceData` of ``problem`` (built on first use)."""
-    with _DATA_LOCK:
-        data = _DATA.get(problem)
-    if data is None:
-        data = ChanceData(problem)
-        with _DATA_LOCK:
-            _DATA[problem] = data
-    return data
-
 
 # ============================================================================================
 # risks: exact Gaussian tails, PWA-consistent a-posteriori allocations, Boole
@@ -407,7 +312,7 @@ def affine_moments(problem, x0, controller):
     ``input_margin`` (q − P μ_U), ``input_sigma`` (‖(M S_W)ᵀ p_j‖), ``mu_U``.
     Accepts an :class:`AffineController` or an open-loop vector U.
     """
-    data = chance_data(problem)
+    data = as_data(problem)
     x0 = np.asarray(x0, dtype=float)
     if hasattr(controller, "M") and hasattr(controller, "d"):
         M = np.asarray(controller.M, dtype=float)
@@ -425,7 +330,7 @@ def affine_moments(problem, x0, controller):
     else:
         mu_U = M @ data.mu_W + d
         MS = M @ data.S_W
-        sig_X = np.linalg.norm(data.G @ (data.H @ MS + data.XS), axis=1)
+        sig_X = np.linalg.norm(data.GH @ MS + data.GXS, axis=1)  # ‖G (H M + E) S_W‖ row-wise
         sig_U = np.linalg.norm(data.P @ MS, axis=1)
     return {
         "state_margin": data.h - data.x0_offset(x0) - data.GH @ mu_U,
@@ -460,220 +365,442 @@ def boole_risk(problem, x0, controller) -> BooleRisk:
     return BooleRisk(state, inp, mom["state_margin"], mom["state_sigma"])
 
 
+
 # ============================================================================================
-# HiGHS helpers and the chance-open LP builder (5.15)
+# the one chance-constraint LP family (5.15)
 # ============================================================================================
-def new_highs():
-    """A silent ``highspy.Highs`` (see :func:`sreach_gym.models.highs.new_highs`)."""
-    return _new_highs()
+def as_data(problem):
+    """The :class:`~sreach_gym.models.ProblemData` of a problem (or the data itself)."""
+    from sreach_gym.models import ProblemData, ReachProblem
+
+    if isinstance(problem, ProblemData):
+        return problem
+    if isinstance(problem, ReachProblem):
+        return problem.compile()
+    raise TypeError(f"problem: expected a ReachProblem, got {type(problem).__name__}")
 
 
-class ChanceOpenLP:
-    r"""Sparse data of the chance-open LP (5.15) with x0 only in right-hand sides.
+def chance_data(problem):
+    """``problem.compile()`` (kept for callers of the former per-module data class)."""
+    return as_data(problem)
 
-    The L_r "random" tube rows (σ_i > 0) carry a risk; the others are deterministic: hard
-    linear rows tightened by :data:`DETERMINISTIC_MARGIN`. Two exact forms of the PWA
-    epigraph z_i ≥ ℓ⁺(δ_i) (5.10a) are available:
 
-    ``form="lambda"`` (default, fastest with HiGHS: 2–3× faster re-solves, measured on CWH
-    and Dubins). ℓ⁺ interpolates the convex Φ⁻¹(1 − ·) at the knots z_0..z_K, so its
-    epigraph over [δ_lb, max_delta] is the convex hull of the knot points plus the upward
-    ray: δ_i = Σ_j λ_ij z_j, z_i ≥ Σ_j λ_ij ℓ⁺(z_j), λ_i ≥ 0, Σ_j λ_ij = 1. Substituting δ
-    and z leaves only L + L_r rows::
+def hard_row_rhs(rhs):
+    """Right-hand sides of deterministic rows (σ = 0), tightened by
+    :data:`DETERMINISTIC_MARGIN` · (1 + |rhs|) so a solver's tolerance cannot leave them
+    violated (a violated deterministic row has risk 1)."""
+    rhs = np.asarray(rhs, dtype=float)
+    return rhs - DETERMINISTIC_MARGIN * (1.0 + np.abs(rhs))
 
-        columns  [ x0 (n, when x0_variable) | U (mN) | λ (L_r × (K+1)), row-major ]
-        tube rows   (L)    g_iᵀ H U + σ_i Σ_j ℓ⁺(z_j) λ_ij [+ g_iᵀĀ x0] ≤ h_i − g_iᵀE μ_W [− g_iᵀĀ x0]
-        convexity   (L_r)  Σ_j λ_ij = 1
-        cost               Σ_ij z_j λ_ij  (= Σ δ_i)
 
-    ``form="epigraph"`` — (5.15) as printed::
+def pwa_epigraph_rows(pwa: "PWAQuantile", delta_cols, z_cols, row0: int = 0):
+    r"""COO triplets and right-hand sides of the PWA epigraph z_k ≥ ℓ⁺(δ_k) (5.10):
+    m_j δ_k − z_k ≤ −c_j for every chord j and row k (rows ordered chord-major).
 
-        columns  [ x0 | U | δ (L_r) | z (L_r) ],  δ_lb ≤ δ ≤ max_delta
-        tube rows   (L)        g_iᵀ H U + σ_i z_i [+ g_iᵀĀ x0] ≤ ...
-        PWA rows    (K L_r)    m_j δ_i − z_i ≤ −c_j
-        cost                   Σ δ_i
+    Returns (rows, cols, vals, rhs); used by :class:`ChanceLP` (epigraph form) and by the
+    conic chance-affine models, so the chords enter every program the same way."""
+    delta_cols, z_cols = np.asarray(delta_cols, dtype=np.int64), np.asarray(z_cols, dtype=np.int64)
+    Lr, Np = delta_cols.size, pwa.n_pieces
+    rr = row0 + np.arange(Np * Lr)
+    kk = np.tile(np.arange(Lr), Np)
+    jj = np.repeat(np.arange(Np), Lr)
+    rows = np.concatenate([rr, rr])
+    cols = np.concatenate([delta_cols[kk], z_cols[kk]])
+    vals = np.concatenate([pwa.slopes[jj], -np.ones(Np * Lr)])
+    return rows, cols, vals, -pwa.intercepts[jj]
 
-    Both forms then have (in this order) input rows P U ≤ q (only when 𝒰 is not a box; a box
-    becomes column bounds) and, when ``budget_row``, the row Σδ ≤ budget (upper bound 1 by
-    default, as in (5.15)). x0 columns are free. The bound of a solution is 1 − Σδ (Boole
-    (5.7) + (5.2)); :meth:`unpack` returns U, δ and z in either form.
 
-    With ``x0_variable=False`` only the tube rows' upper bounds depend on x0
-    (:meth:`tube_row_upper`), so a cached solver changes only those bounds. With
-    ``x0_variable=True`` (set methods, Alg. 6 / (5.18)–(5.20)) the same rows carry G Ā in the
-    x0 columns and constant bounds; the caller adds x0 ∈ T_0 and its own objective/rows.
+def _csr(M, shape=None):
+    if M is None:
+        return sp.csr_matrix(shape if shape is not None else (0, 0))
+    return sp.csr_matrix(M, dtype=float)
+
+
+@dataclass(frozen=True)
+class ChanceRows:
+    r"""A block of Gaussian chance rows over decision columns d (and optional x columns):
+
+    .. math::  c_i^\top d + a_i^\top x + \sigma_i\,\xi \le r_i,\qquad \xi\sim\mathcal N(0,1),
+
+    i.e. P{row i violated} = 1 − Φ((r_i − c_iᵀd − a_iᵀx)/σ_i). With risk allocation and the
+    PWA quantile (5.2) a row becomes c_iᵀd + a_iᵀx + σ_i ℓ⁺(δ_i) ≤ r_i; σ_i = 0 rows are hard
+    (tightened by :data:`DETERMINISTIC_MARGIN`). ``x_coeffs`` is None when there are no x
+    columns (x then enters only right-hand sides, e.g. a fixed x0).
+
+    Constructors: :meth:`open_loop` (the tube rows of (5.15)), :meth:`fixed_gain` (tube and
+    input rows of an affine plan with a fixed gain M), :meth:`stack`, :meth:`subset`.
+    """
+
+    coeffs: sp.csr_matrix
+    rhs: np.ndarray
+    sigma: np.ndarray
+    x_coeffs: Optional[sp.csr_matrix] = None
+
+    def __post_init__(self):
+        k = self.coeffs.shape[0]
+        if self.rhs.shape != (k,) or self.sigma.shape != (k,):
+            raise ValueError(f"rows: expected rhs and sigma of shape ({k},), got {self.rhs.shape} and {self.sigma.shape}")
+        if self.x_coeffs is not None and self.x_coeffs.shape[0] != k:
+            raise ValueError(f"rows: expected x_coeffs with {k} rows, got {self.x_coeffs.shape[0]}")
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.coeffs.shape[0])
+
+    @property
+    def n_d(self) -> int:
+        return int(self.coeffs.shape[1])
+
+    @property
+    def n_x(self) -> int:
+        return 0 if self.x_coeffs is None else int(self.x_coeffs.shape[1])
+
+    @classmethod
+    def make(cls, coeffs, rhs, sigma, x_coeffs=None) -> "ChanceRows":
+        return cls(_csr(coeffs), np.array(rhs, dtype=float).reshape(-1), np.array(sigma, dtype=float).reshape(-1),
+                   None if x_coeffs is None else _csr(x_coeffs))
+
+    @classmethod
+    def open_loop(cls, problem, *, x0_variable: bool = False) -> "ChanceRows":
+        r"""The tube rows of (5.15): g_iᵀ H U + σ_i z_i ≤ h_i − g_iᵀE μ_W − g_iᵀĀ x0, σ the
+        open-loop σ_i. With ``x0_variable`` x0 is a column block (coefficients G Ā)."""
+        data = as_data(problem)
+        return cls.make(data.GH, data.h - data.Gc, data.sigma_open, data.GA if x0_variable else None)
+
+    @classmethod
+    def fixed_gain(cls, problem, M, *, first_inputs_hard: bool = True) -> "ChanceRows":
+        r"""Rows of an affine plan U = M W + d with the gain M fixed, linear in the bias d.
+
+        State rows: g_iᵀ H d + σ_i z ≤ h_i − g_iᵀ(H M + E) μ_W (− g_iᵀĀ x0 in the right-hand
+        side), σ_i = ‖S_Wᵀ(H M + E)ᵀ g_i‖; input rows p_jᵀ d + σ^u_j z ≤ q_j − p_jᵀ M μ_W,
+        σ^u_j = ‖S_Wᵀ Mᵀ p_j‖ ((5.6f)–(5.6g) with M fixed). With ``first_inputs_hard`` the
+        input rows of time 0 are left out (u_0 = d_0 is deterministic: the caller bounds its
+        columns). Rows are ordered [tube rows | input rows].
+        """
+        data = as_data(problem)
+        M = np.asarray(M, dtype=float)
+        MS = M @ data.S_W
+        sig_x = np.linalg.norm(data.GH @ MS + data.GXS, axis=1)
+        mean_U = M @ data.mu_W
+        u_rows = np.flatnonzero(data.input_time >= (1 if first_inputs_hard else 0))
+        Pu = data.P[u_rows]
+        sig_u = np.linalg.norm(Pu @ MS, axis=1)
+        coeffs = np.vstack([data.GH, Pu])
+        rhs = np.concatenate([data.h - data.Gc - data.GH @ mean_U, data.q[u_rows] - Pu @ mean_U])
+        return cls.make(coeffs, rhs, np.concatenate([sig_x, sig_u]))
+
+    @staticmethod
+    def stack(*blocks: "ChanceRows") -> "ChanceRows":
+        xs = [b.x_coeffs for b in blocks]
+        if any(x is None for x in xs) and not all(x is None for x in xs):
+            raise ValueError("rows: cannot stack blocks with and without x columns")
+        return ChanceRows(sp.vstack([b.coeffs for b in blocks], format="csr"),
+                          np.concatenate([b.rhs for b in blocks]), np.concatenate([b.sigma for b in blocks]),
+                          None if xs[0] is None else sp.vstack(xs, format="csr"))
+
+    def subset(self, idx) -> "ChanceRows":
+        idx = np.asarray(idx)
+        return ChanceRows(self.coeffs[idx], self.rhs[idx], self.sigma[idx],
+                          None if self.x_coeffs is None else self.x_coeffs[idx])
+
+    def with_x_map(self, c, Z) -> "ChanceRows":
+        """The same rows with x = c + Z y: columns y, right-hand sides minus a_iᵀ c."""
+        if self.x_coeffs is None:
+            raise ValueError("rows: no x columns to map")
+        X = self.x_coeffs
+        return ChanceRows(self.coeffs, self.rhs - X @ np.asarray(c, float), self.sigma,
+                          _csr(X @ np.asarray(Z, float)))
+
+    def screen(self, pwa: PWAQuantile, d_lower, d_upper, x_lower=None, x_upper=None) -> np.ndarray:
+        r"""Rows that can be active somewhere in the box of (d, x): a sound presolve.
+
+        Row i is inactive (False) when max over the box of c_iᵀd + a_iᵀx, plus σ_i ℓ⁺(δ_lb),
+        stays below r_i (interval arithmetic): it then holds at the smallest risk δ_lb
+        whatever the LP does. Returns the mask of rows to keep (all True when a bound is
+        infinite).
+        """
+        bounds = [(self.coeffs, d_lower, d_upper)]
+        if self.x_coeffs is not None:
+            bounds.append((self.x_coeffs, x_lower, x_upper))
+        mx = np.zeros(self.n_rows)
+        for C, lo, hi in bounds:
+            if C.shape[1] == 0:
+                continue
+            lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+                return np.ones(self.n_rows, dtype=bool)
+            Cd = C.toarray()
+            mx += np.maximum(Cd * lo, Cd * hi).sum(axis=1)
+        need = np.where(self.sigma > 0, self.sigma * float(pwa(pwa.delta_lb)), 0.0)
+        slack = self.rhs - mx - need - 1e-9 * (1.0 + np.abs(self.rhs))
+        return ~(slack > 0)
+
+
+@dataclass(frozen=True)
+class LinearRows:
+    """Hard rows  lower ≤ A_x x + A_d d + A_e e ≤ upper  on the x, d and extra columns (never
+    on the risk columns) that a caller adds to a :class:`ChanceLP`."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    x: Optional[sp.csr_matrix] = None
+    d: Optional[sp.csr_matrix] = None
+    extra: Optional[sp.csr_matrix] = None
+
+    @classmethod
+    def make(cls, lower, upper, *, x=None, d=None, extra=None) -> "LinearRows":
+        lower = np.array(lower, dtype=float).reshape(-1)
+        upper = np.array(upper, dtype=float).reshape(-1)
+        return cls(lower, upper, None if x is None else _csr(x), None if d is None else _csr(d),
+                   None if extra is None else _csr(extra))
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.lower.size)
+
+
+class ChanceLP:
+    r"""The chance-constraint LP family: risk allocation with the PWA quantile (5.15).
+
+    Columns ``[x (n_x) | d (n_d) | risk columns | extra (n_e)]``; rows ``[chance rows (k) |
+    PWA rows | extra linear rows | budget row]``. Minimising :attr:`risk_cost` (Σδ) gives
+    the bound 1 − Σδ of Boole (5.7) with ℓ⁺ ≥ Φ⁻¹(1 − ·) (5.2). This is the one place where
+    chance rows become LP rows: point methods (open loop), sets (x as columns, Alg. 6) and
+    shields (open loop, fixed-gain affine, linearised obstacle rows) all build this class
+    from :class:`ChanceRows`.
+
+    Two exact forms of the PWA epigraph z_i ≥ ℓ⁺(δ_i) (5.10a):
+
+    ``form="lambda"`` (default; 2–3× faster warm re-solves with HiGHS, measured on CWH and
+    Dubins). ℓ⁺ interpolates the convex Φ⁻¹(1 − ·) at the knots z_0..z_K, so its epigraph
+    over [δ_lb, max_delta] is the convex hull of the knot points plus the upward ray:
+    δ_i = Σ_j λ_ij z_j, z_i ≥ Σ_j λ_ij ℓ⁺(z_j), λ_i ≥ 0, Σ_j λ_ij = 1 — substituted, this
+    leaves one convexity row per random row; the risk columns are λ (row-major).
+
+    ``form="epigraph"`` — (5.15) as printed: columns δ (in [δ_lb, max_delta]) and z, rows
+    m_j δ_i − z_i ≤ −c_j per chord.
 
     Parameters
     ----------
-    problem : ReachProblem
-    pwa_accuracy : float
-        η of Alg. 5 (domain lower bound max(η / L / 10, 1e-8), L = all tube rows).
-    x0_variable : bool
-    budget_row : bool
-        Add the row Σδ ≤ budget; set its bound on a solver with ``row_budget``.
-    max_delta : float
-        Upper end of each δ_i's domain (≤ 0.5).
+    rows : ChanceRows
+    pwa : PWAQuantile
+    d_lower, d_upper : (n_d,) column bounds of d (±inf allowed)
+    x_lower, x_upper : (n_x,) column bounds of x (default free)
     form : {"lambda", "epigraph"}
+    budget_row : bool
+        Add the row Σδ ≤ budget (upper bound 1 until set).
+    extra_cols : int
+        Extra columns (free, cost 0) for the caller's own rows/objective.
+    extra_rows : sequence of LinearRows
     """
 
-    def __init__(self, problem, pwa_accuracy: float = 1e-3, *, x0_variable: bool = False,
-                 budget_row: bool = False, max_delta: float = 0.5, form: str = "lambda"):
+    def __init__(self, rows: ChanceRows, pwa: PWAQuantile, d_lower, d_upper, *, x_lower=None, x_upper=None,
+                 form: str = "lambda", budget_row: bool = False, extra_cols: int = 0, extra_rows=()):
         if form not in ("lambda", "epigraph"):
             raise ValueError(f"form: expected 'lambda' or 'epigraph', got {form!r}")
-        self.form = form
-        data = chance_data(problem)
-        self.data = data
-        self.problem_ref = weakref.ref(problem)
-        L, n, m, N = data.L, data.n, data.m, data.N
-        self.pwa = pwa = pwa_quantile(pwa_accuracy, max(L, 1), max_delta)
-        rand = np.flatnonzero(data.random_rows)
-        det = np.flatnonzero(~data.random_rows)
-        self.random_rows, self.det_rows = rand, det
-        Lr = rand.size
-        n0 = n if x0_variable else 0
-        self.x0_variable = bool(x0_variable)
-        mN = m * N
-        self.cols_x0 = slice(0, n0)
-        self.cols_U = slice(n0, n0 + mN)
-        K1 = pwa.knots.size
+        self.rows, self.pwa, self.form = rows, pwa, form
+        k, nd, nx = rows.n_rows, rows.n_d, rows.n_x
+        rand = np.flatnonzero(rows.sigma > 0)
+        self.random_rows, self.det_rows = rand, np.flatnonzero(~(rows.sigma > 0))
+        Lr, K1 = rand.size, pwa.knots.size
         self.knot_values = np.asarray(pwa(pwa.knots), dtype=float)  # ℓ⁺(z_j) (margin included)
+        self.cols_x = slice(0, nx)
+        self.cols_d = slice(nx, nx + nd)
+        r0 = nx + nd
+        n_risk = Lr * K1 if form == "lambda" else 2 * Lr
+        self.cols_risk = slice(r0, r0 + n_risk)
         if form == "lambda":
-            self.cols_lambda = slice(n0 + mN, n0 + mN + Lr * K1)
-            self.cols_delta = self.cols_z = None
-            ncol = n0 + mN + Lr * K1
+            self.cols_lambda, self.cols_delta, self.cols_z = slice(r0, r0 + Lr * K1), None, None
         else:
             self.cols_lambda = None
-            self.cols_delta = slice(n0 + mN, n0 + mN + Lr)
-            self.cols_z = slice(n0 + mN + Lr, n0 + mN + 2 * Lr)
-            ncol = n0 + mN + 2 * Lr
-        self.n_cols = ncol
-        x0_block = sp.csr_matrix(data.GA) if n0 else sp.csr_matrix((L, 0))
-        col_lower = np.full(ncol, -np.inf)
-        col_upper = np.full(ncol, np.inf)
-        cost = np.zeros(ncol)
-        blocks, ub_parts, lb_parts = [], [], []
-        if form == "lambda":
-            # σ_i ℓ⁺(z_j) on λ_ij of random row k = position of i in rand
-            rr = np.repeat(rand, K1)
-            cc = self.cols_lambda.start + np.arange(Lr * K1)
-            vv = np.repeat(data.sigma_open[rand], K1) * np.tile(self.knot_values, Lr)
-            lam_tube = sp.csr_matrix((vv, (rr, cc - self.cols_lambda.start)), shape=(L, Lr * K1))
-            blocks.append(sp.hstack([x0_block, sp.csr_matrix(data.GH), lam_tube], format="csr"))
-            conv = sp.csr_matrix((np.ones(Lr * K1), (np.repeat(np.arange(Lr), K1), cc)), shape=(Lr, ncol))
-            blocks.append(conv)
-            ub_parts += [np.zeros(L), np.ones(Lr)]
-            lb_parts += [np.full(L, -np.inf), np.ones(Lr)]
-            self.rows_pwa = slice(L, L + Lr)
-            col_lower[self.cols_lambda] = 0.0
-            cost[self.cols_lambda] = np.tile(pwa.knots, Lr)
-        else:
-            sig = sp.csr_matrix((data.sigma_open[rand], (rand, np.arange(Lr))), shape=(L, Lr))
-            blocks.append(sp.hstack([x0_block, sp.csr_matrix(data.GH), sp.csr_matrix((L, Lr)), sig], format="csr"))
-            Np = pwa.n_pieces
-            rr = np.arange(Np * Lr)
-            kk = np.tile(np.arange(Lr), Np)
-            jj = np.repeat(np.arange(Np), Lr)
-            blocks.append(sp.csr_matrix(
-                (np.concatenate([pwa.slopes[jj], -np.ones(Np * Lr)]),
-                 (np.concatenate([rr, rr]), np.concatenate([self.cols_delta.start + kk, self.cols_z.start + kk]))),
-                shape=(Np * Lr, ncol)))
-            ub_parts += [np.zeros(L), -pwa.intercepts[jj]]
-            lb_parts += [np.full(L, -np.inf), np.full(Np * Lr, -np.inf)]
-            self.rows_pwa = slice(L, L + Np * Lr)
-            col_lower[self.cols_delta] = pwa.delta_lb
-            col_upper[self.cols_delta] = pwa.max_delta
-            cost[self.cols_delta] = 1.0
-        self.rows_tube = slice(0, L)
+            self.cols_delta, self.cols_z = slice(r0, r0 + Lr), slice(r0 + Lr, r0 + 2 * Lr)
+        e0 = r0 + n_risk
+        self.cols_extra = slice(e0, e0 + int(extra_cols))
+        ncol = self.n_cols = e0 + int(extra_cols)
+        self.n_x, self.n_d, self.n_extra = nx, nd, int(extra_cols)
+        blocks, lo, hi = self._chance_block(k, nx, ncol)
+        self.rows_chance = slice(0, k)
+        pblocks, plo, phi, cost, col_lo, col_hi = self._risk_block(k, ncol)
+        self.rows_pwa = slice(k, k + phi.size)
+        blocks += pblocks
+        lo += [plo]
+        hi += [phi]
         row = self.rows_pwa.stop
-        if data.input_box is not None:
-            lo, hi = data.input_box
-            col_lower[self.cols_U] = np.tile(lo, N)
-            col_upper[self.cols_U] = np.tile(hi, N)
-            self.rows_input = slice(row, row)
-        elif data.P.shape[0]:
-            Lu = data.P.shape[0]
-            blocks.append(sp.hstack([sp.csr_matrix((Lu, n0)), sp.csr_matrix(data.P),
-                                     sp.csr_matrix((Lu, ncol - n0 - mN))], format="csr"))
-            ub_parts.append(np.array(data.q, dtype=float))
-            lb_parts.append(np.full(Lu, -np.inf))
-            self.rows_input = slice(row, row + Lu)
-            row += Lu
-        else:
-            self.rows_input = slice(row, row)
+        self.rows_extra = []
+        for er in extra_rows:
+            blocks.append(self._linear_block(er, ncol))
+            lo.append(er.lower)
+            hi.append(er.upper)
+            self.rows_extra.append(slice(row, row + er.n_rows))
+            row += er.n_rows
+        self.risk_cost = cost
         if budget_row:
-            brow = np.zeros((1, ncol))
-            brow[0] = cost  # Σδ in either form
-            blocks.append(sp.csr_matrix(brow))
-            ub_parts.append(np.array([1.0]))
-            lb_parts.append(np.array([-np.inf]))
+            blocks.append(sp.csr_matrix(cost.reshape(1, -1)))
+            lo.append(np.array([-np.inf]))
+            hi.append(np.array([1.0]))
             self.row_budget: Optional[int] = row
             row += 1
         else:
             self.row_budget = None
         self.n_rows = row
         self.A = sp.vstack(blocks, format="csc")
-        self.row_upper = np.concatenate(ub_parts)
-        self.row_lower = np.concatenate(lb_parts)
-        self.col_lower, self.col_upper = col_lower, col_upper
-        self.cost = cost
-        # static part of the tube-row bounds: h − G E μ_W (− margin on deterministic rows)
-        static = np.array(data.h - data.Gc, dtype=float)
-        static[det] -= DETERMINISTIC_MARGIN * (1.0 + np.abs(data.h[det]))
-        self.tube_static = static
-        if x0_variable:
-            self.row_upper[self.rows_tube] = static
+        self.row_lower, self.row_upper = np.concatenate(lo), np.concatenate(hi)
+        col_lo[self.cols_x] = -np.inf if x_lower is None else np.asarray(x_lower, float)
+        col_hi[self.cols_x] = np.inf if x_upper is None else np.asarray(x_upper, float)
+        col_lo[self.cols_d] = np.asarray(d_lower, float)
+        col_hi[self.cols_d] = np.asarray(d_upper, float)
+        self.col_lower, self.col_upper = col_lo, col_hi
+        self.cost = cost.copy()
 
-    # ------------------------------------------------------------------ right-hand sides
+    # ---------------------------------------------------------------- assembly
+    def _chance_block(self, k, nx, ncol):
+        """Chance rows: c_iᵀd + a_iᵀx + σ_i (ℓ⁺ part on the risk columns) ≤ r_i (− margin)."""
+        rows, rand, K1 = self.rows, self.random_rows, self.pwa.knots.size
+        r0 = self.cols_risk.start
+        if self.form == "lambda":  # σ_i ℓ⁺(z_j) on λ_ij                            (5.10a)
+            rr = np.repeat(rand, K1)
+            cc = np.arange(rand.size * K1)
+            vv = np.repeat(rows.sigma[rand], K1) * np.tile(self.knot_values, rand.size)
+            risk = sp.csr_matrix((vv, (rr, cc)), shape=(k, ncol - r0 - self.n_extra))
+        else:  # σ_i z_i
+            risk = sp.csr_matrix((rows.sigma[rand], (rand, rand.size + np.arange(rand.size))),
+                                 shape=(k, 2 * rand.size))
+        parts = [rows.x_coeffs] if nx else []
+        parts += [rows.coeffs, risk, sp.csr_matrix((k, self.n_extra))]
+        static = np.array(rows.rhs, dtype=float)
+        static[self.det_rows] = hard_row_rhs(rows.rhs[self.det_rows])
+        self.chance_static = static
+        return [sp.hstack(parts, format="csr")], [np.full(k, -np.inf)], [static.copy()]
+
+    def _risk_block(self, k, ncol):
+        """Convexity rows (λ form) or chord rows (epigraph form), cost Σδ, risk column bounds."""
+        pwa, Lr, K1 = self.pwa, self.random_rows.size, self.pwa.knots.size
+        r0 = self.cols_risk.start
+        cost = np.zeros(ncol)
+        col_lo, col_hi = np.full(ncol, -np.inf), np.full(ncol, np.inf)
+        if self.form == "lambda":
+            cc = r0 + np.arange(Lr * K1)
+            A = sp.csr_matrix((np.ones(Lr * K1), (np.repeat(np.arange(Lr), K1), cc)), shape=(Lr, ncol))
+            lo = hi = np.ones(Lr)
+            col_lo[self.cols_lambda] = 0.0
+            cost[self.cols_lambda] = np.tile(pwa.knots, Lr)
+        else:  # m_j δ_i − z_i ≤ −c_j                                                  (5.10)
+            cols_d = self.cols_delta.start + np.arange(Lr)
+            rr, cc, vv, hi = pwa_epigraph_rows(pwa, cols_d, self.cols_z.start + np.arange(Lr))
+            A = sp.csr_matrix((vv, (rr, cc)), shape=(hi.size, ncol))
+            lo = np.full(hi.size, -np.inf)
+            col_lo[self.cols_delta], col_hi[self.cols_delta] = pwa.delta_lb, pwa.max_delta
+            cost[self.cols_delta] = 1.0
+        return [A], np.array(lo, float), np.array(hi, float), cost, col_lo, col_hi
+
+    def _linear_block(self, er: LinearRows, ncol):
+        q = er.n_rows
+        parts = [er.x if er.x is not None else sp.csr_matrix((q, self.n_x)),
+                 er.d if er.d is not None else sp.csr_matrix((q, self.n_d)),
+                 sp.csr_matrix((q, self.cols_risk.stop - self.cols_risk.start)),
+                 er.extra if er.extra is not None else sp.csr_matrix((q, self.n_extra))]
+        return sp.hstack(parts, format="csr")
+
+    # ---------------------------------------------------------------- data of a solve
+    def chance_upper(self, offset=None) -> np.ndarray:
+        """Upper bounds of the chance rows: r_i (− margin) − offset_i (e.g. offset = G Ā x0)."""
+        if offset is None:
+            return self.chance_static.copy()
+        return self.chance_static - np.asarray(offset, dtype=float)
+
+    def model(self, *, cost=None, options=None, time_limit=None):
+        """A :class:`~sreach_gym.models.highs.LPModel` of this LP (minimise ``cost``, default Σδ)."""
+        from sreach_gym.models.highs import LPModel
+
+        return LPModel(self.A, self.cost if cost is None else cost, self.col_lower, self.col_upper,
+                       self.row_lower, self.row_upper, options=options, time_limit=time_limit)
+
+    def unpack(self, col_value):
+        """``x``, ``d``, ``delta``, ``z`` (per random row) and ``extra`` of a solution vector."""
+        v = np.asarray(col_value, dtype=float)
+        if self.form == "lambda":
+            lam = v[self.cols_lambda].reshape(self.random_rows.size, self.pwa.knots.size)
+            delta, z = lam @ self.pwa.knots, lam @ self.knot_values
+        else:
+            delta, z = v[self.cols_delta], v[self.cols_z]
+        return {"x": v[self.cols_x], "d": v[self.cols_d], "delta": delta, "z": z, "extra": v[self.cols_extra]}
+
+
+class ChanceOpenLP(ChanceLP):
+    r"""The chance-open LP (5.15) of a problem: :class:`ChanceLP` with the open-loop tube rows.
+
+    Columns ``[x0 (n, when x0_variable) | U (mN) | risk]``; U is bounded by the input box
+    (column bounds) or by the input rows P U ≤ q (extra rows) when 𝒰 is not a box. With
+    ``x0_variable=False`` only the tube rows' upper bounds depend on x0
+    (:meth:`tube_row_upper`), so a cached solver changes only those bounds; with
+    ``x0_variable=True`` (set methods, Alg. 6 / (5.18)–(5.20)) the rows carry G Ā in the x0
+    columns and constant bounds.
+
+    Parameters
+    ----------
+    problem : ReachProblem or ProblemData
+    pwa_accuracy : float
+        η of Alg. 5 (domain lower bound max(η / L / 10, 1e-8), L = all tube rows).
+    x0_variable, budget_row, form : see :class:`ChanceLP`
+    max_delta : float
+        Upper end of each δ_i's domain (≤ 0.5).
+    rows : ChanceRows, optional
+        A (screened or mapped) version of the open-loop rows to use instead.
+    extra_cols, extra_rows : see :class:`ChanceLP`
+    """
+
+    def __init__(self, problem, pwa_accuracy: float = 1e-3, *, x0_variable: bool = False,
+                 budget_row: bool = False, max_delta: float = 0.5, form: str = "lambda", rows=None,
+                 extra_cols: int = 0, extra_rows=()):
+        data = as_data(problem)
+        self.data = data
+        pwa = pwa_quantile(pwa_accuracy, max(data.L, 1), max_delta)
+        if rows is None:
+            rows = ChanceRows.open_loop(data, x0_variable=x0_variable)
+        extra_rows = list(extra_rows)
+        has_input_rows = data.input_box is None and data.P.shape[0] > 0
+        if has_input_rows:
+            extra_rows.insert(0, LinearRows.make(np.full(data.P.shape[0], -np.inf), data.q, d=data.P))
+        super().__init__(rows, pwa, data.input_lower, data.input_upper, form=form, budget_row=budget_row,
+                         extra_cols=extra_cols, extra_rows=extra_rows)
+        self.x0_variable = rows.n_x > 0
+        self.cols_x0, self.cols_U, self.rows_tube = self.cols_x, self.cols_d, self.rows_chance
+        k = self.rows_pwa.stop
+        #: input rows P U ≤ q (empty when 𝒰 is a box: column bounds), and the caller's row blocks
+        self.rows_input = self.rows_extra[0] if has_input_rows else slice(k, k)
+        self.rows_user = self.rows_extra[1:] if has_input_rows else list(self.rows_extra)
+
     def tube_row_upper(self, x0) -> np.ndarray:
         """Upper bounds of the tube rows for a fixed x0: h − G(Ā x0 + E μ_W) (− margin)."""
         if self.x0_variable:
-            return self.tube_static
-        return self.tube_static - self.data.GA @ np.asarray(x0, dtype=float)
+            return self.chance_upper()
+        return self.chance_upper(self.data.GA @ np.asarray(x0, dtype=float))
 
-    # ------------------------------------------------------------------ HiGHS
     def to_highs(self, x0=None, **options):
-        """A ``highspy.Highs`` holding this LP (minimise), with tube bounds for ``x0``.
+        """A ``highspy.Highs`` holding this LP (minimise Σδ), with tube bounds for ``x0``.
+        ``options`` are HiGHS options (defaults: :data:`~sreach_gym.models.highs.SIMPLEX_OPTIONS`)."""
+        from sreach_gym.models.highs import SIMPLEX_OPTIONS
 
-        ``options`` are HiGHS options (defaults: dual simplex, no presolve, feasibility
-        tolerances 1e-9).
-        """
-        h = new_highs()
-        opts = {
-            "presolve": "off",
-            "solver": "simplex",
-            "simplex_strategy": 1,
-            "primal_feasibility_tolerance": 1e-9,
-            "dual_feasibility_tolerance": 1e-9,
-        }
+        opts = dict(SIMPLEX_OPTIONS)
         opts.update(options)
-        for k, v in opts.items():
-            h.setOptionValue(k, v)
         upper = np.array(self.row_upper)
         if x0 is not None:
             upper[self.rows_tube] = self.tube_row_upper(x0)
         try:
-            return highs_model(self.A, self.cost, self.col_lower, self.col_upper, self.row_lower, upper, highs=h)
+            return highs_model(self.A, self.cost, self.col_lower, self.col_upper, self.row_lower, upper,
+                               options=opts)
         except RuntimeError as exc:
             raise RuntimeError("HiGHS rejected the chance-open LP (passModel failed)") from exc
 
     def unpack(self, col_value):
-        """Split a solution vector into ``x0`` (or None), ``U``, ``delta``, ``z`` (per random row)."""
-        x = np.asarray(col_value, dtype=float)
-        if self.form == "lambda":
-            lam = x[self.cols_lambda].reshape(self.random_rows.size, self.pwa.knots.size)
-            delta, z = lam @ self.pwa.knots, lam @ self.knot_values
-        else:
-            delta, z = x[self.cols_delta], x[self.cols_z]
-        return {"x0": x[self.cols_x0] if self.x0_variable else None, "U": x[self.cols_U],
-                "delta": delta, "z": z}
+        out = super().unpack(col_value)
+        out["x0"] = out["x"] if self.x0_variable else None
+        out["U"] = out["d"]
+        return out
 
     def certificate(self, x0, U):
-        """(bound, per-row risks) of an open-loop U from x0, recomputed a posteriori.
-
-        The per-row risks are the smallest PWA-consistent allocations (:func:`pwa_risk`), so
-        the bound equals the LP value of the returned U (no solver tolerance in it).
-        """
+        """(bound, per-row risks) of an open-loop U from x0, recomputed a posteriori over ALL
+        tube rows of the problem (:func:`pwa_risk`), never taken from the solver."""
         data = self.data
-        margin = data.open_loop_margins(x0, U)
-        risk = pwa_risk(margin, data.sigma_open, self.pwa)
+        risk = pwa_risk(data.open_loop_margins(x0, U), data.sigma_open, self.pwa)
         return max(0.0, 1.0 - float(np.sum(risk))), risk

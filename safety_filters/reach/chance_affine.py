@@ -55,7 +55,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-import weakref
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -64,16 +64,17 @@ from sreach_gym.models import AffineController
 from sreach_gym.models.validation import as_vector
 
 from .chance import (
-    DETERMINISTIC_MARGIN,
     INPUT_TOL,
     affine_moments,
-    chance_data,
+    as_data,
     gaussian_tail,
+    hard_row_rhs,
+    pwa_epigraph_rows,
     pwa_quantile,
     pwa_risk,
     quantile,
 )
-from .result import PointResult, Status
+from .result import PointResult, Status, outside_initial_set
 
 __all__ = ["solve", "solve_uniform", "clear_cache"]
 
@@ -346,12 +347,12 @@ class _CcpModel:
         import clarabel
 
         t0 = time.perf_counter()
-        data = chance_data(problem)
+        data = as_data(problem)
         self.data = data
         self.delta_u = delta_u
         # one PWA for state and input rows, built for L = all tube rows: the same ℓ⁺ as
         # chance-open, so the open-loop initial point keeps exactly its chance-open bound
-        self.pwa = pwa = pwa_quantile(pwa_accuracy, max(data.L, 1), 0.5)
+        self.pwa = pwa_quantile(pwa_accuracy, max(data.L, 1), 0.5)
         var_rows, fixed_rand, fixed_det, in_chance, in_hard = _row_groups(data)
         self.var_rows, self.fixed_rand, self.fixed_det = var_rows, fixed_rand, fixed_det
         self.in_chance, self.in_hard = in_chance, in_hard
@@ -371,49 +372,70 @@ class _CcpModel:
         c_sU = lay.add(uU.shape[0])
         c_slU = lay.add(nic)
         self.cols = dict(alpha=c_alpha, tX=c_tX, sX=c_sX, slX=c_slX, beta=c_beta, tU=c_tU, sU=c_sU, slU=c_slU)
+        self.uX, self.tXg, self.uU, self.tUg = uX, tXg, uU, tUg
         nvar = lay.n_cols
         coo = _Coo()
         b: list = []
         cones = []
-        # --- zero cone: Y recursion
-        row = lay.recursion(coo, 0)
+        self.x0_rows = []  # (row, tube row) pairs whose b has −G Ā x0
+        row = lay.recursion(coo, 0)  # zero cone: Y recursion
         b.extend([0.0] * row)
         if row:
             cones.append(clarabel.ZeroConeT(row))
         nonneg0 = row
-        # --- nonnegative rows
+        row = self._linear_rows(coo, b, row)
+        if row > nonneg0:
+            cones.append(clarabel.NonnegativeConeT(row - nonneg0))
+        # σ cones (5.11c), one per group of parallel rows
+        row = _sigma_cones(lay, coo, b, row, cones, c_sX, uX, tXg, "state")
+        row = _sigma_cones(lay, coo, b, row, cones, c_sU, uU, tUg, "input")
+        row, dyn_r, dyn_c = self._dc_cones(coo, b, row, cones)
+        self.n_rows = row
+        self.A = coo.csc((row, nvar))
+        self.b_static = np.array(b, dtype=float)
+        assert self.b_static.size == row
+        self.dyn_pos = _positions(self.A, dyn_r, dyn_c)
+        self.x0_row_idx = np.array([p[0] for p in self.x0_rows], dtype=np.int64)
+        self.x0_tube_idx = np.array([p[1] for p in self.x0_rows], dtype=np.int64)
+        self.cones = cones
+        self.q = np.zeros(nvar)
+        self.q[c_alpha] = 1.0
+        self.q[c_beta] = 1.0
+        self.P = sp.csc_matrix((nvar, nvar))
+        self.n_vars = nvar
+        self.lock = threading.Lock()
+        self.solver = None
+        self.n_solves = 0
+        self.build_time = time.perf_counter() - t0
+
+    def _linear_rows(self, coo: _Coo, b: list, row: int) -> int:
+        """The nonnegative-cone rows: time-1 chance rows, hard rows, PWA cuts, risk bounds."""
+        data, lay, pwa, c = self.data, self.layout, self.pwa, self.cols
         GH = data.GH
-        self.x0_rows = []  # (row, tube row) pairs whose b has −G Ā x0
         # (a) time-1 random rows: GH_i v + σ_i tX_i ≤ h_i − Gc_i − GA_i x0
-        for k, i in enumerate(fixed_rand):
+        for k, i in enumerate(self.fixed_rand):
             nz = np.flatnonzero(GH[i])
             coo.add(np.full(nz.size, row), lay.v[nz], GH[i, nz])
-            coo.add([row], [c_tX[k]], [data.sigma_open[i]])
+            coo.add([row], [c["tX"][k]], [data.sigma_open[i]])
             b.append(data.h[i] - data.Gc[i])
             self.x0_rows.append((row, int(i)))
             row += 1
         # (b) deterministic rows
-        for i in fixed_det:
+        for i in self.fixed_det:
             nz = np.flatnonzero(GH[i])
             coo.add(np.full(nz.size, row), lay.v[nz], GH[i, nz])
-            b.append(data.h[i] - data.Gc[i] - DETERMINISTIC_MARGIN * (1 + abs(data.h[i])))
+            b.append(float(hard_row_rhs(data.h[i])) - data.Gc[i])
             self.x0_rows.append((row, int(i)))
             row += 1
         # (c), (d) PWA cuts m_j δ − t ≤ −c_j                                         (5.10)
-        Np = pwa.n_pieces
-        for cd, ct in ((c_alpha, c_tX), (c_beta, c_tU)):
-            k = cd.size
-            if not k:
-                continue
-            rr = row + np.arange(Np * k)
-            jj = np.repeat(np.arange(Np), k)
-            kk = np.tile(np.arange(k), Np)
-            coo.add(rr, cd[kk], pwa.slopes[jj])
-            coo.add(rr, ct[kk], -1.0)
-            b.extend((-pwa.intercepts[jj]).tolist())
-            row += Np * k
+        for cd, ct in ((c["alpha"], c["tX"]), (c["beta"], c["tU"])):
+            if cd.size:
+                rr, cc, vv, rhs = pwa_epigraph_rows(pwa, cd, ct, row)
+                coo.add(rr, cc, vv)
+                b.extend(rhs.tolist())
+                row += rhs.size
         # (e), (f) risk bounds; (g) Σβ ≤ Δ_U (5.6e); (h) slacks ≥ 0
-        for cols, lo, hi in ((c_alpha, pwa.delta_lb, 0.5), (c_beta, pwa.delta_lb, min(0.5, delta_u))):
+        for cols, lo, hi in ((c["alpha"], pwa.delta_lb, 0.5), (c["beta"], pwa.delta_lb, min(0.5, self.delta_u))):
             k = cols.size
             if not k:
                 continue
@@ -423,35 +445,38 @@ class _CcpModel:
             coo.add(row + np.arange(k), cols, 1.0)
             b.extend([hi] * k)
             row += k
-        if nic:
-            coo.add(np.full(nic, row), c_beta, 1.0)
-            b.append(delta_u)
+        if self.in_chance.size:
+            coo.add(np.full(self.in_chance.size, row), c["beta"], 1.0)
+            b.append(self.delta_u)
             row += 1
-        for cols in (c_slX, c_slU):
+        for cols in (c["slX"], c["slU"]):
             coo.add(row + np.arange(cols.size), cols, -1.0)
             b.extend([0.0] * cols.size)
             row += cols.size
         # (i) hard input rows (u_0 deterministic)
-        for j in in_hard:
+        for j in self.in_hard:
             pj = data.P[j]
             nz = np.flatnonzero(pj)
             coo.add(np.full(nz.size, row), lay.v[nz], pj[nz])
             b.append(data.q[j])
             row += 1
-        if row > nonneg0:
-            cones.append(clarabel.NonnegativeConeT(row - nonneg0))
-        # --- σ cones (5.11c), one per group of parallel rows
-        row = _sigma_cones(lay, coo, b, row, cones, c_sX, uX, tXg, "state")
-        row = _sigma_cones(lay, coo, b, row, cones, c_sU, uU, tUg, "input")
-        # --- DC cones (5.11d)–(5.11e) as SOCs (5.12):
-        #     [R + ½; λ w s_g + t/λ; R − ½],  R = margin(v) + slack + lin_k(w s_g, t) − c_k
+        return row
+
+    def _dc_cones(self, coo: _Coo, b: list, row: int, cones: list):
+        r"""DC cones (5.11d)–(5.11e) as SOCs (5.12):
+        [R + ½; λ w s_g + t/λ; R − ½],  R = margin(v) + slack + lin_k(w s_g, t) − c_k."""
+        import clarabel
+
+        data, lay, c = self.data, self.layout, self.cols
         dyn_r, dyn_c = [], []
-        nfr = fixed_rand.size
-        self.dc_rows_X = np.zeros(nv, dtype=np.int64)
+        nfr, nic = self.fixed_rand.size, self.in_chance.size
+        self.dc_rows_X = np.zeros(self.var_rows.size, dtype=np.int64)
         self.dc_rows_U = np.zeros(nic, dtype=np.int64)
         groups = (
-            (var_rows, GH, data.h - data.Gc, c_tX[nfr:], c_sX[gX], c_slX, self.dc_rows_X, True),
-            (in_chance, data.P, data.q, c_tU, c_sU[gU] if nic else c_sU, c_slU, self.dc_rows_U, False),
+            (self.var_rows, data.GH, data.h - data.Gc, c["tX"][nfr:], c["sX"][self.gX], c["slX"],
+             self.dc_rows_X, True),
+            (self.in_chance, data.P, data.q, c["tU"], c["sU"][self.gU] if nic else c["sU"], c["slU"],
+             self.dc_rows_U, False),
         )
         for rows_, coef, base_b, tcols, scols, slcols, dc_rows, is_state in groups:
             for k, i in enumerate(rows_):
@@ -470,24 +495,7 @@ class _CcpModel:
                 dc_rows[k] = row
                 cones.append(clarabel.SecondOrderConeT(3))
                 row += 3
-        self.n_rows = row
-        self.A = coo.csc((row, nvar))
-        self.b_static = np.array(b, dtype=float)
-        assert self.b_static.size == row
-        self.dyn_pos = _positions(self.A, dyn_r, dyn_c)
-        xr = np.array([p[0] for p in self.x0_rows], dtype=np.int64)
-        xi = np.array([p[1] for p in self.x0_rows], dtype=np.int64)
-        self.x0_row_idx, self.x0_tube_idx = xr, xi
-        self.cones = cones
-        self.q = np.zeros(nvar)
-        self.q[c_alpha] = 1.0
-        self.q[c_beta] = 1.0
-        self.P = sp.csc_matrix((nvar, nvar))
-        self.n_vars = nvar
-        self.lock = threading.Lock()
-        self.solver = None
-        self.n_solves = 0
-        self.build_time = time.perf_counter() - t0
+        return row, dyn_r, dyn_c
 
     def row_sigmas(self, x):
         """Per-DC-row norm values w_i s_g(i) of a solution (state rows, input rows)."""
@@ -536,33 +544,19 @@ class _CcpModel:
         return np.concatenate(out)
 
 
-_CCP_MODELS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-_UNI_MODELS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-_CACHE_LOCK = threading.Lock()
+def _model(problem, kind: str, key: tuple, factory):
+    """(model, cache_hit): a conic model kept with ``problem.compile()``."""
+    data = as_data(problem)
+    full = (kind,) + key
+    hit = data.has(full)
+    return data.memo(full, factory), hit
 
 
-def _cached(store, problem, key, factory):
-    with _CACHE_LOCK:
-        per = store.get(problem)
-        if per is None:
-            per = store[problem] = {}
-        model = per.get(key)
-    if model is not None:
-        return model, True
-    model = factory()
-    with _CACHE_LOCK:
-        per[key] = model
-    return model, False
-
-
-def clear_cache(problem=None) -> None:
-    """Drop cached chance-affine models (of one problem, or all)."""
-    with _CACHE_LOCK:
-        for store in (_CCP_MODELS, _UNI_MODELS):
-            if problem is None:
-                store.clear()
-            else:
-                store.pop(problem, None)
+def clear_cache(problem) -> None:
+    """Drop the chance-affine models kept with ``problem`` (they are rebuilt on next use)."""
+    data = as_data(problem)
+    data.forget("chance-affine-ccp")
+    data.forget("chance-affine-uni")
 
 
 # ============================================================================================
@@ -606,29 +600,12 @@ def _linearisation_point(model: _CcpModel, assess):
     return sX, tX, sU, tU
 
 
-def _result(problem, x0, method, status, prob, controller, t0, message, extra, alpha=None, beta=None):
-    return PointResult(
-        probability=float(prob),
-        is_lower_bound=True,
-        controller=controller,
-        status=status,
-        solve_time=time.perf_counter() - t0,
-        method=method,
-        x0=x0,
-        problem=problem,
-        risk_allocation=alpha,
-        input_risk_allocation=beta,
-        message=message,
-        extra=extra,
-    )
-
-
 def _common_checks(problem, x0, max_input_viol_prob):
     x0 = as_vector(x0, "x0", dim=problem.state_dim)
     delta_u = _check_prob_option(max_input_viol_prob, "max_input_viol_prob")
     if problem.input_dim == 0 or problem.system.input_set is None:
         raise ValueError("problem: chance-affine methods need a controlled system with an input set")
-    chance_data(problem)  # Gaussian check
+    as_data(problem).require_gaussian("chance-constrained methods")
     return x0, delta_u
 
 
@@ -653,6 +630,7 @@ def _warm_controller(warm_start, problem):
 def solve(
     problem,
     x0,
+    *,
     max_input_viol_prob=None,
     pwa_accuracy: float = 1e-3,
     tau_initial: float = 1.0,
@@ -662,8 +640,9 @@ def solve(
     dc_conv_tol: float = 1e-4,
     slack_tol: float = 1e-8,
     warm_start=None,
-    verbose: bool = False,
     dc_scaling: str = "balanced",
+    rng=None,
+    verbose: bool = False,
 ) -> PointResult:
     r"""Chance-affine point synthesis: DC program (5.8) by the penalty CCP (Alg. 1), SOCP (5.11).
 
@@ -696,6 +675,8 @@ def solve(
         chance-open.
     verbose : bool
         Print one line per CCP iteration.
+    rng
+        Unused (a deterministic program); accepted like every method.
     dc_scaling : {"balanced", "seed"}
         How the bilinear term s·t of (5.8g)–(5.8h) is split into a difference of convex
         functions: "seed" is ½(s+t)² − ½(s²+t²) as printed in (5.8g)/(5.11d); "balanced"
@@ -724,91 +705,130 @@ def solve(
         positive slack: (2.15a) holds relative to the penalised objective but (2.15b) does
         not), ``solver-failed`` (Clarabel error) or ``not-converged`` (iter_max).
     """
-    import clarabel
-
     t0 = time.perf_counter()
     x0, delta_u = _common_checks(problem, x0, max_input_viol_prob)
-    pwa_accuracy = _check_positive(pwa_accuracy, "pwa_accuracy")
-    tau = _check_positive(tau_initial, "tau_initial")
-    gamma = _check_positive(scaling_tau, "scaling_tau", above_one=True)
-    tau_max = _check_positive(tau_max, "tau_max")
-    iter_max = _check_positive(iter_max, "iter_max", integer=True)
-    dc_conv_tol = _check_positive(dc_conv_tol, "dc_conv_tol")
-    slack_tol = _check_positive(slack_tol, "slack_tol")
-    method = "chance-affine"
+    opts = _ccp_options(pwa_accuracy, tau_initial, scaling_tau, tau_max, iter_max, dc_conv_tol, slack_tol,
+                        dc_scaling, verbose)
+    out = outside_initial_set(METHOD, problem, x0, t0)
+    if out is not None:
+        return out
+    warm = _warm_controller(warm_start, problem)
+    model, hit = _model(problem, "chance-affine-ccp", (opts.pwa_accuracy, delta_u),
+                        lambda: _CcpModel(problem, opts.pwa_accuracy, delta_u))
+    extra = {"cache_hit": hit, "build_time": 0.0 if hit else model.build_time}
+    candidates, start = _ccp_candidates(problem, x0, warm, model, opts, extra)
+    run = _run_ccp(model, problem, x0, start, opts, candidates)
+    extra.update(iterations=len(run.history), history=run.history, converged=run.converged, stalled=run.stalled)
+    return _ccp_result(problem, x0, candidates, run, opts, extra, t0)
+
+
+METHOD = "chance-affine"
+
+
+@dataclass(frozen=True)
+class _CcpOptions:
+    pwa_accuracy: float
+    tau: float
+    gamma: float
+    tau_max: float
+    iter_max: int
+    dc_conv_tol: float
+    slack_tol: float
+    balanced: bool
+    verbose: bool
+
+
+def _ccp_options(pwa_accuracy, tau_initial, scaling_tau, tau_max, iter_max, dc_conv_tol, slack_tol, dc_scaling,
+                 verbose) -> _CcpOptions:
     if dc_scaling not in ("balanced", "seed"):
         raise ValueError(f"dc_scaling: expected 'balanced' or 'seed', got {dc_scaling!r}")
-    balanced = dc_scaling == "balanced"
-    if not problem.tube.contains_initial(x0):
-        return _result(problem, x0, method, Status.OUTSIDE_INITIAL_SET, 0.0, None, t0,
-                       "x0 is not in T_0, so the tube is violated at k = 0", {})
-    warm = _warm_controller(warm_start, problem)
+    return _CcpOptions(
+        pwa_accuracy=_check_positive(pwa_accuracy, "pwa_accuracy"),
+        tau=_check_positive(tau_initial, "tau_initial"),
+        gamma=_check_positive(scaling_tau, "scaling_tau", above_one=True),
+        tau_max=_check_positive(tau_max, "tau_max"),
+        iter_max=_check_positive(iter_max, "iter_max", integer=True),
+        dc_conv_tol=_check_positive(dc_conv_tol, "dc_conv_tol"),
+        slack_tol=_check_positive(slack_tol, "slack_tol"),
+        balanced=dc_scaling == "balanced",
+        verbose=bool(verbose),
+    )
 
-    extra = {}
-    model, hit = _cached(_CCP_MODELS, problem, (float(pwa_accuracy), delta_u),
-                         lambda: _CcpModel(problem, pwa_accuracy, delta_u))
-    extra.update(cache_hit=hit, build_time=0.0 if hit else model.build_time)
-    pwa = model.pwa
 
+def _ccp_candidates(problem, x0, warm, model: _CcpModel, opts: _CcpOptions, extra):
+    """The starting candidates (warm start, chance-open) and the first linearisation point."""
+    from . import chance_open
+
+    pwa, delta_u = model.pwa, model.delta_u
     candidates = []  # (bound, controller, assess, origin)
     start = None
     if warm is not None:
         a = _assess(problem, x0, warm, pwa, delta_u)
         candidates.append((a["bound"], warm, a, "warm-start"))
         start = a
-    from . import chance_open
-
-    co = chance_open.solve(problem, x0, pwa_accuracy=pwa_accuracy)
+    co = chance_open.solve(problem, x0, pwa_accuracy=opts.pwa_accuracy)
     extra["chance_open"] = co.probability if co.controller is not None else None
     if co.controller is not None:
         a = _assess(problem, x0, co.controller, pwa, delta_u)
         candidates.append((a["bound"], co.controller, a, "chance-open"))
         if start is None:
             start = a
-    if start is None:
-        # the seed's initialisation (§5.5.4): M = 0, equal risks (1 − Δ_U)/L, Δ_U / L_U
-        d = model.data
-        nsc = max(model.state_chance.size, 1)
-        sX = d.sigma_open[model.var_rows]
-        tX = np.full(sX.size, float(quantile(min((1 - delta_u) / nsc, 0.5))))
-        nic = model.in_chance.size
-        sU = np.zeros(nic)
-        tU = np.full(nic, float(quantile(min(delta_u / max(nic, 1), 0.5))))
-    else:
-        sX, tX, sU, tU = _linearisation_point(model, start)
+    if start is not None:
+        return candidates, _linearisation_point(model, start)
+    # the seed's initialisation (§5.5.4): M = 0, equal risks (1 − Δ_U)/L, Δ_U / L_U
+    d = model.data
+    nsc = max(model.state_chance.size, 1)
+    sX = d.sigma_open[model.var_rows]
+    tX = np.full(sX.size, float(quantile(min((1 - delta_u) / nsc, 0.5))))
+    nic = model.in_chance.size
+    tU = np.full(nic, float(quantile(min(delta_u / max(nic, 1), 0.5))))
+    return candidates, (sX, tX, np.zeros(nic), tU)
 
-    history = []
-    converged = stalled = False
-    prev_pobj = None
-    solver_msg = ""
+
+@dataclass
+class _CcpRun:
+    history: list = field(default_factory=list)
+    converged: bool = False
+    stalled: bool = False
+    message: str = ""
+
+
+def _ccp_subproblem(model: _CcpModel, A, q, b, settings):
+    """One Clarabel solve of (5.11) (the solver object is kept and updated in place)."""
+    import clarabel
+
+    if model.solver is None:  # symbolic factorisation kept across calls
+        model.solver = clarabel.DefaultSolver(model.P, q, A, b, model.cones, settings)
+    else:
+        model.solver.update(q=q, A=A, b=b)
+    return model.solver.solve()
+
+
+def _run_ccp(model: _CcpModel, problem, x0, start, opts: _CcpOptions, candidates) -> _CcpRun:
+    """The penalty CCP (Alg. 1): solve (5.11), move the linearisation point, raise τ."""
+    sX, tX, sU, tU = start
+    run = _CcpRun()
     settings = _clarabel_settings()
-    prev_obj = None
-    cols = model.cols
-    it = 0
+    cols, tau = model.cols, opts.tau
+    prev_obj = prev_pobj = None
     with model.lock:
-        A = model.A.copy()
-        q = model.q.copy()
-        for it in range(1, iter_max + 1):
-            lamX = model.scaling(sX, tX, balanced)
-            lamU = model.scaling(sU, tU, balanced)
+        A, q = model.A.copy(), model.q.copy()
+        for it in range(1, opts.iter_max + 1):
+            lamX, lamU = model.scaling(sX, tX, opts.balanced), model.scaling(sU, tU, opts.balanced)
             A.data[model.dyn_pos] = model.dyn_values(sX, tX, sU, tU, lamX, lamU)
             b = model.b_for(x0, sX, tX, sU, tU, lamX, lamU)
             q[cols["slX"]] = tau
             q[cols["slU"]] = tau
             try:
-                if model.solver is None:  # symbolic factorisation kept across calls
-                    model.solver = clarabel.DefaultSolver(model.P, q, A, b, model.cones, settings)
-                else:
-                    model.solver.update(q=q, A=A, b=b)
-                sol = model.solver.solve()
+                sol = _ccp_subproblem(model, A, q, b, settings)
             except Exception as exc:  # never let a solver error escape
                 model.solver = None
-                solver_msg = f"Clarabel failed: {exc!r}"
+                run.message = f"Clarabel failed: {exc!r}"
                 break
             model.n_solves += 1
             st = str(sol.status)
             if st not in ("Solved", "AlmostSolved"):
-                solver_msg = f"CCP subproblem {it}: Clarabel status {st}"
+                run.message = f"CCP subproblem {it}: Clarabel status {st}"
                 break
             x = np.asarray(sol.x, dtype=float)
             slX = float(np.sum(np.maximum(x[cols["slX"]], 0.0)))
@@ -816,60 +836,60 @@ def solve(
             obj = float(np.sum(x[cols["alpha"]]) + np.sum(x[cols["beta"]]))
             rec = {"iteration": it, "tau": tau, "objective": obj, "state_slack": slX,
                    "input_slack": slU, "status": st, "ipm_iterations": int(sol.iterations)}
-            slack_free = slX <= slack_tol and slU <= slack_tol
+            slack_free = slX <= opts.slack_tol and slU <= opts.slack_tol
             if slack_free:
                 ctrl = model.layout.controller(x)
-                a = _assess(problem, x0, ctrl, pwa, delta_u)
+                a = _assess(problem, x0, ctrl, model.pwa, model.delta_u)
                 candidates.append((a["bound"], ctrl, a, f"iteration {it}"))
                 rec["bound"] = a["bound"]
-            history.append(rec)
-            if verbose:
+            run.history.append(rec)
+            if opts.verbose:
                 print(f"chance-affine it {it:3d} tau {tau:9.3g} obj {obj:.6g} slack X {slX:.2e} "
                       f"U {slU:.2e} bound {rec.get('bound', float('nan')):.6f}")
             pobj = obj + tau * (slX + slU)
-            if prev_obj is not None and abs(obj - prev_obj) <= dc_conv_tol and slack_free:
-                converged = True
+            if prev_obj is not None and abs(obj - prev_obj) <= opts.dc_conv_tol and slack_free:
+                run.converged = True
                 break
-            if (not slack_free and tau >= tau_max and prev_pobj is not None
-                    and abs(pobj - prev_pobj) <= dc_conv_tol * max(1.0, abs(pobj))):
+            if (not slack_free and tau >= opts.tau_max and prev_pobj is not None
+                    and abs(pobj - prev_pobj) <= opts.dc_conv_tol * max(1.0, abs(pobj))):
                 # (2.15a) holds (relative to the penalised objective) at the largest penalty
                 # but (2.15b) does not: the CCP has settled on a point with positive slack
-                stalled = True
-                solver_msg = (f"the CCP stalled at tau = tau_max with slack {slX:.3g} (state) / "
-                              f"{slU:.3g} (input) > slack_tol")
+                run.stalled = True
+                run.message = (f"the CCP stalled at tau = tau_max with slack {slX:.3g} (state) / "
+                               f"{slU:.3g} (input) > slack_tol")
                 break
             prev_obj, prev_pobj = obj, pobj
             sX, sU = model.row_sigmas(x)
-            tX = x[cols["tX"]][model.fixed_rand.size :]  # state_chance = [fixed_rand, var_rows]
+            tX = x[cols["tX"]][model.fixed_rand.size:]  # state_chance = [fixed_rand, var_rows]
             tU = x[cols["tU"]]
-            tau = min(gamma * tau, tau_max)
-    extra.update(iterations=len(history), history=history, converged=converged, stalled=stalled)
+            tau = min(opts.gamma * tau, opts.tau_max)
+    return run
+
+
+def _ccp_result(problem, x0, candidates, run: _CcpRun, opts: _CcpOptions, extra, t0) -> PointResult:
+    """The best slack-free candidate as a PointResult (its a-posteriori bound)."""
     if not candidates:
-        if stalled or "Infeasible" in solver_msg:
+        if run.stalled or "Infeasible" in run.message:
             status = Status.INFEASIBLE
-        elif solver_msg:
+        elif run.message:
             status = Status.SOLVER_FAILED
         else:
             status = Status.NOT_CONVERGED
-        msg = solver_msg or "the CCP reached no slack-free iterate and chance-open gave no start"
-        return _result(problem, x0, method, status, 0.0, None, t0, msg, extra)
+        msg = run.message or "the CCP reached no slack-free iterate and chance-open gave no start"
+        return PointResult.failed(METHOD, problem, x0, status, msg, t0, extra=extra)
     bound, ctrl, a, origin = max(candidates, key=lambda c: c[0])
-    extra.update(
-        origin=origin,
-        thm11_bound=a["thm11_bound"],
-        boole_exact=a["boole_exact"],
-        boole_exact_state=a["boole_exact_state"],
-        input_violation_bound=a["input_violation_bound"],
-        sum_state_risk=a["sum_alpha"],
-        sum_input_risk=a["sum_beta"],
-    )
-    if converged:
-        status, msg = Status.OPTIMAL, f"penalty CCP converged in {len(history)} iterations (best: {origin})"
+    extra.update(origin=origin, thm11_bound=a["thm11_bound"], boole_exact=a["boole_exact"],
+                 boole_exact_state=a["boole_exact_state"], input_violation_bound=a["input_violation_bound"],
+                 sum_state_risk=a["sum_alpha"], sum_input_risk=a["sum_beta"])
+    if run.converged:
+        status, msg = Status.OPTIMAL, f"penalty CCP converged in {len(run.history)} iterations (best: {origin})"
     else:
         status = Status.NOT_CONVERGED
-        msg = (solver_msg + "; " if solver_msg else f"iter_max = {iter_max} reached; ") + \
+        msg = (run.message + "; " if run.message else f"iter_max = {opts.iter_max} reached; ") + \
             f"returning the best slack-free candidate ({origin})"
-    return _result(problem, x0, method, status, bound, ctrl, t0, msg, extra, a["alpha"], a["beta"])
+    return PointResult.solved(METHOD, problem, x0, bound, ctrl, t0, is_lower_bound=True, status=status,
+                              message=msg, extra=extra, risk_allocation=a["alpha"],
+                              input_risk_allocation=a["beta"])
 
 
 # ============================================================================================
@@ -889,7 +909,7 @@ class _UniModel:
         import clarabel
 
         t0 = time.perf_counter()
-        data = chance_data(problem)
+        data = as_data(problem)
         self.data = data
         var_rows, fixed_rand, fixed_det, in_chance, in_hard = _row_groups(data)
         self.var_rows, self.fixed_rand, self.fixed_det = var_rows, fixed_rand, fixed_det
@@ -912,8 +932,8 @@ class _UniModel:
         for i in np.concatenate([fixed_rand, fixed_det]).astype(int):
             nz = np.flatnonzero(GH[i])
             coo.add(np.full(nz.size, row), lay.v[nz], GH[i, nz])
-            marg = DETERMINISTIC_MARGIN * (1 + abs(data.h[i])) if data.sigma_open[i] == 0 else 0.0
-            b.append(data.h[i] - data.Gc[i] - marg)
+            hi = data.h[i] if data.sigma_open[i] > 0 else float(hard_row_rhs(data.h[i]))
+            b.append(hi - data.Gc[i])
             x0_rows.append((row, int(i)))
             if data.sigma_open[i] > 0:
                 sig_rows.append(row)
@@ -977,9 +997,12 @@ class _UniModel:
 def solve_uniform(
     problem,
     x0,
+    *,
     max_input_viol_prob=None,
     state_bisect_tol: float = 1e-3,
     input_bisect_tol: float = 1e-3,
+    rng=None,
+    verbose: bool = False,
 ) -> PointResult:
     r"""Chance-affine-uni: uniform risk allocation, bisection, exact Φ⁻¹ (sreachtools.md §3.4).
 
@@ -997,7 +1020,8 @@ def solve_uniform(
         additionally capped by the exact a-posteriori Boole value of the returned controller.
         ``extra["thm11_bound"]`` = (p − Δ)/(1 − Δ), SReachTools' value (Thm. 11: a bound on
         P{X ∈ 𝒯 | U ∈ 𝒰^N}, not on the saturated loop). No feasible p: status ``infeasible``,
-        probability 0 (SReachTools: "Uniform risk allocation is not possible").
+        probability 0 (SReachTools: "Uniform risk allocation is not possible"). ``rng`` is
+        unused; ``verbose`` prints one line per SOCP.
     """
     import clarabel
 
@@ -1006,10 +1030,10 @@ def solve_uniform(
     state_bisect_tol = _check_positive(state_bisect_tol, "state_bisect_tol")
     input_bisect_tol = _check_positive(input_bisect_tol, "input_bisect_tol")
     method = "chance-affine-uni"
-    if not problem.tube.contains_initial(x0):
-        return _result(problem, x0, method, Status.OUTSIDE_INITIAL_SET, 0.0, None, t0,
-                       "x0 is not in T_0, so the tube is violated at k = 0", {})
-    model, hit = _cached(_UNI_MODELS, problem, (), lambda: _UniModel(problem))
+    out = outside_initial_set(method, problem, x0, t0)
+    if out is not None:
+        return out
+    model, hit = _model(problem, "chance-affine-uni", (), lambda: _UniModel(problem))
     extra = {"cache_hit": hit, "build_time": 0.0 if hit else model.build_time}
     Lx, Lu = model.n_state_chance, model.n_input_chance
     settings = _clarabel_settings()
@@ -1040,6 +1064,8 @@ def solve_uniform(
         risk += float(np.sum(gaussian_tail(mom["input_margin"], mom["input_sigma"], det_tol=INPUT_TOL)))
         exact = max(0.0, 1.0 - risk)
         target = p - (dlt if Lu else 0.0)
+        if verbose:
+            print(f"chance-affine-uni p {p:.6f} delta {dlt:.4g}: exact bound {exact:.6f}")
         return exact >= target - 1e-6, ctrl, exact
 
     with model.lock:
@@ -1073,9 +1099,9 @@ def solve_uniform(
                     dlo = mid
     extra["socp_solves"] = n_solves[0]
     if best is None:
-        return _result(problem, x0, method, Status.INFEASIBLE, 0.0, None, t0,
-                       "uniform risk allocation is not possible at any safety level (try chance-affine)",
-                       extra)
+        return PointResult.failed(method, problem, x0, Status.INFEASIBLE,
+                                  "uniform risk allocation is not possible at any safety level (try chance-affine)",
+                                  t0, extra=extra)
     p, dlt, ctrl, exact = best
     bound = max(0.0, min(p - dlt, exact))
     extra.update(safety_level=p, input_violation_level=dlt, boole_exact=exact,
@@ -1084,5 +1110,6 @@ def solve_uniform(
     alpha[np.concatenate([model.var_rows, model.fixed_rand]).astype(int)] = (1 - p) / max(Lx, 1)
     beta = np.zeros(model.data.P.shape[0])
     beta[model.in_chance] = dlt / max(Lu, 1)
-    return _result(problem, x0, method, Status.OPTIMAL, bound, ctrl, t0,
-                   f"bisection: p = {p:.4f}, Δ = {dlt:.4g} ({n_solves[0]} SOCPs)", extra, alpha, beta)
+    return PointResult.solved(method, problem, x0, bound, ctrl, t0, is_lower_bound=True,
+                              message=f"bisection: p = {p:.4f}, Δ = {dlt:.4g} ({n_solves[0]} SOCPs)",
+                              extra=extra, risk_allocation=alpha, input_risk_allocation=beta)

@@ -448,6 +448,107 @@ class DynProgResult:
         return Polytope.from_vertices(pts)
 
 
+def _diagonal_sigma(sys_) -> np.ndarray:
+    """Per-coordinate standard deviations of F w; ``ValueError`` unless F Σ Fᵀ is diagonal."""
+    F = sys_.disturbance_matrix(0)
+    S = F @ np.asarray(sys_.disturbance.cov) @ F.T
+    off = S - np.diag(np.diag(S))
+    if np.max(np.abs(off)) > 1e-12 * max(1.0, float(np.max(np.abs(S)))):
+        raise ValueError(
+            "problem: sreach_dynprog needs a diagonal F Σ Fᵀ (separable cell probabilities); "
+            "a rotated kernel would not be exact on rectangular cells"
+        )
+    return np.sqrt(np.maximum(np.diag(S), 0.0))
+
+
+class _Recursion:
+    """The backward recursion (4.3) on the grid of a :func:`_plan`."""
+
+    def __init__(self, problem, sys_, plan, sigma):
+        self.problem, self.plan, self.sigma = problem, plan, sigma
+        n, m = sys_.state_dim, sys_.input_dim
+        self.n, self.N = n, problem.horizon
+        A, B, F = sys_.state_matrix(0), sys_.input_matrix(0), sys_.disturbance_matrix(0)
+        self.sizes = [a.shape[0] for a in plan.axes]
+        mesh = np.meshgrid(*plan.axes, indexing="ij")
+        self.Xg = np.stack([g.reshape(-1) for g in mesh], axis=1)  # (G, n)
+        if m:
+            umesh = np.meshgrid(*plan.u_axes, indexing="ij")
+            self.Ug = np.stack([g.reshape(-1) for g in umesh], axis=1)  # (n_u, m)
+        else:
+            self.Ug = np.zeros((1, 0))
+        self.G, self.n_u = self.Xg.shape[0], self.Ug.shape[0]
+        self.base = self.Xg @ A.T + F @ np.asarray(sys_.disturbance.mean)  # (G, n)
+        self.uoff = self.Ug @ B.T if m else np.zeros((1, n))  # (n_u, n)
+        self.K_all = self._kernel_table() if plan.store_kernels else None
+
+    def _kernel_table(self):
+        """Kernel of axis d depends on the mean's d-th coordinate only; structured dynamics
+        (e.g. the integrator's m_2 = x_2 + T u) repeat these values, so compute the kernel
+        once per distinct value and gather once (sliced per step)."""
+        out = []
+        for d in range(self.n):
+            md = (self.base[:, d][:, None] + self.uoff[:, d][None, :]).reshape(-1)
+            uniq, inv = np.unique(np.round(md, 12), return_inverse=True)
+            out.append(_kernel(uniq, self.plan.edges[d], self.sigma[d])[inv.reshape(-1).astype(np.int64)])
+        return out
+
+    def _kernels(self, rows: np.ndarray):
+        """Kernels for the (node, input) pairs ``rows`` (flat index node * n_u + input)."""
+        if self.K_all is not None:
+            return [Kd[rows] for Kd in self.K_all]
+        mean = self.base[rows // self.n_u] + self.uoff[rows % self.n_u]
+        return [_kernel(mean[:, d], self.plan.edges[d], self.sigma[d]) for d in range(self.n)]
+
+    def _expected(self, Wn, nodes):
+        """E[V_{k+1}(x⁺) | node, input] for every input at the given nodes, shape (nodes, n_u)."""
+        sizes, n_u, chunk = self.sizes, self.n_u, self.plan.chunk
+        full = nodes.size == self.G
+        n_rows = self.G * n_u if full else nodes.size * n_u
+        rows_all = None if full else (nodes[:, None] * n_u + np.arange(n_u)[None, :]).reshape(-1)
+        EV = np.empty(n_rows)
+        V1 = Wn.reshape(sizes[0], -1)
+        for s in range(0, n_rows, chunk):
+            e = min(n_rows, s + chunk)
+            if full and self.K_all is not None:
+                Ks = [Kd[s:e] for Kd in self.K_all]
+            else:
+                Ks = self._kernels(np.arange(s, e) if full else rows_all[s:e])
+            T = Ks[0] @ V1  # (c, n_2 ... n_n)
+            for d in range(1, self.n):
+                rest = T.shape[1] // sizes[d]
+                if rest == 1:
+                    T = np.einsum("cj,cj->c", T, Ks[d])[:, None]
+                else:
+                    T = np.einsum("cjr,cj->cr", T.reshape(-1, sizes[d], rest), Ks[d])
+            EV[s:e] = T.reshape(-1)
+        return EV.reshape(nodes.shape[0], n_u)
+
+    def run(self):
+        """(values (N+1, G), policy indices (N, G)) of V_k = 1_{T_k} max_u E[V_{k+1}] (4.3)."""
+        problem, N, G, edges = self.problem, self.N, self.G, self.plan.edges
+        inside = [problem.tube[k].contains(self.Xg, tol=1e-9) for k in range(N + 1)]
+        frac = [_cell_fractions(problem.tube[k], edges, self.Xg) for k in range(N + 1)]
+        values = np.zeros((N + 1, G))
+        values[N] = inside[N].astype(float)
+        cont = np.ones(G)  # continuation value C_{k+1} at the nodes (C_N = 1)
+        pol = np.full((N, G), -1, dtype=np.int32)
+        for k in range(N - 1, -1, -1):
+            # V_{k+1} on the cells: (fraction of the cell in T_{k+1}) x C_{k+1}(node)
+            Wn = (frac[k + 1] * cont).reshape(self.sizes)
+            cont = np.zeros(G)
+            nodes = np.flatnonzero(frac[k] > 0)
+            if nodes.size == 0 or not np.any(Wn):
+                values[k] = 0.0
+                continue
+            EV = self._expected(Wn, nodes)
+            j = np.argmax(EV, axis=1)
+            cont[nodes] = np.clip(EV[np.arange(nodes.shape[0]), j], 0.0, 1.0)
+            values[k] = cont * inside[k]
+            pol[k, nodes] = np.where(inside[k][nodes], j, -1)
+        return values, pol
+
+
 def sreach_dynprog(problem, x_step, u_step=None, *, memory_limit_bytes: float = 2e9) -> DynProgResult:
     r"""Grid dynamic programming (4.3) for the stochastic reachability of a target tube.
 
@@ -483,8 +584,7 @@ def sreach_dynprog(problem, x_step, u_step=None, *, memory_limit_bytes: float = 
     (6, 41, 41)
     """
     sys_ = _check_problem(problem)
-    n, m, N = sys_.state_dim, sys_.input_dim, problem.horizon
-    if m and u_step is None:
+    if sys_.input_dim and u_step is None:
         raise ValueError("u_step: required for a controlled system")
     try:
         limit = float(memory_limit_bytes)
@@ -492,90 +592,12 @@ def sreach_dynprog(problem, x_step, u_step=None, *, memory_limit_bytes: float = 
         raise ValueError(f"memory_limit_bytes: expected a positive number, got {memory_limit_bytes!r}") from None
     if not (limit > 0):
         raise ValueError(f"memory_limit_bytes: expected a positive number, got {memory_limit_bytes!r}")
-    F = sys_.disturbance_matrix(0)
-    dist = sys_.disturbance
-    S = F @ np.asarray(dist.cov) @ F.T
-    off = S - np.diag(np.diag(S))
-    if np.max(np.abs(off)) > 1e-12 * max(1.0, float(np.max(np.abs(S)))):
-        raise ValueError(
-            "problem: sreach_dynprog needs a diagonal F Σ Fᵀ (separable cell probabilities); "
-            "a rotated kernel would not be exact on rectangular cells"
-        )
-    sigma = np.sqrt(np.maximum(np.diag(S), 0.0))
+    sigma = _diagonal_sigma(sys_)
     plan = _plan(problem, x_step, u_step, limit)
-
     t0 = time.perf_counter()
-    A, B = sys_.state_matrix(0), sys_.input_matrix(0)
-    shift = F @ np.asarray(dist.mean)
-    axes, edges = plan.axes, plan.edges
-    sizes = [a.shape[0] for a in axes]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    Xg = np.stack([g.reshape(-1) for g in mesh], axis=1)  # (G, n)
-    if m:
-        umesh = np.meshgrid(*plan.u_axes, indexing="ij")
-        Ug = np.stack([g.reshape(-1) for g in umesh], axis=1)  # (n_u, m)
-    else:
-        Ug = np.zeros((1, 0))
-    G, n_u = Xg.shape[0], Ug.shape[0]
-    base = Xg @ A.T + shift  # (G, n)
-    uoff = Ug @ B.T if m else np.zeros((1, n))  # (n_u, n)
-
-    def kernels_for(rows: np.ndarray):
-        """Kernels for the (node, input) pairs ``rows`` (flat index node * n_u + input)."""
-        mean = base[rows // n_u] + uoff[rows % n_u]
-        return [_kernel(mean[:, d], edges[d], sigma[d]) for d in range(n)]
-
-    if plan.store_kernels:
-        # Kernel of axis d depends on the mean's d-th coordinate only; structured dynamics
-        # (e.g. the integrator's m_2 = x_2 + T u) repeat these values, so compute the kernel
-        # once per distinct value and gather per chunk.
-        K_uni, K_inv = [], []
-        for d in range(n):
-            md = (base[:, d][:, None] + uoff[:, d][None, :]).reshape(-1)
-            uniq, inv = np.unique(np.round(md, 12), return_inverse=True)
-            K_uni.append(_kernel(uniq, edges[d], sigma[d]))
-            K_inv.append(inv.reshape(-1).astype(np.int64))
-        K_all = [K_uni[d][K_inv[d]] for d in range(n)]  # gathered once, sliced per step
-        del K_uni, K_inv
-
-    inside = [problem.tube[k].contains(Xg, tol=1e-9) for k in range(N + 1)]
-    frac = [_cell_fractions(problem.tube[k], edges, Xg) for k in range(N + 1)]
-    values = np.zeros((N + 1, G))
-    values[N] = inside[N].astype(float)
-    cont = np.ones(G)  # continuation value C_{k+1} at the nodes (C_N = 1)
-    pol = np.full((N, G), -1, dtype=np.int32)
-    for k in range(N - 1, -1, -1):
-        # V_{k+1} on the cells: (fraction of the cell in T_{k+1}) x C_{k+1}(node)
-        Wn = (frac[k + 1] * cont).reshape(sizes)
-        cont = np.zeros(G)
-        nodes = np.flatnonzero(frac[k] > 0)
-        if nodes.size == 0 or not np.any(Wn):
-            values[k] = 0.0
-            continue
-        full = nodes.size == G
-        rows_all = None if full else (nodes[:, None] * n_u + np.arange(n_u)[None, :]).reshape(-1)
-        n_rows = G * n_u if full else rows_all.shape[0]
-        EV = np.empty(n_rows)
-        V1 = Wn.reshape(sizes[0], -1)
-        for s in range(0, n_rows, plan.chunk):
-            e = min(n_rows, s + plan.chunk)
-            if plan.store_kernels:
-                Ks = [Kd[s:e] for Kd in K_all] if full else [Kd[rows_all[s:e]] for Kd in K_all]
-            else:
-                Ks = kernels_for(np.arange(s, e) if full else rows_all[s:e])
-            T = Ks[0] @ V1  # (c, n_2 ... n_n)
-            for d in range(1, n):
-                rest = T.shape[1] // sizes[d]
-                if rest == 1:
-                    T = np.einsum("cj,cj->c", T, Ks[d])[:, None]
-                else:
-                    T = np.einsum("cjr,cj->cr", T.reshape(-1, sizes[d], rest), Ks[d])
-            EV[s:e] = T.reshape(-1)
-        EV = EV.reshape(nodes.shape[0], n_u)
-        j = np.argmax(EV, axis=1)
-        cont[nodes] = np.clip(EV[np.arange(nodes.shape[0]), j], 0.0, 1.0)
-        values[k] = cont * inside[k]
-        pol[k, nodes] = np.where(inside[k][nodes], j, -1)
+    rec = _Recursion(problem, sys_, plan, sigma)
+    values, pol = rec.run()
+    axes, sizes, Ug, N = plan.axes, rec.sizes, rec.Ug, problem.horizon
     elapsed = time.perf_counter() - t0
     xs = np.array([a[1] - a[0] if a.shape[0] > 1 else 0.0 for a in axes])
     us = np.array([a[1] - a[0] if a.shape[0] > 1 else 0.0 for a in plan.u_axes])

@@ -59,7 +59,6 @@ from __future__ import annotations
 
 import math
 import time
-import weakref
 from dataclasses import dataclass
 from typing import Optional
 
@@ -67,10 +66,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from sreach_gym.models import AffineController
+from sreach_gym.models.highs import SolveStatus, check_time_limit, solve_lp
 from sreach_gym.models.validation import as_generator, check_positive_int, check_probability
-from sreach_gym.models.highs import highs_model
 
-from .result import PointResult, Status
+from .chance import as_data
+from .inputs import lifted_input_support, restore_input_feasibility
+from .result import PointResult, Status, outside_initial_set
 
 __all__ = [
     "solve_particle",
@@ -106,79 +107,7 @@ def hoeffding_two_sided_error(n: int, failure_risk: float) -> float:
 
 
 # --------------------------------------------------------------------------------------------
-# input-set helpers (shared with genzps_open)
-# --------------------------------------------------------------------------------------------
-
-def _input_support(input_set, C: np.ndarray) -> np.ndarray:
-    r"""σ_{𝒰^N}(c) = Σ_t σ_𝒰(c_t) for the rows c of ``C`` (k, mN), c_t the t-th m-block.
-
-    Closed form for boxes, vertex maximum for small bounded sets, HiGHS otherwise. Returns
-    ``+inf`` where 𝒰 is unbounded in a needed direction.
-    """
-    k, mN = C.shape
-    m = input_set.dim
-    blocks = C.reshape(k * (mN // m), m)
-    box = input_set.box_bounds()
-    if box is not None:
-        lo, hi = box
-        with np.errstate(invalid="ignore"):
-            vals = np.where(blocks > 0, blocks * hi, np.where(blocks < 0, blocks * lo, 0.0))
-        vals = np.where(np.isnan(vals), np.inf, vals).sum(axis=1)
-    else:
-        vals = None
-        if m <= 6 and input_set.is_bounded():
-            V = np.asarray(input_set.vertices(), dtype=float)
-            if V.ndim == 2 and V.shape[0] > 0:
-                vals = np.max(blocks @ V.T, axis=1)
-        if vals is None:
-            vals = np.asarray(input_set.support(blocks), dtype=float)
-    return vals.reshape(k, mN // m).sum(axis=1)
-
-
-def _restore_input_feasibility(U: np.ndarray, problem, anchor: Optional[np.ndarray] = None):
-    """Undo solver round-off in P U ≤ q: clip for boxes, else pull back toward a feasible
-    ``anchor`` (exact, since 𝒰^N is convex). Returns the corrected U."""
-    system = problem.system
-    if system.input_set is None or U.size == 0:
-        return U
-    m, N = problem.input_dim, problem.horizon
-    box = system.input_set.box_bounds()
-    if box is not None:
-        return np.clip(U.reshape(N, m), box[0], box[1]).reshape(-1)
-    P, q = problem.input_constraints()
-    viol = P @ U - q
-    if np.max(viol, initial=-np.inf) <= 1e-12 or anchor is None:
-        return U
-    d = U - anchor
-    Pd = P @ d
-    slack = q - P @ anchor
-    pos = Pd > 1e-15
-    t = 1.0 if not np.any(pos) else float(min(1.0, np.min(np.maximum(slack[pos], 0.0) / Pd[pos])))
-    return anchor + t * d
-
-
-def _highs_lp(c, A, row_upper, col_lower, col_upper, maximize=False):
-    """Solve min/max cᵀx s.t. A x ≤ row_upper, col_lower ≤ x ≤ col_upper with HiGHS.
-
-    ``A`` dense or scipy-sparse. Returns x, or ``None`` when HiGHS does not report an optimum
-    (never raises).
-    """
-    import highspy
-
-    try:
-        nr = np.shape(A)[0]
-        h = highs_model(A, c, col_lower, col_upper, np.full(nr, -np.inf), row_upper, maximize=maximize,
-                        options={"primal_feasibility_tolerance": 1e-9})
-        h.run()
-        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-            return None
-        return np.array(h.getSolution().col_value, dtype=float)
-    except Exception:  # never raise from inside the solver
-        return None
-
-
-# --------------------------------------------------------------------------------------------
-# lifted data, cached per problem
+# normalised tube rows (derived from the problem's compiled data)
 # --------------------------------------------------------------------------------------------
 @dataclass
 class _Data:
@@ -193,36 +122,27 @@ class _Data:
     sigma_D: np.ndarray  # (L,) std of g̃_jᵀ E W
 
 
-_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+def _normalised(problem) -> _Data:
+    """The tube rows divided by h_j where h_j ≥ NORMALISE_TOL (SReachTools'
+    normalizeForParticleControl), kept with ``problem.compile()``."""
+    return as_data(problem).memo("particle-normalised", lambda: _build_normalised(problem))
 
 
-def _lifted_data(problem) -> _Data:
-    data = _CACHE.get(problem)
-    if data is not None:
-        return data
-    Abar, H, E = problem.lifted()
-    G, h, _ = problem.tube_constraints()
-    G = np.asarray(G, dtype=float)
-    h = np.asarray(h, dtype=float)
-    scale = np.where(h >= NORMALISE_TOL, h, 1.0)
-    Gn = G / scale[:, None]
-    hn = h / scale
-    GH = Gn @ H
+def _build_normalised(problem) -> _Data:
+    data = as_data(problem)
+    scale = np.where(data.h >= NORMALISE_TOL, data.h, 1.0)
+    GH = data.GH / scale[:, None]
     if problem.input_dim and problem.system.input_set is not None:
-        both = _input_support(problem.system.input_set, np.vstack([GH, -GH]))
-        s_max, s_min = both[: GH.shape[0]], -both[GH.shape[0] :]
+        both = lifted_input_support(problem.system.input_set, np.vstack([GH, -GH]))
+        s_max, s_min = both[: GH.shape[0]], -both[GH.shape[0]:]
     else:
-        s_max = s_min = np.zeros(G.shape[0])
+        s_max = s_min = np.zeros(data.L)
     Wrv = problem.disturbance_W()
-    GE = Gn @ E
+    GE = data.GE / scale[:, None]
     mean_D = GE @ np.asarray(Wrv.mean, dtype=float)
     sigma_D = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", GE, np.asarray(Wrv.cov, dtype=float), GE), 0.0))
-    data = _Data(Gn, hn, Gn @ Abar, GH, GE, s_max, s_min, mean_D, sigma_D)
-    try:
-        _CACHE[problem] = data
-    except TypeError:  # pragma: no cover - unhashable/unweakrefable problem
-        pass
-    return data
+    return _Data(data.G / scale[:, None], data.h / scale, data.GA / scale[:, None], GH, GE, s_max, s_min,
+                 mean_D, sigma_D)
 
 
 def _in_tube(data: _Data, x0: np.ndarray, U: np.ndarray, D: np.ndarray) -> np.ndarray:
@@ -265,7 +185,6 @@ def _scenario_milp(problem, data: _Data, x0, D, weights, big_m, time_limit,
     ``D`` (K, L) holds the per-scenario row offsets g̃_jᵀ E W^{(i)} (or the cell maxima for
     voronoi). With ``big_m=None`` the sufficient M_ij of the module docstring is used.
     """
-    import highspy
 
     K, L = D.shape
     mN = data.GH.shape[1]
@@ -308,7 +227,7 @@ def _scenario_milp(problem, data: _Data, x0, D, weights, big_m, time_limit,
     row_up = np.concatenate(row_up)
 
     options = {
-        "time_limit": float(time_limit),
+        "time_limit": check_time_limit(time_limit),
         "mip_rel_gap": float(mip_rel_gap),
         # the objective is a multiple of 1/n_samples: a gap below that proves optimality
         "mip_abs_gap": 0.999 * float(np.min(weights)) if np.size(weights) else 1e-6,
@@ -328,28 +247,18 @@ def _scenario_milp(problem, data: _Data, x0, D, weights, big_m, time_limit,
         integrality=np.concatenate([np.zeros(mN, dtype=bool), np.ones(K, dtype=bool)]),
         options=options,
     )
-    try:
-        h = highs_model(**milp)
-        h.run()
-        st = h.getModelStatus()
-        info = h.getInfo()
-        has_sol = info.primal_solution_status == 2  # kSolutionStatusFeasible
-        sol = np.array(h.getSolution().col_value, dtype=float) if has_sol else None
-        msg = h.modelStatusToString(st)
-        value = float(info.objective_function_value) if has_sol else 0.0
-        bound = float(getattr(info, "mip_dual_bound", np.nan))
-        gap = float(getattr(info, "mip_gap", np.nan))
-    except Exception as exc:  # never raise from inside the solver
-        return _MilpOutcome(Status.SOLVER_FAILED, None, None, 0.0, np.nan, np.nan,
-                            f"HiGHS raised {type(exc).__name__}: {exc}", big_m_max, n_rows)
-    MS = highspy.HighsModelStatus
-    if st == MS.kOptimal and sol is not None:
+    res = solve_lp(**milp)
+    if "error" in res.info:  # HiGHS rejected the model
+        return _MilpOutcome(Status.SOLVER_FAILED, None, None, 0.0, np.nan, np.nan, res.info["error"],
+                            big_m_max, n_rows)
+    sol, msg = res.x, res.info["highs_status"]
+    value = res.objective if sol is not None else 0.0
+    bound, gap = res.info["mip_dual_bound"], res.info["mip_gap"]
+    if res.status is SolveStatus.OPTIMAL:
         status = Status.OPTIMAL
-    elif st == MS.kInfeasible:
+    elif res.status is SolveStatus.INFEASIBLE:
         return _MilpOutcome(Status.INFEASIBLE, None, None, 0.0, bound, gap, msg, big_m_max, n_rows)
-    elif sol is not None and st in (MS.kTimeLimit, MS.kIterationLimit, MS.kSolutionLimit,
-                                    MS.kInterrupt, MS.kHighsInterrupt, MS.kObjectiveBound,
-                                    MS.kObjectiveTarget, MS.kMemoryLimit):
+    elif sol is not None:  # a limit was reached with an incumbent
         status = Status.NOT_CONVERGED
     else:
         return _MilpOutcome(Status.SOLVER_FAILED, None, None, 0.0, bound, gap, msg, big_m_max, n_rows)
@@ -399,26 +308,12 @@ def _refine_margin(problem, data: _Data, x0, D, z, U_milp):
     c[-1] = 1.0
     lo = np.concatenate([np.full(mN, -np.inf), [-np.inf]])
     hi = np.concatenate([np.full(mN, np.inf), [_MARGIN_CAP]])
-    x = _highs_lp(c, A, np.concatenate(ub), lo, hi, maximize=True)
-    if x is None:
+    ub = np.concatenate(ub)
+    sol = solve_lp(A, c, lo, hi, np.full(ub.size, -np.inf), ub, maximize=True,
+                   options={"primal_feasibility_tolerance": 1e-9})
+    if not sol.ok:
         return None, None
-    return x[:mN], float(x[-1])
-
-
-def _failed(problem, x0, method, outcome_status, message, t0, extra):
-    return PointResult(
-        probability=0.0,
-        is_lower_bound=False,
-        controller=None,
-        status=outcome_status,
-        solve_time=time.perf_counter() - t0,
-        method=method,
-        x0=x0,
-        problem=problem,
-        error=None,
-        message=message,
-        extra=extra,
-    )
+    return sol.x[:mN], float(sol.x[-1])
 
 
 def _check_common(problem, x0):
@@ -448,14 +343,19 @@ def _check_refine(refine):
     return refine
 
 
-def _check_time_limit(time_limit):
-    try:
-        val = float(time_limit)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"time_limit: expected a positive number of seconds, got {time_limit!r}") from exc
-    if not val > 0:
-        raise ValueError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
-    return val
+def _finish(problem, method, x0, data: _Data, out: "_MilpOutcome", D, refine, t0, extra):
+    """The MILP's U (refined when asked), repaired, as a PointResult without its estimate yet:
+    returns (U, failure or None)."""
+    if out.U is None:
+        return None, PointResult.failed(method, problem, x0, out.status, f"{method} MILP: {out.message}", t0,
+                                        is_lower_bound=False, extra=extra)
+    U = out.U
+    if refine == "always" or (refine == "degenerate" and not np.any(out.z)):
+        U_ref, margin = _refine_margin(problem, data, x0, D, out.z, out.U)
+        extra.update(refined=U_ref is not None, margin=margin)
+        if U_ref is not None:
+            U = U_ref
+    return restore_input_feasibility(U, problem), None
 
 
 # --------------------------------------------------------------------------------------------
@@ -464,15 +364,17 @@ def _check_time_limit(time_limit):
 def solve_particle(
     problem,
     x0,
+    *,
     n_particles: int = 100,
     big_m: Optional[float] = None,
-    rng=None,
     max_particles: int = 1000,
     time_limit: float = 120.0,
     eval_samples: int = 20_000,
     eval_failure_risk: float = 1e-3,
     mip_rel_gap: float = 1e-4,
     refine: str = "degenerate",
+    rng=None,
+    verbose: bool = False,
 ) -> PointResult:
     r"""Particle control: the scenario MILP (5.17) over ``n_particles`` realisations of W.
 
@@ -518,7 +420,7 @@ def solve_particle(
         ``is_lower_bound=False``. ``extra``: ``scenario_value`` (= Σz/K, SReachTools'
         number, in-sample and optimistically biased), ``in_sample`` (fraction of the K
         particles satisfied by U), ``conservative`` (probability − error), ``big_m_max``,
-        ``big_m_sufficient``, ``mip_gap``, ``n_rows``.
+        ``big_m_sufficient``, ``mip_gap``, ``n_rows``. ``verbose`` prints the MILP outcome.
     """
     t0 = time.perf_counter()
     n_particles = check_positive_int(n_particles, "n_particles")
@@ -529,13 +431,17 @@ def solve_particle(
             "binary per particle); raise max_particles to allow it"
         )
     big_m = _check_big_m(big_m)
-    time_limit = _check_time_limit(time_limit)
+    time_limit = check_time_limit(time_limit)
     eval_samples = check_positive_int(eval_samples, "eval_samples")
     eval_failure_risk = check_probability(eval_failure_risk, "eval_failure_risk")
     refine = _check_refine(refine)
     x0 = _check_common(problem, x0)
+    out0 = outside_initial_set("particle-open", problem, x0, t0)
+    if out0 is not None:
+        out0.is_lower_bound = False
+        return out0
     gen = as_generator(rng)
-    data = _lifted_data(problem)
+    data = _normalised(problem)
 
     W = problem.disturbance_W().sample(n_particles, gen)
     D = W @ data.GE.T
@@ -544,16 +450,11 @@ def solve_particle(
     extra = dict(n_particles=n_particles, big_m_max=out.big_m_max, n_rows=out.n_rows,
                  big_m_sufficient=(big_m is None or big_m >= out.big_m_max),
                  mip_gap=out.gap, mip_dual_bound=out.bound, solver_message=out.message)
-    if out.U is None:
-        return _failed(problem, x0, "particle-open", out.status,
-                       f"particle MILP: {out.message}", t0, extra)
-    U = out.U
-    if refine == "always" or (refine == "degenerate" and not np.any(out.z)):
-        U_ref, margin = _refine_margin(problem, data, x0, D, out.z, out.U)
-        extra.update(refined=U_ref is not None, margin=margin)
-        if U_ref is not None:
-            U = U_ref
-    U = _restore_input_feasibility(U, problem)
+    if verbose:
+        print(f"particle-open: MILP {out.status} ({out.message}), gap {out.gap:.3g}")
+    U, failure = _finish(problem, "particle-open", x0, data, out, D, refine, t0, extra)
+    if failure is not None:
+        return failure
     in_sample = float(np.mean(_in_tube(data, x0, U, D)))
     scenario_value = float(np.count_nonzero(out.z)) / n_particles
     p_hat = _fresh_frequency(problem, data, x0, U, eval_samples, gen)
@@ -562,20 +463,10 @@ def solve_particle(
                  conservative=max(p_hat - err, 0.0), eval_samples=eval_samples,
                  eval_failure_risk=eval_failure_risk)
     ctrl = AffineController.open_loop(U, problem.input_dim, problem.disturbance_dim)
-    return PointResult(
-        probability=p_hat,
-        is_lower_bound=False,
-        controller=ctrl,
-        status=out.status,
-        solve_time=time.perf_counter() - t0,
-        method="particle-open",
-        x0=x0,
-        problem=problem,
-        error=err,
-        message=(f"scenario MILP value {scenario_value:.4f} on {n_particles} particles "
-                 f"({out.message}); re-evaluated on {eval_samples} fresh samples"),
-        extra=extra,
-    )
+    return PointResult.solved("particle-open", problem, x0, p_hat, ctrl, t0, is_lower_bound=False,
+                              status=out.status, error=err, extra=extra,
+                              message=(f"scenario MILP value {scenario_value:.4f} on {n_particles} particles "
+                                       f"({out.message}); re-evaluated on {eval_samples} fresh samples"))
 
 
 # --------------------------------------------------------------------------------------------
@@ -584,17 +475,19 @@ def solve_particle(
 def solve_voronoi(
     problem,
     x0,
+    *,
     failure_risk: float = 1e-4,
     max_overapprox_err: float = 1e-2,
     n_kmeans: int = 30,
     max_particles: int = 100_000,
-    rng=None,
     big_m: Optional[float] = None,
     time_limit: float = 120.0,
     kmeans_max_iter: int = 1000,
     kmeans_threads: Optional[int] = 1,
     mip_rel_gap: float = 1e-4,
     refine: str = "degenerate",
+    rng=None,
+    verbose: bool = False,
 ) -> PointResult:
     r"""Voronoi-partition undersampled particle control (§5.6.3; Sartipizadeh et al. 2019).
 
@@ -652,7 +545,7 @@ def solve_voronoi(
     if kmeans_threads is not None:
         kmeans_threads = check_positive_int(kmeans_threads, "kmeans_threads")
     big_m = _check_big_m(big_m)
-    time_limit = _check_time_limit(time_limit)
+    time_limit = check_time_limit(time_limit)
     K = hoeffding_one_sided_samples(eps, beta)
     if K > max_particles:
         raise ValueError(
@@ -662,70 +555,56 @@ def solve_voronoi(
         )
     refine = _check_refine(refine)
     x0 = _check_common(problem, x0)
-    n_kmeans = min(n_kmeans, K)
+    out0 = outside_initial_set("voronoi-open", problem, x0, t0)
+    if out0 is not None:
+        out0.is_lower_bound = False
+        return out0
     gen = as_generator(rng)
-    data = _lifted_data(problem)
-    Abar, H, E = problem.lifted()
-    Wrv = problem.disturbance_W()
-
-    W = Wrv.sample(K, gen)
-    EW = W @ np.asarray(E).T  # (K, nN)
+    data = _normalised(problem)
+    W = problem.disturbance_W().sample(K, gen)
     D = W @ data.GE.T  # (K, L) = g̃ᵀ E W
-    tk = time.perf_counter()
-    from sklearn.cluster import KMeans
-    from threadpoolctl import threadpool_limits
-
-    km = KMeans(n_clusters=n_kmeans, n_init=1, max_iter=kmeans_max_iter, algorithm="elkan",
-                random_state=int(gen.integers(2**31 - 1)))
-    with threadpool_limits(kmeans_threads):
-        labels = km.fit_predict(EW)
-    centroids = km.cluster_centers_
-    counts = np.bincount(labels, minlength=n_kmeans)
-    # cell-wise maxima of g̃ᵀ E W (= g̃ᵀ c_k + β_k)
-    Dmax = np.full((n_kmeans, D.shape[1]), -np.inf)
-    np.maximum.at(Dmax, labels, D)
-    nonempty = counts > 0
-    Dmax, counts_ne = Dmax[nonempty], counts[nonempty]
-    cent_ne = centroids[nonempty]
-    buffers = Dmax - cent_ne @ data.Gn.T
-    kmeans_time = time.perf_counter() - tk
-
+    cells = _voronoi_cells(problem, data, W, D, min(n_kmeans, K), kmeans_max_iter, kmeans_threads, gen)
     tm = time.perf_counter()
-    out = _scenario_milp(problem, data, x0, Dmax, counts_ne / K, big_m, time_limit, mip_rel_gap)
-    milp_time = time.perf_counter() - tm
-    extra = dict(n_particles=K, n_kmeans=int(nonempty.sum()), centroids=cent_ne,
-                 cell_sizes=counts_ne, buffers=buffers, kmeans_time=kmeans_time,
-                 milp_time=milp_time, big_m_max=out.big_m_max,
+    out = _scenario_milp(problem, data, x0, cells["Dmax"], cells["counts"] / K, big_m, time_limit, mip_rel_gap)
+    extra = dict(n_particles=K, n_kmeans=int(cells["counts"].size), centroids=cells["centroids"],
+                 cell_sizes=cells["counts"], buffers=cells["buffers"], kmeans_time=cells["time"],
+                 milp_time=time.perf_counter() - tm, big_m_max=out.big_m_max,
                  big_m_sufficient=(big_m is None or big_m >= out.big_m_max),
                  mip_gap=out.gap, solver_message=out.message, failure_risk=beta)
-    if out.U is None:
-        return _failed(problem, x0, "voronoi-open", out.status,
-                       f"voronoi MILP: {out.message}", t0, extra)
-    U = out.U
-    if refine == "always" or (refine == "degenerate" and not np.any(out.z)):
-        U_ref, margin = _refine_margin(problem, data, x0, Dmax, out.z, out.U)
-        extra.update(refined=U_ref is not None, margin=margin)
-        if U_ref is not None:
-            U = U_ref
-    U = _restore_input_feasibility(U, problem)
-    undersampled = float(counts_ne[out.z].sum()) / K
+    if verbose:
+        print(f"voronoi-open: {extra['n_kmeans']} cells of {K} samples, MILP {out.status} ({out.message})")
+    U, failure = _finish(problem, "voronoi-open", x0, data, out, cells["Dmax"], refine, t0, extra)
+    if failure is not None:
+        return failure
+    undersampled = float(cells["counts"][out.z].sum()) / K
     in_sample = float(np.mean(_in_tube(data, x0, U, D)))
     p_hat = _fresh_frequency(problem, data, x0, U, K, gen)
     err = hoeffding_one_sided_error(K, beta)
-    extra.update(undersampled_value=undersampled, in_sample=in_sample,
-                 conservative=max(p_hat - err, 0.0))
+    extra.update(undersampled_value=undersampled, in_sample=in_sample, conservative=max(p_hat - err, 0.0))
     ctrl = AffineController.open_loop(U, problem.input_dim, problem.disturbance_dim)
-    return PointResult(
-        probability=p_hat,
-        is_lower_bound=False,
-        controller=ctrl,
-        status=out.status,
-        solve_time=time.perf_counter() - t0,
-        method="voronoi-open",
-        x0=x0,
-        problem=problem,
-        error=err,
-        message=(f"undersampled MILP value {undersampled:.4f} over {extra['n_kmeans']} cells "
-                 f"({out.message}); re-evaluated on {K} fresh samples"),
-        extra=extra,
-    )
+    return PointResult.solved("voronoi-open", problem, x0, p_hat, ctrl, t0, is_lower_bound=False,
+                              status=out.status, error=err, extra=extra,
+                              message=(f"undersampled MILP value {undersampled:.4f} over {extra['n_kmeans']} "
+                                       f"cells ({out.message}); re-evaluated on {K} fresh samples"))
+
+
+def _voronoi_cells(problem, data: _Data, W, D, n_kmeans, max_iter, threads, gen):
+    """k-means cells of the samples of E W: centroids, sizes, cell maxima of g̃ᵀ E W
+    (= g̃ᵀ c_k + β_k, the buffers β_k of §5.6.3) for the non-empty cells."""
+    from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
+
+    tk = time.perf_counter()
+    EW = W @ np.asarray(as_data(problem).E).T  # (K, nN)
+    km = KMeans(n_clusters=n_kmeans, n_init=1, max_iter=max_iter, algorithm="elkan",
+                random_state=int(gen.integers(2**31 - 1)))
+    with threadpool_limits(threads):
+        labels = km.fit_predict(EW)
+    counts = np.bincount(labels, minlength=n_kmeans)
+    Dmax = np.full((n_kmeans, D.shape[1]), -np.inf)
+    np.maximum.at(Dmax, labels, D)
+    nonempty = counts > 0
+    centroids = km.cluster_centers_[nonempty]
+    Dmax = Dmax[nonempty]
+    return {"Dmax": Dmax, "counts": counts[nonempty], "centroids": centroids,
+            "buffers": Dmax - centroids @ data.Gn.T, "time": time.perf_counter() - tk}

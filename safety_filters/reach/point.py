@@ -13,35 +13,66 @@ method                  controller / guarantee                         module
 ``voronoi-open``        open loop; k-means-undersampled MILP, estimate  ``particle_open``
                         minus a Hoeffding error (§5.6.3)
 ======================  =============================================  ==================
+
+A user's method plugs in as a callable, as ``scipy.optimize.minimize(fun, x0, method=my_min)``
+allows::
+
+    def my_method(problem, x0, *, rng=None, verbose=False, my_option=1.0):
+        ...                      # any synthesis; x0 is validated and of length n
+        return PointResult.solved("my-method", problem, x0, p, controller, is_lower_bound=False)
+
+    r = sreach_point(problem, x0, method=my_method, my_option=2.0)
+
+The options convention is the same for every method: options are keyword arguments of the
+method's function; an unknown option raises ``TypeError`` naming the valid ones; ``rng`` and
+``verbose`` are accepted by every method (deterministic methods ignore ``rng``).
 """
 
 from __future__ import annotations
 
-import importlib
+import inspect
 import time
-
-import numpy as np
+from typing import Callable, Dict, Union
 
 from sreach_gym.models import ReachProblem
 from sreach_gym.models.validation import as_vector
 
-from .result import PointResult, Status
+from . import chance_affine, chance_open, genzps_open, particle_open
+from .result import PointResult
 
-__all__ = ["sreach_point", "POINT_METHODS"]
+__all__ = ["sreach_point", "POINT_METHODS", "check_options"]
 
-#: method string → (module, function). Each function has the signature
-#: ``solve(problem, x0, **options) -> PointResult`` and may assume x0 ∈ T_0.
-POINT_METHODS = {
-    "chance-open": ("chance_open", "solve"),
-    "chance-affine": ("chance_affine", "solve"),
-    "chance-affine-uni": ("chance_affine", "solve_uniform"),
-    "genzps-open": ("genzps_open", "solve"),
-    "particle-open": ("particle_open", "solve_particle"),
-    "voronoi-open": ("particle_open", "solve_voronoi"),
+#: method string → ``solve(problem, x0, *, rng=None, verbose=False, **options) -> PointResult``.
+POINT_METHODS: Dict[str, Callable[..., PointResult]] = {
+    "chance-open": chance_open.solve,
+    "chance-affine": chance_affine.solve,
+    "chance-affine-uni": chance_affine.solve_uniform,
+    "genzps-open": genzps_open.solve,
+    "particle-open": particle_open.solve_particle,
+    "voronoi-open": particle_open.solve_voronoi,
 }
 
+_FIXED = ("problem", "x0")
 
-def sreach_point(problem: ReachProblem, x0, method: str = "chance-open", **options) -> PointResult:
+
+def _option_names(fn):
+    """(names, takes_var_kwargs) of the keyword options of a method function."""
+    params = inspect.signature(fn).parameters
+    names = [n for n, p in params.items() if n not in _FIXED
+             and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    return names, any(p.kind is p.VAR_KEYWORD for p in params.values())
+
+
+def check_options(method: str, fn, options) -> None:
+    """``TypeError`` naming the valid options when ``options`` has a name ``fn`` does not take."""
+    names, var_kw = _option_names(fn)
+    unknown = sorted(set(options) - set(names))
+    if unknown and not var_kw:
+        raise TypeError(f"{method}: unknown option(s) {unknown}; valid options: {sorted(names)}")
+
+
+def sreach_point(problem: ReachProblem, x0, method: Union[str, Callable] = "chance-open", *, rng=None,
+                 verbose: bool = False, **options) -> PointResult:
     """Synthesise a controller from ``x0`` that maximises P{x_k ∈ T_k, k = 0..N}.
 
     Parameters
@@ -49,8 +80,14 @@ def sreach_point(problem: ReachProblem, x0, method: str = "chance-open", **optio
     problem : ReachProblem
     x0 : (n,) array
         Initial state.
-    method : str
-        One of :data:`POINT_METHODS` (see the module docstring).
+    method : str or callable
+        One of :data:`POINT_METHODS` (see the module docstring), or a function
+        ``f(problem, x0, **options) -> PointResult`` (it receives ``rng``/``verbose`` when
+        its signature takes them).
+    rng : numpy Generator, int or None
+        Randomness of the sampling methods (genzps, particle, voronoi); ignored by the others.
+    verbose : bool
+        Method progress (e.g. one line per CCP iteration) and a one-line summary.
     **options
         Method options (e.g. ``pwa_accuracy`` for chance-open, ``max_input_viol_prob`` for
         chance-affine, ``accuracy`` for genzps-open, ``n_particles`` for particle-open).
@@ -58,32 +95,30 @@ def sreach_point(problem: ReachProblem, x0, method: str = "chance-open", **optio
     Returns
     -------
     PointResult
-        ``x0 ∉ T_0`` gives probability 0 with status ``"x0-outside-initial-set"``; solver
-        failures give probability 0 with a status saying which — never an exception from
-        inside a solver, never a made-up bound.
+        ``x0 ∉ T_0`` gives probability 0 with status ``"x0-outside-initial-set"`` (options are
+        validated first); solver failures give probability 0 with a status saying which —
+        never an exception from inside a solver, never a made-up bound.
     """
     if not isinstance(problem, ReachProblem):
         raise TypeError(f"problem: expected a ReachProblem, got {type(problem).__name__}")
-    if method not in POINT_METHODS:
-        raise ValueError(f"method: expected one of {sorted(POINT_METHODS)}, got {method!r}")
+    if callable(method):
+        fn, name = method, getattr(method, "__name__", repr(method))
+    elif isinstance(method, str) and method in POINT_METHODS:
+        fn, name = POINT_METHODS[method], method
+    else:
+        raise ValueError(f"method: expected one of {sorted(POINT_METHODS)} or a callable, got {method!r}")
     x0 = as_vector(x0, "x0", dim=problem.state_dim)
-    if not problem.tube.contains_initial(x0):
-        return PointResult(
-            probability=0.0,
-            is_lower_bound=True,
-            controller=None,
-            status=Status.OUTSIDE_INITIAL_SET,
-            solve_time=0.0,
-            method=method,
-            x0=x0,
-            problem=problem,
-            message="x0 is not in T_0, so the tube is violated at k = 0",
-        )
-    module_name, func_name = POINT_METHODS[method]
-    module = importlib.import_module(f"{__package__}.{module_name}")
-    solve = getattr(module, func_name)
+    names, var_kw = _option_names(fn)
+    check_options(name, fn, options)
+    for key, value in (("rng", rng), ("verbose", verbose)):
+        if key in names or var_kw:
+            options[key] = value
     t0 = time.perf_counter()
-    result = solve(problem, x0, **options)
+    result = fn(problem, x0, **options)
+    if not isinstance(result, PointResult):
+        raise TypeError(f"method: {name} returned {type(result).__name__}, expected a PointResult")
     if not result.solve_time:
         result.solve_time = time.perf_counter() - t0
+    if verbose:
+        print(f"sreach_point[{name}]: {result!r}")
     return result

@@ -9,6 +9,8 @@ never flagged as lower bounds.
 
 from __future__ import annotations
 
+import enum
+import time
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional
 
@@ -16,19 +18,27 @@ import numpy as np
 
 from sreach_gym.models import AffineController, simulate
 
-__all__ = ["PointResult", "Status"]
+__all__ = ["PointResult", "Status", "outside_initial_set"]
 
 
-class Status:
-    """Status strings of a :class:`PointResult`."""
+class Status(str, enum.Enum):
+    """Status of a :class:`PointResult` (a ``str``: ``r.status == "optimal"`` works)."""
 
     OPTIMAL = "optimal"  # solved; probability is meaningful
     OUTSIDE_INITIAL_SET = "x0-outside-initial-set"  # x0 ∉ T_0: probability 0
     INFEASIBLE = "infeasible"  # the method's program has no solution (e.g. risk > 0.5 per row)
     SOLVER_FAILED = "solver-failed"  # the solver stopped without a usable solution
+    TIME_LIMIT = "time-limit"  # the solver reached its time limit without a usable solution
     NOT_CONVERGED = "not-converged"  # iterative method hit its iteration limit
 
-    SUCCESSFUL = (OPTIMAL, NOT_CONVERGED)
+    def __str__(self) -> str:
+        return self.value
+
+    __format__ = str.__format__
+
+
+#: Statuses whose controller is usable.
+Status.SUCCESSFUL = (Status.OPTIMAL, Status.NOT_CONVERGED)
 
 
 @dataclass
@@ -74,6 +84,24 @@ class PointResult:
     message: str = ""
     extra: Dict[str, Any] = field(default_factory=dict)
 
+    # ------------------------------------------------------------ the two result helpers
+    @classmethod
+    def failed(cls, method: str, problem, x0, status, message: str, t0: Optional[float] = None, *,
+               is_lower_bound: bool = True, extra: Optional[Dict[str, Any]] = None, **fields) -> "PointResult":
+        """Probability 0, no controller (a failure is never a made-up bound)."""
+        return cls(probability=0.0, is_lower_bound=is_lower_bound, controller=None, status=Status(status),
+                   solve_time=_elapsed(t0), method=method, x0=x0, problem=problem, message=message,
+                   extra=dict(extra or {}), **fields)
+
+    @classmethod
+    def solved(cls, method: str, problem, x0, probability: float, controller, t0: Optional[float] = None, *,
+               is_lower_bound: bool, status=Status.OPTIMAL, message: str = "",
+               extra: Optional[Dict[str, Any]] = None, **fields) -> "PointResult":
+        """A synthesised controller with its bound (``is_lower_bound``) or estimate."""
+        return cls(probability=float(probability), is_lower_bound=bool(is_lower_bound), controller=controller,
+                   status=Status(status), solve_time=_elapsed(t0), method=method, x0=x0, problem=problem,
+                   message=message, extra=dict(extra or {}), **fields)
+
     @property
     def success(self) -> bool:
         return self.status in Status.SUCCESSFUL and self.controller is not None
@@ -114,3 +142,18 @@ class PointResult:
             f"PointResult(method={self.method!r}, probability={self.probability:.4f} ({kind}), "
             f"status={self.status!r}, solve_time={self.solve_time * 1e3:.1f} ms)"
         )
+
+
+def _elapsed(t0: Optional[float]) -> float:
+    return 0.0 if t0 is None else time.perf_counter() - t0
+
+
+def outside_initial_set(method: str, problem, x0, t0: Optional[float] = None) -> Optional[PointResult]:
+    """The result for x0 ∉ T_0 (probability 0: the tube is violated at k = 0), else None.
+
+    Every point method calls this *after* validating its options, so bad options raise
+    whatever x0 is."""
+    if problem.tube.contains_initial(x0):
+        return None
+    return PointResult.failed(method, problem, x0, Status.OUTSIDE_INITIAL_SET,
+                              "x0 is not in T_0, so the tube is violated at k = 0", t0)

@@ -5,25 +5,20 @@
   per-step re-optimisation of the bias with the feedback gain kept
 - :class:`ObstacleShield` — open-loop plans among linear-Gaussian moving obstacles
   (StochasticObstacles-v0), linearised avoidance rows (§3.7)
+
+Plans are :mod:`.plans` objects; the per-step LPs are :mod:`.step_lp`; :mod:`.registry` is
+the one table of shields.
 """
 
-from .base import Shield, ShieldStatus, sub_problem
+from .base import Shield, ShieldStatus, check_alpha, sub_problem
+from .plans import AffinePlan, OpenLoopPlan, Plan
 from .chance_open import ChanceOpenShield
 from .chance_affine import ChanceAffineShield
 from .obstacles import ObstacleShield
+from .registry import SHIELD_METHODS, SHIELDS, env_kind, make_shield, shield_class, shield_for_env
 
 __all__ = [
-    "Shield", "ShieldStatus", "sub_problem", "ChanceOpenShield", "ChanceAffineShield", "ObstacleShield",
-    "make_shield", "SHIELD_METHODS",
+    "Shield", "ShieldStatus", "check_alpha", "sub_problem", "Plan", "OpenLoopPlan", "AffinePlan",
+    "ChanceOpenShield", "ChanceAffineShield", "ObstacleShield",
+    "SHIELDS", "SHIELD_METHODS", "env_kind", "shield_class", "make_shield", "shield_for_env",
 ]
-
-SHIELD_METHODS = ("chance-open", "chance-affine")
-
-
-def make_shield(problem, method: str = "chance-open", **kwargs):
-    """The shield of ``method`` for ``problem`` (keyword options are the class's)."""
-    if method == "chance-open":
-        return ChanceOpenShield(problem, **kwargs)
-    if method == "chance-affine":
-        return ChanceAffineShield(problem, **kwargs)
-    raise ValueError(f"method: expected one of {SHIELD_METHODS}, got {method!r}")

@@ -82,21 +82,23 @@ executed.
 
 from __future__ import annotations
 
+import enum
 import math
-import threading
 import time
-import weakref
-from typing import Any, Dict
+from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
 
-from sreach_gym.models import LinearSystem, ReachProblem
+from sreach_gym.models import ReachProblem
+from sreach_gym.models.highs import SolveStatus
 
-__all__ = ["Shield", "sub_problem", "ShieldStatus", "check_alpha"]
+from .plans import OpenLoopPlan, Plan
+
+__all__ = ["Shield", "ShieldStatus", "check_alpha", "sub_problem"]
 
 
-class ShieldStatus:
-    """Values of ``info["shield/status"]``."""
+class ShieldStatus(str, enum.Enum):
+    """Values of ``info["shield/status"]`` (a ``str``: ``status == "accepted"`` works)."""
 
     RESET = "reset"  # reset: a plan reaching alpha was synthesised
     UNCERTIFIED = "uncertified"  # reset: no plan reaches alpha (max-safety plan used)
@@ -109,8 +111,17 @@ class ShieldStatus:
     FALLBACK_SOLVER = "fallback-solver-failed"  # solver error / unexpected status
     EXHAUSTED = "budget-counted-event"  # the previous plan's first input left U (counted)
 
+    def __str__(self) -> str:
+        return self.value
+
+    __format__ = str.__format__
+
+
+_FALLBACKS = (ShieldStatus.FALLBACK_INFEASIBLE, ShieldStatus.FALLBACK_VERIFY, ShieldStatus.FALLBACK_SOLVER)
+
 
 def check_alpha(alpha) -> float:
+    """α as a float in (0, 1) — the one rule of the project (shields, sets, evaluation)."""
     try:
         a = float(alpha)
     except (TypeError, ValueError) as exc:
@@ -120,47 +131,19 @@ def check_alpha(alpha) -> float:
     return a
 
 
-# ============================================================================================
-# sub-problems: the remaining horizon from time t (cached per problem)
-# ============================================================================================
-_SUBS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-_SUBS_LOCK = threading.Lock()
-
-
-def _shifted_system(system: LinearSystem, t: int, N: int) -> LinearSystem:
-    if t == 0 or not system.is_time_varying:
-        return system
-    ks = range(t, N)
-    A = np.stack([system.state_matrix(k) for k in ks])
-    B = np.stack([system.input_matrix(k) for k in ks])
-    if system.disturbance is None:
-        return LinearSystem(A, B, input_set=system.input_set)
-    F = np.stack([system.disturbance_matrix(k) for k in ks])
-    return LinearSystem(A, B, input_set=system.input_set, disturbance=system.disturbance, F=F)
+def _unit_interval(value, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name}: expected a number in (0, 1), got {value!r}") from exc
+    if not (math.isfinite(v) and 0 < v < 1):
+        raise ValueError(f"{name}: expected a number in (0, 1), got {value!r}")
+    return v
 
 
 def sub_problem(problem: ReachProblem, t: int) -> ReachProblem:
-    """The reach problem of the remaining horizon from time ``t``: dynamics from t, T_t..T_N.
-
-    ``sub_problem(p, 0) is p``. Cached per problem, so the lifted matrices and every solver
-    model built on a sub-problem are built once per env (per process).
-    """
-    N = problem.horizon
-    if not 0 <= t < N:
-        raise ValueError(f"t: expected 0 <= t < {N}, got {t}")
-    if t == 0:
-        return problem
-    with _SUBS_LOCK:
-        per = _SUBS.get(problem)
-        if per is None:
-            per = _SUBS[problem] = {}
-        sp = per.get(t)
-    if sp is None:
-        sp = ReachProblem(_shifted_system(problem.system, t, N), problem.tube.truncated(t),
-                          name=f"{problem.name}[{t}:]")
-        with _SUBS_LOCK:
-            per[t] = sp
-    return sp
+    """The reach problem of the remaining horizon from time ``t`` (``problem.tail_problem(t)``)."""
+    return problem.tail_problem(t)
 
 
 # ============================================================================================
@@ -169,9 +152,12 @@ def sub_problem(problem: ReachProblem, t: int) -> ReachProblem:
 class Shield:
     r"""Risk-budget-tracking shield for one :class:`ReachProblem` (module docstring).
 
-    Subclasses implement the plan type: :meth:`_synthesise`, :meth:`_exact_risk`,
-    :meth:`_first_input`, :meth:`_clip_plan`, :meth:`_shift`, :meth:`_fixed_first` and
-    :meth:`_project`. The base class does the bookkeeping and guarantees the invariant
+    A subclass implements three hooks on :class:`~safety_filters.shields.plans.Plan` objects:
+    :meth:`synthesise` (a certified plan from x_t at time t), :meth:`plan_with_first` (the
+    least-risk plan whose first input is the proposal) and :meth:`project` (the closest
+    admissible first input) — and may override :meth:`risk` / :meth:`shift` when its plans
+    carry more than the tube (the obstacle shield) and :meth:`sync` to read extra state from
+    the env. The base class does the bookkeeping and guarantees the invariant
     R_t(chosen plan) ≤ b_t.
 
     Parameters
@@ -204,7 +190,8 @@ class Shield:
         input (no solve, no intervention).
 
     State (picklable): the problem, the options, the current plan and budget. Solver models
-    live in per-process caches keyed by the problem and are rebuilt lazily after unpickling.
+    live with the problem's compiled data (``problem.compile()``), which is rebuilt lazily
+    after unpickling.
     """
 
     method = "base"
@@ -214,33 +201,25 @@ class Shield:
                  reset_budget: str = "plan"):
         if not isinstance(problem, ReachProblem):
             raise TypeError(f"problem: expected a ReachProblem, got {type(problem).__name__}")
-        dist = problem.system.disturbance
-        if dist is not None and not getattr(dist, "is_gaussian", False):
-            raise ValueError("problem: the shields need a Gaussian disturbance (chance constraints)")
+        problem.compile().require_gaussian("the shields")
         self.problem = problem
         self.alpha = check_alpha(alpha)
         if norm not in ("l2", "l1", "linf"):
             raise ValueError(f"norm: expected 'l2', 'l1' or 'linf', got {norm!r}")
         self.norm = norm
-        m = problem.input_dim
+        self.m = m = problem.input_dim
         if m < 1:
             raise ValueError("problem: the system has no inputs")
-        if weights is None:
-            w = np.ones(m)
-        else:
-            w = np.asarray(weights, dtype=float).reshape(-1)
-            if w.size != m or not np.all(np.isfinite(w)) or np.any(w <= 0):
-                raise ValueError(f"weights: expected {m} positive finite numbers, got {weights!r}")
+        w = np.ones(m) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
+        if w.size != m or not np.all(np.isfinite(w)) or np.any(w <= 0):
+            raise ValueError(f"weights: expected {m} positive finite numbers, got {weights!r}")
         self.weights = w
-        pa = float(pwa_accuracy)
-        if not (math.isfinite(pa) and 0 < pa < 1):
-            raise ValueError(f"pwa_accuracy: expected a number in (0, 1), got {pwa_accuracy!r}")
-        self.pwa_accuracy = pa
-        spa = float(step_pwa_accuracy)
-        if not (math.isfinite(spa) and 0 < spa < 1):
-            raise ValueError(f"step_pwa_accuracy: expected a number in (0, 1), got {step_pwa_accuracy!r}")
-        self.step_pwa_accuracy = spa
-        self.match_tol = float(match_tol)
+        self.pwa_accuracy = _unit_interval(pwa_accuracy, "pwa_accuracy")
+        self.step_pwa_accuracy = _unit_interval(step_pwa_accuracy, "step_pwa_accuracy")
+        mt = float(match_tol)
+        if not (math.isfinite(mt) and mt >= 0):
+            raise ValueError(f"match_tol: expected a finite number >= 0, got {match_tol!r}")
+        self.match_tol = mt
         if reset_budget not in ("plan", "alpha"):
             raise ValueError(f"reset_budget: expected 'plan' or 'alpha', got {reset_budget!r}")
         self.reset_budget = reset_budget
@@ -250,83 +229,116 @@ class Shield:
             raise ValueError("problem: the shields need a bounded axis-aligned box input set")
         self.u_lo, self.u_hi = np.asarray(bb[0], float), np.asarray(bb[1], float)
         self.N = problem.horizon
-        self.m = m
-        # episode state
-        self.t = None
-        self.x = None
-        self.plan = None  # the fallback for the current step (a plan from (t, x))
-        self.budget = None
-        self.reset_risk = None
-        self.certified = None
-        self.last_u = None
+        self._clear_episode()
 
-    # ------------------------------------------------------------------ subclass hooks
-    def _synthesise(self, x0):  # -> (plan or None, status message)
+    def _clear_episode(self) -> None:
+        self.t: Optional[int] = None
+        self.x: Optional[np.ndarray] = None
+        self.plan: Optional[Plan] = None  # the fallback for the current step (a plan from (t, x))
+        self.budget: Optional[float] = None
+        self.fb_risk: Optional[float] = None
+        self.reset_risk: Optional[float] = None
+        self.certified: Optional[bool] = None
+        self.reset_status: Optional[ShieldStatus] = None
+        self.reset_message = ""
+        self.last_u: Optional[np.ndarray] = None
+        self.chosen: Optional[Plan] = None
+        self.chosen_risk: Optional[float] = None
+
+    # ------------------------------------------------------------------ construction from an env
+    @classmethod
+    def from_env(cls, env, **kwargs) -> "Shield":
+        """The shield of ``env.unwrapped`` (its ``problem``; subclasses read more)."""
+        return cls(env.unwrapped.problem, **kwargs)
+
+    def sync(self, env) -> None:
+        """Read what the shield needs from the env besides its state (before reset/observe)."""
+
+    def overlays(self, env, alpha: float = 1e-3, steps: int = 13):
+        """Polygons (vertex arrays) to draw over the env's frame: none by default (the obstacle
+        shield draws its keep-out sets at occupancy level ``alpha`` for ``steps`` steps)."""
+        return None
+
+    # ------------------------------------------------------------------ the hooks
+    def synthesise(self, t: int, x) -> Tuple[Optional[Plan], str]:
+        """A certified plan from x at time t (the method's max-safety plan), and a message."""
         raise NotImplementedError
 
-    def _exact_risk(self, t: int, x, plan) -> float:
+    def plan_with_first(self, t: int, x, u, fallback: Plan) -> Tuple[SolveStatus, Optional[Plan]]:
+        """The least-risk plan from (t, x) with first input u (conservative LP)."""
         raise NotImplementedError
 
-    def _first_input(self, plan) -> np.ndarray:
+    def project(self, t: int, x, u, budget: float, fallback: Plan) -> Tuple[SolveStatus, Optional[Plan]]:
+        """A plan from (t, x) with conservative risk ≤ budget and first input closest to u."""
         raise NotImplementedError
 
-    def _clip_plan(self, plan):
-        raise NotImplementedError
+    def trivial_plan(self, t: int, x) -> Plan:
+        """The plan used when the synthesis fails: the input box's centre at every step."""
+        return OpenLoopPlan(np.tile(0.5 * (self.u_lo + self.u_hi), self.N - t), self.m, t)
 
-    def _shift(self, t: int, plan, x, u, x_next):
-        raise NotImplementedError
+    def data(self, t: int):
+        """The compiled data of the remaining horizon from t."""
+        return self.problem.compile().tail(t)
 
-    def _fixed_first(self, t: int, x, u, plan):  # -> (code, plan or None)
-        raise NotImplementedError
+    def risk(self, t: int, x, plan: Plan) -> float:
+        """R_t(π; x), the exact Boole risk of a plan (:meth:`Plan.exact_risk`)."""
+        return float(plan.exact_risk(self.data(t), x))
 
-    def _project(self, t: int, x, u, budget, plan):  # -> (code, plan or None)
-        raise NotImplementedError
+    def shift(self, t: int, plan: Plan, x, u, x_next) -> Optional[Plan]:
+        """The remainder of ``plan`` from t+1 (:meth:`Plan.shift`)."""
+        return plan.shift(self.data(t), x, u, x_next)
 
-    def _trivial_plan(self, t: int, x):
-        raise NotImplementedError
+    def clip(self, plan: Plan) -> Plan:
+        return plan.clip(self.u_lo, self.u_hi)
 
     # ------------------------------------------------------------------ API
-    def reset(self, x0) -> Dict[str, Any]:
-        """Certify a plan from x0; returns the reset ``info`` entries."""
-        t0 = time.perf_counter()
-        x0 = np.array(x0, dtype=float).reshape(-1)
-        if x0.size != self.problem.state_dim or not np.all(np.isfinite(x0)):
-            raise ValueError(f"x0: expected {self.problem.state_dim} finite numbers, got {x0!r}")
+    def reset(self, x0, t: int = 0) -> Dict[str, Any]:
+        """Certify a plan from x0 (at time ``t``, 0 for an episode); returns the reset ``info``."""
+        t_start = time.perf_counter()
+        x0 = self.check_state(x0)
         try:
-            plan, msg = self._synthesise(x0)
+            plan, msg = self.synthesise(t, x0)
         except Exception as exc:  # synthesis errors are reported, never silent
             plan, msg = None, f"synthesis raised {exc!r}"
         status = ShieldStatus.RESET
         if plan is None:
-            plan = self._trivial_plan(0, x0)
-            status = ShieldStatus.SYNTHESIS_FAILED
-        plan = self._clip_plan(plan)
-        risk = float(self._exact_risk(0, x0, plan))
-        self.t, self.x, self.plan = 0, x0, plan
+            plan, status = self.trivial_plan(t, x0), ShieldStatus.SYNTHESIS_FAILED
+        plan = self.clip(plan)
+        risk = self.risk(t, x0, plan)
+        self._clear_episode()
+        self.t, self.x, self.plan = t, x0, plan
         self.budget = self.reset_risk = self.fb_risk = risk
-        self.certified = bool(status == ShieldStatus.RESET and 1.0 - risk >= self.alpha)
+        self.certified = bool(status is ShieldStatus.RESET and 1.0 - risk >= self.alpha)
         if self.certified and self.reset_budget == "alpha":
             self.budget = self.reset_risk = max(risk, 1.0 - self.alpha)
-        if status == ShieldStatus.RESET and not self.certified:
+        if status is ShieldStatus.RESET and not self.certified:
             status = ShieldStatus.UNCERTIFIED
         self.reset_status, self.reset_message = status, msg
-        self.last_u = None
         cert = max(0.0, 1.0 - self.budget)
         return {
-            "shield/certificate": cert,
-            "shield/reset_certificate": cert,
-            "shield/budget": self.budget,
-            "shield/plan_risk": risk,
-            "shield/certified": self.certified,
-            "shield/status": status,
-            "shield/message": msg,
-            "shield/solve_ms": 1e3 * (time.perf_counter() - t0),
+            "shield/certificate": cert, "shield/reset_certificate": cert, "shield/budget": self.budget,
+            "shield/plan_risk": risk, "shield/certified": self.certified, "shield/status": status,
+            "shield/message": msg, "shield/solve_ms": 1e3 * (time.perf_counter() - t_start),
             "shield/method": self.method,
         }
 
+    def check_state(self, x) -> np.ndarray:
+        """The state as (n,) float64; ``ValueError`` on a wrong size or non-finite entries."""
+        n = self.problem.state_dim
+        arr = np.asarray(x)
+        if np.iscomplexobj(arr):
+            raise TypeError(f"x: expected {n} real numbers, got a complex array")
+        x = np.array(arr, dtype=float).reshape(-1)
+        if x.size != n or not np.all(np.isfinite(x)):
+            raise ValueError(f"x: expected {n} finite numbers, got {np.asarray(arr).tolist()!r}")
+        return x
+
     def check_proposal(self, u_rl) -> np.ndarray:
         """The proposal as (m,) float64; ``ValueError`` on NaN/inf or a wrong size."""
-        u = np.asarray(u_rl, dtype=np.float64)
+        arr = np.asarray(u_rl)
+        if np.iscomplexobj(arr):
+            raise TypeError(f"action: expected {self.m} real number(s), got a complex array")
+        u = np.asarray(arr, dtype=np.float64)
         if u.size != self.m:
             raise ValueError(f"action: expected {self.m} number(s), got shape {np.shape(u_rl)}")
         u = u.reshape(self.m)
@@ -343,107 +355,117 @@ class Shield:
             raise RuntimeError("shield: call reset() first")
         if self.t >= self.N:
             raise RuntimeError(f"shield: the horizon N={self.N} has been reached; call reset()")
-        t0 = time.perf_counter()
+        t_start = time.perf_counter()
         u_prop_raw = self.check_proposal(u_rl)
         u_prop = np.minimum(np.maximum(u_prop_raw, self.u_lo), self.u_hi)  # the env clips too
-        t, x, b, fb = self.t, self.x, self.budget, self.plan
-        u_fb = self._first_input(fb)
-        chosen, status, risk = None, None, None
-        code = ""
-        fb_in_box = bool(np.all(u_fb >= self.u_lo) and np.all(u_fb <= self.u_hi))
-        if not fb_in_box:
-            # only feedback plans: the previous plan's input row at this time was violated,
-            # an event already counted as a failure (it is a resolved row of b_t, which is
-            # then >= 1: certificate 0). Clip, and continue with the clipped fallback's exact
-            # risk as the step budget (reported as shield/step_budget).
-            fb = self._clip_plan(fb)
-            b_eff = float(self._exact_risk(t, x, fb))
-            status_fb = ShieldStatus.EXHAUSTED
-        else:
-            b_eff = b
-            status_fb = None
-        fb_risk = b_eff if not fb_in_box else self.fb_risk
-        if fb_in_box and np.max(np.abs(u_prop - u_fb)) <= self.match_tol:
-            chosen, status, risk = fb, ShieldStatus.FOLLOWS_PLAN, fb_risk
-        else:
-            code, plan = self._safe_call(self._fixed_first, t, x, u_prop, fb)
-            if plan is not None:
-                plan = self._clip_plan(plan)
-                r = float(self._exact_risk(t, x, plan))
-                if r <= b_eff:
-                    chosen, status, risk = plan, ShieldStatus.ACCEPTED, r
-            if chosen is None:
-                code, plan = self._safe_call(self._project, t, x, u_prop, b_eff, fb)
-                if plan is not None:
-                    plan = self._clip_plan(plan)
-                    r = float(self._exact_risk(t, x, plan))
-                    if r <= b_eff:
-                        chosen, status, risk = plan, ShieldStatus.PROJECTED, r
-                    else:
-                        code = "verify"
-                if chosen is None:
-                    chosen, risk = fb, fb_risk
-                    status = {"infeasible": ShieldStatus.FALLBACK_INFEASIBLE,
-                              "verify": ShieldStatus.FALLBACK_VERIFY}.get(code, ShieldStatus.FALLBACK_SOLVER)
-        if status_fb is not None and status in (ShieldStatus.FALLBACK_INFEASIBLE, ShieldStatus.FALLBACK_VERIFY,
-                                                ShieldStatus.FALLBACK_SOLVER):
-            status = status_fb
-        u = np.array(self._first_input(chosen), dtype=np.float64)
-        u = np.minimum(np.maximum(u, self.u_lo), self.u_hi)
+        fb, b_eff, fb_risk, exhausted = self._fallback()
+        chosen, status, risk, code = self._choose(u_prop, fb, b_eff, fb_risk, exhausted)
+        if exhausted and status in _FALLBACKS:
+            status = ShieldStatus.EXHAUSTED
+        u = np.minimum(np.maximum(chosen.first_input(), self.u_lo), self.u_hi)
         if not (np.all(np.isfinite(u)) and np.all(u >= self.u_lo) and np.all(u <= self.u_hi)):
             raise RuntimeError(f"shield: internal error, executed input {u} outside U")  # pragma: no cover
-        self._chosen, self._chosen_risk = chosen, risk
-        self.last_u = u
-        # an intervention: the shield changed the (box-clipped) proposal
-        intervened = bool(np.max(np.abs(u - u_prop)) > self.match_tol)
-        info = {
-            "shield/step_budget": b_eff,
-            "shield/plan_risk": risk,
-            "shield/intervened": intervened,
-            "shield/proposed_action": u_prop_raw.copy(),
-            "shield/executed_action": u.copy(),
-            "shield/status": status,
-            "shield/solver": code,
-            "shield/solve_ms": 1e3 * (time.perf_counter() - t0),
-            "shield/certified": self.certified,
+        self.chosen, self.chosen_risk, self.last_u = chosen, risk, u
+        return u, {
+            "shield/step_budget": b_eff, "shield/plan_risk": risk,
+            # an intervention: the shield changed the (box-clipped) proposal
+            "shield/intervened": bool(np.max(np.abs(u - u_prop)) > self.match_tol),
+            "shield/proposed_action": u_prop_raw.copy(), "shield/executed_action": u.copy(),
+            "shield/status": status, "shield/solver": str(code),
+            "shield/solve_ms": 1e3 * (time.perf_counter() - t_start), "shield/certified": self.certified,
             "shield/reset_certificate": max(0.0, 1.0 - self.reset_risk),
         }
-        return u, info
 
-    def observe(self, x_next) -> Dict[str, Any]:
-        """Advance to t+1 with the observed state; returns the budget entries for x_{t+1}."""
-        t0 = time.perf_counter()
-        x_next = np.array(x_next, dtype=float).reshape(-1)
-        t = self.t
-        t1 = t + 1
-        if t1 >= self.N:
-            self.plan, self.budget = self._chosen, 0.0
+    def _fallback(self):
+        """(fallback plan, step budget, its risk, exhausted).
+
+        Only feedback plans can have a first input outside U: the previous plan's input row at
+        this time was violated, an event already counted as a failure (a resolved row of b_t,
+        which is then ≥ 1: certificate 0). The fallback is clipped and its exact risk is the
+        step budget."""
+        fb = self.plan
+        u_fb = fb.first_input()
+        if np.all(u_fb >= self.u_lo) and np.all(u_fb <= self.u_hi):
+            return fb, self.budget, self.fb_risk, False
+        fb = self.clip(fb)
+        r = self.risk(self.t, self.x, fb)
+        return fb, r, r, True
+
+    def _choose(self, u_prop, fb, budget, fb_risk, exhausted):
+        """(plan, status, exact risk, solver code): cheapest admissible candidate first."""
+        t, x = self.t, self.x
+        if not exhausted and np.max(np.abs(u_prop - fb.first_input())) <= self.match_tol:
+            return fb, ShieldStatus.FOLLOWS_PLAN, fb_risk, ""
+        code, plan = self._safe(self.plan_with_first, t, x, u_prop, fb)
+        risk = self._verified(t, x, plan, budget)
+        if risk is not None:
+            return self.clip(plan), ShieldStatus.ACCEPTED, risk, code
+        code, plan = self._safe(self.project, t, x, u_prop, budget, fb)
+        risk = self._verified(t, x, plan, budget)
+        if risk is not None:
+            return self.clip(plan), ShieldStatus.PROJECTED, risk, code
+        if plan is not None:
+            status = ShieldStatus.FALLBACK_VERIFY
+        elif code is SolveStatus.INFEASIBLE:
+            status = ShieldStatus.FALLBACK_INFEASIBLE
         else:
-            nxt = self._shift(t, self._chosen, self.x, self.last_u, x_next)
-            self.plan = nxt
-            self.budget = float(self._exact_risk(t1, x_next, nxt))
-        self.fb_risk = self.budget
-        self.t, self.x = t1, x_next
-        return {
-            "shield/budget": self.budget,
-            "shield/certificate": max(0.0, 1.0 - self.budget),
-            "shield/observe_ms": 1e3 * (time.perf_counter() - t0),
-        }
+            status = ShieldStatus.FALLBACK_SOLVER
+        return fb, status, fb_risk, code
 
-    # ------------------------------------------------------------------ helpers
+    def _verified(self, t, x, plan, budget) -> Optional[float]:
+        """The exact risk of the clipped plan if it fits the budget (no tolerance), else None."""
+        if plan is None:
+            return None
+        r = self.risk(t, x, self.clip(plan))
+        return r if r <= budget else None
+
     @staticmethod
-    def _safe_call(fn, *args):
+    def _safe(fn, *args):
         try:
             return fn(*args)
         except Exception as exc:  # solver trouble -> fallback, reported in the status
             return f"error: {exc!r}", None
 
-    def __getstate__(self):
-        state = self.__dict__.copy()
-        for k in list(state):
-            if k.startswith("_cache"):
-                state[k] = None
-        return state
+    def observe(self, x_next) -> Dict[str, Any]:
+        """Advance to t+1 with the observed state; returns the budget entries for x_{t+1}."""
+        if self.chosen is None:
+            raise RuntimeError("shield: call filter() before observe()")
+        t_start = time.perf_counter()
+        x_next = self.check_state(x_next)
+        t1 = self.t + 1
+        if t1 >= self.N:
+            self.plan, self.budget = self.chosen, 0.0
+        else:
+            self.plan = self.shift(self.t, self.chosen, self.x, self.last_u, x_next)
+            self.budget = self.risk(t1, x_next, self.plan)
+        self.fb_risk = self.budget
+        self.t, self.x = t1, x_next
+        self.chosen = None
+        return {
+            "shield/budget": self.budget,
+            "shield/certificate": max(0.0, 1.0 - self.budget),
+            "shield/observe_ms": 1e3 * (time.perf_counter() - t_start),
+        }
 
-    def __setstate__(self, state):
-        self.__dict__.update(state)
+    def certify_action(self, state, action, t: Optional[int] = None):
+        """One-shot filter (safe-control-gym style): the input the shield would execute for
+        ``action`` at ``state`` and its certificate, without touching the running episode.
+
+        A plan is synthesised from ``state`` at time ``t`` (default: the episode's current
+        time, 0 outside an episode) with budget b = its own risk (``reset_budget="plan"``) or
+        1 − alpha (``"alpha"``, when certified); the proposal is then filtered as in a step.
+        Returns ``(u, info)`` with ``info["shield/certificate"]`` = 1 − (exact risk of the chosen
+        plan) and the step's entries."""
+        saved = {k: getattr(self, k) for k in ("t", "x", "plan", "budget", "fb_risk", "reset_risk", "certified",
+                                               "reset_status", "reset_message", "last_u", "chosen", "chosen_risk")}
+        t = (self.t if self.t is not None and self.t < self.N else 0) if t is None else int(t)
+        try:
+            rinfo = self.reset(state, t)
+            u, info = self.filter(action)
+        finally:
+            self.__dict__.update(saved)
+        info = dict(info)
+        info["shield/certificate"] = max(0.0, 1.0 - info["shield/plan_risk"])
+        info["shield/reset_certificate"] = rinfo["shield/reset_certificate"]
+        info["shield/certified"] = rinfo["shield/certified"]
+        return u, info

@@ -28,34 +28,34 @@ so the chance constraints (5.6f)–(5.6g) with the PWA quantile ℓ⁺ (5.2) bec
     p_j^\top (d + M_t\mu_W) + \sigma^u_j z^u_j \le q_j,\quad
     z \ge m_k\delta + c_k,\quad \textstyle\sum\delta \le b_t,
 
-with u_t = d_0 ∈ 𝒰 a hard constraint (it is deterministic). This is built from
-:mod:`safety_filters.reach.chance`'s pieces (the same :func:`pwa_quantile` chords, the same
-deterministic-row margin, the same exact tails for the verification), as a variant of
-:class:`~safety_filters.reach.chance.ChanceOpenLP` (which fixes σ to the open-loop values):
-the only change is the σ column and the added input rows. The fallback (the previous
-plan's remainder) is a point of this LP family, so re-optimising d can only keep or lower
-the risk of the feedback part; the gains themselves are those of the reset CCP.
+with u_t = d_0 ∈ 𝒰 a hard constraint (it is deterministic). These rows are
+:meth:`ChanceRows.fixed_gain <safety_filters.reach.chance.ChanceRows.fixed_gain>` — the one
+chance LP family, the same ℓ⁺ chords, deterministic-row margin and exact tails — in the shared
+:class:`~safety_filters.shields.step_lp.StepLP`. The fallback (the previous plan's remainder)
+is a point of this LP family, so re-optimising d can only keep or lower the risk of the
+feedback part; the gains themselves are those of the reset CCP.
 
 w_t is recovered from the observed state, w_t = F_t⁺ (x_{t+1} − A_t x_t − B_t u_t), exact
 when F_t has full column rank (checked at construction: a clear error otherwise), and folded
-into the remainder's bias (:meth:`AffineController.shifted`).
+into the remainder's bias (:meth:`AffinePlan.shift <safety_filters.shields.plans.AffinePlan.shift>`).
 
-Solves: one HiGHS LP per step (rebuilt per step: σ depends on the episode's M; the LP has
-O(L + L_u) rows × pieces and takes a few ms), in two modes like the chance-open shield
+Solves: the LP of step t depends on the episode's gain M_t only, so it is built once per
+(t, gain) and re-solved with new right-hand sides, in two modes like the chance-open shield
 (admissibility with u_t fixed, then the projection).
 """
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
-from sreach_gym.models import AffineController
 from safety_filters.reach import chance_affine as _ca
-from safety_filters.reach.chance import boole_risk, chance_data, pwa_quantile
+from safety_filters.reach.chance import ChanceRows, pwa_quantile
 
-from ._solvers import RiskLP
-from .base import Shield, sub_problem
-from .chance_open import norm_rows
+from .base import Shield
+from .plans import AffinePlan
+from .step_lp import StepLP
 
 __all__ = ["ChanceAffineShield"]
 
@@ -81,85 +81,63 @@ class ChanceAffineShield(Shield):
     def __init__(self, problem, alpha: float = 0.8, *, max_input_viol_prob: float = 0.05,
                  ccp_options=None, **kwargs):
         super().__init__(problem, alpha, **kwargs)
-        dui = float(max_input_viol_prob)
+        try:
+            dui = float(max_input_viol_prob)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"max_input_viol_prob: expected a value in (0, 1), got {max_input_viol_prob!r}") from exc
         if not 0 < dui < 1:
             raise ValueError(f"max_input_viol_prob: expected a value in (0, 1), got {max_input_viol_prob!r}")
         self.max_input_viol_prob = dui
         self.ccp_options = dict(ccp_options or {})
-        sys_ = problem.system
         self.p = problem.disturbance_dim
-        self._Fpinv = []
-        for t in range(self.N):
-            F = sys_.disturbance_matrix(t)
-            if np.linalg.matrix_rank(F) < F.shape[1]:
+        for t, F in enumerate(problem.compile().disturbance_matrices):
+            rank = np.linalg.matrix_rank(F)
+            if rank < F.shape[1]:
                 raise ValueError(
-                    f"problem: F_{t} has rank {np.linalg.matrix_rank(F)} < {F.shape[1]} columns; the "
-                    "chance-affine shield recovers w_t from x_(t+1) - A_t x_t - B_t u_t and needs F_t "
-                    "of full column rank")
-            self._Fpinv.append(np.linalg.pinv(F))
-        self._cache_lp = None
+                    f"problem: F_{t} has rank {rank} < {F.shape[1]} columns; the chance-affine shield "
+                    "recovers w_t from x_(t+1) - A_t x_t - B_t u_t and needs F_t of full column rank")
+        self._lps = {}
 
-    # -------------------------------------------------------------- plan type: (M_t, d_t)
-    def _synthesise(self, x0):
-        res = _ca.solve(self.problem, x0, max_input_viol_prob=self.max_input_viol_prob,
+    def synthesise(self, t, x):
+        res = _ca.solve(self.problem.tail_problem(t), x, max_input_viol_prob=self.max_input_viol_prob,
                         pwa_accuracy=self.pwa_accuracy, **self.ccp_options)
         if not res.success:
             return None, f"chance-affine: {res.status}: {res.message}"
         c = res.controller
-        return (np.array(c.M, float), np.array(c.d, float)), f"chance-affine bound {res.probability:.6g}"
+        return AffinePlan(c.M, c.d, self.m, self.p, t), f"chance-affine bound {res.probability:.6g}"
 
-    def _trivial_plan(self, t, x):
-        k = self.N - t
-        return (np.zeros((self.m * k, self.p * k)), np.tile(0.5 * (self.u_lo + self.u_hi), k))
-
-    def _controller(self, plan):
-        M, d = plan
-        return AffineController(M, d, self.m, self.p)
-
-    def _exact_risk(self, t, x, plan):
-        return boole_risk(sub_problem(self.problem, t), x, self._controller(plan)).total
-
-    def _first_input(self, plan):
-        return plan[1][: self.m]
-
-    def _clip_plan(self, plan):
-        M, d = plan
-        d = np.array(d)
-        d[: self.m] = np.minimum(np.maximum(d[: self.m], self.u_lo), self.u_hi)
-        return (M, d)
-
-    def _shift(self, t, plan, x, u, x_next):
-        sys_ = self.problem.system
-        w = self._Fpinv[t] @ (np.asarray(x_next) - sys_.state_matrix(t) @ x - sys_.input_matrix(t) @ u)
-        M, d = plan
-        m, p = self.m, self.p
-        return (np.array(M[m:, p:]), np.array(d[m:]) + M[m:, :p] @ w)
+    def trivial_plan(self, t, x):
+        return AffinePlan.open_loop(np.tile(0.5 * (self.u_lo + self.u_hi), self.N - t), self.m, self.p, t)
 
     # -------------------------------------------------------------- the fixed-gain LP
-    def _lp(self, t, x, M) -> RiskLP:
-        """The fixed-gain LP at time t for state x (module docstring), as a :class:`RiskLP`."""
-        sub = sub_problem(self.problem, t)
-        data = chance_data(sub)
-        m, N = self.m, data.N
-        pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L, 1), 0.5)
-        MS = M @ data.S_W
-        sig_x = np.linalg.norm(data.G @ (data.H @ MS + data.XS), axis=1)
-        u_rows = np.flatnonzero(data.input_time >= 1)  # time-0 inputs: box column bounds
-        Pu = data.P[u_rows]
-        sig_u = np.linalg.norm(Pu @ MS, axis=1)
-        mean_W = data.mu_W
-        rhs_x = data.h - data.GA @ x - data.G @ (data.H @ (M @ mean_W) + data.E @ mean_W)
-        rhs_u = data.q[u_rows] - Pu @ (M @ mean_W)
-        cl, cu = np.full(m * N, -np.inf), np.full(m * N, np.inf)
-        cl[:m], cu[:m] = self.u_lo, self.u_hi
-        return RiskLP(np.vstack([data.GH, Pu]), np.concatenate([rhs_x, rhs_u]),
-                      np.concatenate([sig_x, sig_u]), pwa, cl, cu)
+    def step_lp(self, t: int, M) -> StepLP:
+        """The fixed-gain LP from time t for the gain M (module docstring), built once per (t, M)."""
+        key = (t, hashlib.blake2b(np.ascontiguousarray(M).tobytes(), digest_size=16).digest())
+        lp = self._lps.get(key)
+        if lp is None:
+            if len(self._lps) > 4 * self.N:
+                self._lps.clear()
+            data = self.data(t)
+            pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L, 1), 0.5)
+            lo, hi = np.full(self.m * data.N, -np.inf), np.full(self.m * data.N, np.inf)
+            lo[: self.m], hi[: self.m] = self.u_lo, self.u_hi
+            lp = self._lps[key] = StepLP(ChanceRows.fixed_gain(data, M), pwa, lo, hi, self.m, self.norm,
+                                         self.weights, form="epigraph")
+        return lp
 
-    def _fixed_first(self, t, x, u, plan):
-        code, d = self._lp(t, x, plan[0]).solve_fixed(self.m, u)
-        return code, (None if d is None else (plan[0], d))
+    def _offset(self, t, x):
+        data = self.data(t)
+        return np.concatenate([data.GA @ x, np.zeros(int(np.sum(data.input_time >= 1)))])
 
-    def _project(self, t, x, u, budget, plan):
-        D, s_of_row, n_s = norm_rows(self.m, self.norm, self.weights)
-        code, d = self._lp(t, x, plan[0]).solve_project(self.m, u, budget, D, s_of_row, n_s)
-        return code, (None if d is None else (plan[0], d))
+    def plan_with_first(self, t, x, u, fallback):
+        code, d = self.step_lp(t, fallback.M).fixed_first(self._offset(t, x), u)
+        return code, (None if d is None else AffinePlan(fallback.M, d, self.m, self.p, t))
+
+    def project(self, t, x, u, budget, fallback):
+        code, d = self.step_lp(t, fallback.M).project(self._offset(t, x), u, budget)
+        return code, (None if d is None else AffinePlan(fallback.M, d, self.m, self.p, t))
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_lps"] = {}  # HiGHS models: rebuilt on first use
+        return state

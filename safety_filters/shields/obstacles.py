@@ -17,9 +17,10 @@ normal n (from the obstacle's predicted mean toward the previous plan's robot po
     \quad(\text{Cauchy–Schwarz}),
 
 so P{touch} ≤ P{nᵀ p_j − nᵀ p_r > −r_j} = 1 − Φ(margin/σ), margin = nᵀ(p̄_r − μ_j(k)) − r_j,
-σ² = nᵀ(Σ_j(k) + Σ_r(k)) n (robot and obstacles independent). These rows join the tube
-rows in the same risk-allocation LP (5.15) (epigraph form, :class:`._solvers.RiskLP`, the ℓ⁺
-chords of Alg. 5), and their exact tails join the exact Boole risk.
+σ² = nᵀ(Σ_j(k) + Σ_r(k)) n (robot and obstacles independent). These rows are a
+:class:`~safety_filters.reach.chance.ChanceRows` block stacked under the tube rows in the same
+risk-allocation LP (5.15) (:class:`~safety_filters.shields.step_lp.StepLP`, the ℓ⁺ chords of
+Alg. 5), and their exact tails join the exact Boole risk.
 
 Budget tracking with re-linearisation (why it stays a supermartingale). A plan is (U,
 normals): the half-spaces are part of the plan. Under a fixed plan each row's conditional
@@ -52,16 +53,36 @@ exact risk.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.sparse as sp
 
-from safety_filters.reach.chance import boole_risk, chance_data, gaussian_tail, pwa_quantile
+from safety_filters.reach.chance import ChanceRows, gaussian_tail, pwa_quantile
 
-from ._solvers import RiskLP
-from .base import Shield, sub_problem
-from .chance_open import norm_rows
+from .base import Shield
+from .plans import OpenLoopPlan
+from .step_lp import StepLP
 
-__all__ = ["ObstacleShield", "simulate_model_exact"]
+__all__ = ["ObstacleShield", "ObstaclePlan", "simulate_model_exact"]
+
+
+@dataclass(frozen=True)
+class ObstaclePlan(OpenLoopPlan):
+    """An open-loop plan with the unit normals (K, J, 2) of its linearised avoidance rows:
+    the half-spaces are part of the plan (module docstring)."""
+
+    normals: np.ndarray = None
+
+    def with_first(self, u) -> "ObstaclePlan":
+        U = np.array(self.U)
+        U[: self.m] = u
+        return ObstaclePlan(U, self.m, self.t, self.normals)
+
+    def clip(self, lo, hi) -> "ObstaclePlan":
+        k = self.steps
+        U = np.minimum(np.maximum(self.U, np.tile(lo, k)), np.tile(hi, k))
+        return self if np.array_equal(U, self.U) else ObstaclePlan(U, self.m, self.t, self.normals)
 
 
 class ObstacleShield(Shield):
@@ -82,7 +103,7 @@ class ObstacleShield(Shield):
         See :class:`~safety_filters.shields.base.Shield`.
 
     Call :meth:`set_obstacles` with the observed obstacle states before :meth:`reset` and
-    before every :meth:`observe` (``ShieldWrapper`` does).
+    before every :meth:`observe` (``ShieldWrapper`` does, through :meth:`sync`).
     """
 
     method = "chance-open-obstacles"
@@ -99,10 +120,33 @@ class ObstacleShield(Shield):
             raise ValueError(f"separations: expected {self.J} positive numbers, got {separations!r}")
         self.sep = sep
         self.rounds = int(convexification_rounds)
+        if self.rounds < 1:
+            raise ValueError(f"convexification_rounds: expected a positive integer, got {convexification_rounds!r}")
         if problem.state_dim < 2:
             raise ValueError("problem: the robot state must start with its 2-D position")
         self._X_obs = None
         self._pred = None
+
+    @classmethod
+    def from_env(cls, env, **kwargs) -> "ObstacleShield":
+        base = env.unwrapped
+        return cls(base.problem, base.obstacle_models, base.safe_separation, **kwargs)
+
+    def sync(self, env) -> None:
+        self.set_obstacles(env.unwrapped.obstacle_states)
+
+    def overlays(self, env, alpha: float = 1e-3, steps: int = 13):
+        """Keep-out polytopes (Alg. 4 outer sets, Boole-split over the obstacles (3.62)) of every
+        obstacle for the next ``steps`` steps, from the obstacles' current states (rendering
+        only; the shield certifies its own avoidance rows)."""
+        from safety_filters.reach.occupancy import keep_out_sets
+
+        base = env.unwrapped
+        if base.t is None:
+            return None
+        k = max(1, min(int(steps), base.horizon - base.t))
+        sets = keep_out_sets(base.rigid_body_obstacles(), alpha, range(1, k + 1), method="minkowski")
+        return [s.outer for per_tau in sets.values() for s in per_tau]
 
     # -------------------------------------------------------------- obstacle predictions
     def set_obstacles(self, X) -> None:
@@ -131,22 +175,21 @@ class ObstacleShield(Shield):
 
     def _robot(self, t, x, U):
         """Mean robot positions (K, 2) at t+1..N, and their covariances (K, 2, 2)."""
-        data = chance_data(sub_problem(self.problem, t))
-        n = data.n
-        mean = data.Abar @ x + data.H @ U + data.E @ data.mu_W
-        K = data.N
-        pos = mean.reshape(K, n)[:, :2]
-        if not hasattr(data, "_shield_pos_cov"):
+        data = self.data(t)
+        n, K = data.n, data.N
+        pos = (data.Abar @ x + data.H @ U + data.E @ data.mu_W).reshape(K, n)[:, :2]
+
+        def position_cov():
             XS = data.XS.reshape(K, n, -1)[:, :2, :]
-            data._shield_pos_cov = np.einsum("kir,kjr->kij", XS, XS)
-        return pos, data._shield_pos_cov
+            return np.einsum("kir,kjr->kij", XS, XS)
+
+        return pos, data.memo("robot-position-cov", position_cov)
 
     def _rows(self, t, x, U, normals):
         """margin (K, J), σ (K, J) of the avoidance rows of plan (U, normals) from x at t."""
         means, covs = self._predictions(t)
         pr, Sr = self._robot(t, x, U)
-        diff = pr[:, None, :] - means
-        margin = np.einsum("kjd,kjd->kj", normals, diff) - self.sep[None, :]
+        margin = np.einsum("kjd,kjd->kj", normals, pr[:, None, :] - means) - self.sep[None, :]
         S = covs + Sr[:, None]
         sig = np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, S, normals), 0.0))
         return margin, sig
@@ -156,88 +199,81 @@ class ObstacleShield(Shield):
         pr, _ = self._robot(t, x, U)
         diff = pr[:, None, :] - means
         nrm = np.linalg.norm(diff, axis=2, keepdims=True)
-        fallback = np.array([1.0, 0.0])
-        return np.where(nrm > 1e-12, diff / np.maximum(nrm, 1e-300), fallback)
+        return np.where(nrm > 1e-12, diff / np.maximum(nrm, 1e-300), np.array([1.0, 0.0]))
 
-    # -------------------------------------------------------------- plan type: (U, normals)
-    def _exact_risk(self, t, x, plan):
-        U, normals = plan
-        tube = boole_risk(sub_problem(self.problem, t), x, U).total
-        margin, sig = self._rows(t, x, U, normals)
+    # -------------------------------------------------------------- plans: (U, normals)
+    def risk(self, t, x, plan):
+        tube = super().risk(t, x, plan)
+        margin, sig = self._rows(t, x, plan.U, plan.normals)
         return tube + float(np.sum(gaussian_tail(margin.ravel(), sig.ravel())))
 
-    def _first_input(self, plan):
-        return plan[0][: self.m]
-
-    def _clip_plan(self, plan):
-        U, normals = plan
-        k = U.size // self.m
-        return (np.minimum(np.maximum(U, np.tile(self.u_lo, k)), np.tile(self.u_hi, k)), normals)
-
-    def _trivial_plan(self, t, x):
+    def trivial_plan(self, t, x):
         U = np.tile(np.clip(np.zeros(self.m), self.u_lo, self.u_hi), self.N - t)
-        return (U, self._normals_about(t, x, U))
+        return ObstaclePlan(U, self.m, t, self._normals_about(t, x, U))
 
-    def _lp(self, t, x, normals) -> RiskLP:
-        sub = sub_problem(self.problem, t)
-        data = chance_data(sub)
+    def _lp(self, t, x, normals) -> StepLP:
+        """Tube rows + linearised avoidance rows (module docstring) about ``normals``."""
+        data = self.data(t)
         n, K, m = data.n, data.N, self.m
         means, covs = self._predictions(t)
         _, Sr = self._robot(t, x, np.zeros(m * K))
-        base = data.Abar @ x + data.E @ data.mu_W
         Hpos = data.H.reshape(K, n, m * K)[:, :2, :]  # (K, 2, mK)
-        bpos = base.reshape(K, n)[:, :2]
+        bpos = (data.Abar @ x + data.E @ data.mu_W).reshape(K, n)[:, :2]
         # row (k, j): −nᵀ H_pos(k) U + σ z ≤ −r_j − nᵀ μ_j(k) + nᵀ base_pos(k)
         G_obs = -np.einsum("kjd,kdc->kjc", normals, Hpos).reshape(K * self.J, m * K)
         rhs_obs = (-self.sep[None, :] - np.einsum("kjd,kjd->kj", normals, means)
                    + np.einsum("kjd,kd->kj", normals, bpos)).ravel()
-        S = covs + Sr[:, None]
-        sig_obs = np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, S, normals), 0.0)).ravel()
-        rhs_tube = data.h - data.GA @ x - data.Gc
+        sig_obs = np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, covs + Sr[:, None], normals), 0.0))
+        rows = ChanceRows.stack(ChanceRows.open_loop(data), ChanceRows.make(sp.csr_matrix(G_obs), rhs_obs,
+                                                                            sig_obs.ravel()))
         pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L + K * self.J, 1), 0.5)
-        G = sp.vstack([sp.csr_matrix(data.GH), sp.csr_matrix(G_obs)], format="csr")
-        return RiskLP(G, np.concatenate([rhs_tube, rhs_obs]), np.concatenate([data.sigma_open, sig_obs]),
-                      pwa, np.tile(self.u_lo, K), np.tile(self.u_hi, K))
+        return StepLP(rows, pwa, data.input_lower, data.input_upper, m, self.norm, self.weights, form="epigraph")
 
-    def _synthesise(self, x0):
-        U = np.tile(np.clip(np.zeros(self.m), self.u_lo, self.u_hi), self.N)
+    def _offset(self, t, x):
+        return np.concatenate([self.data(t).GA @ x, np.zeros((self.N - t) * self.J)])
+
+    def synthesise(self, t, x):
+        """Successive convexification from a zero-input plan: linearise, solve the min-risk LP,
+        re-linearise about its solution; the plan with the smallest exact risk."""
+        k = self.N - t
+        lo, hi = np.tile(self.u_lo, k), np.tile(self.u_hi, k)
+        U = np.clip(np.zeros(self.m * k), lo, hi)
         best, best_r = None, np.inf
-        for _ in range(max(1, self.rounds)):
-            normals = self._normals_about(0, x0, U)
-            plan = (U, normals)
-            r = self._exact_risk(0, x0, plan)
-            if r < best_r:
-                best, best_r = plan, r
-            code, d = self._lp(0, x0, normals).solve_min_risk()
-            if d is None:
-                break
-            U = np.minimum(np.maximum(d, np.tile(self.u_lo, self.N)), np.tile(self.u_hi, self.N))
-            plan = (U, normals)
-            r = self._exact_risk(0, x0, plan)
-            if r < best_r:
-                best, best_r = plan, r
+        for _ in range(self.rounds):
+            normals = self._normals_about(t, x, U)
+            for cand in (U, "solve"):
+                if isinstance(cand, str):
+                    _, d = self._lp(t, x, normals).min_risk(self._offset(t, x))
+                    if d is None:
+                        return best, f"successive convexification: exact risk {best_r:.6g}"
+                    U = cand = np.clip(d, lo, hi)
+                plan = ObstaclePlan(cand, self.m, t, normals)
+                r = self.risk(t, x, plan)
+                if r < best_r:
+                    best, best_r = plan, r
         return best, f"successive convexification: exact risk {best_r:.6g}"
 
-    def _shift(self, t, plan, x, u, x_next):
-        U, normals = plan
-        U1, n_old = np.array(U[self.m:]), normals[1:]
+    def shift(self, t, plan, x, u, x_next):
+        """Re-linearise each remaining row about the remainder; keep per row the normal (old
+        or new) with the smaller conditional violation probability (module docstring)."""
+        if plan.steps <= 1:
+            return None
+        U1, n_old = np.array(plan.U[self.m:]), plan.normals[1:]
         t1 = t + 1
         n_new = self._normals_about(t1, x_next, U1)
         m_old, s_old = self._rows(t1, x_next, U1, n_old)
         m_new, s_new = self._rows(t1, x_next, U1, n_new)
         p_old = gaussian_tail(m_old.ravel(), s_old.ravel()).reshape(m_old.shape)
         p_new = gaussian_tail(m_new.ravel(), s_new.ravel()).reshape(m_new.shape)
-        keep_new = (p_new < p_old)[..., None]
-        return (U1, np.where(keep_new, n_new, n_old))
+        return ObstaclePlan(U1, self.m, t1, np.where((p_new < p_old)[..., None], n_new, n_old))
 
-    def _fixed_first(self, t, x, u, plan):
-        code, d = self._lp(t, x, plan[1]).solve_fixed(self.m, u)
-        return code, (None if d is None else (d, plan[1]))
+    def plan_with_first(self, t, x, u, fallback):
+        code, d = self._lp(t, x, fallback.normals).fixed_first(self._offset(t, x), u)
+        return code, (None if d is None else ObstaclePlan(d, self.m, t, fallback.normals))
 
-    def _project(self, t, x, u, budget, plan):
-        D, s_of_row, n_s = norm_rows(self.m, self.norm, self.weights)
-        code, d = self._lp(t, x, plan[1]).solve_project(self.m, u, budget, D, s_of_row, n_s)
-        return code, (None if d is None else (d, plan[1]))
+    def project(self, t, x, u, budget, fallback):
+        code, d = self._lp(t, x, fallback.normals).project(self._offset(t, x), u, budget)
+        return code, (None if d is None else ObstaclePlan(d, self.m, t, fallback.normals))
 
 
 def simulate_model_exact(shield: ObstacleShield, x0, X0, policy, rng, episodes: int = 1):

@@ -14,7 +14,7 @@ from .random_vectors import (
 )
 from .system import LinearSystem, c2d
 from .tube import TargetTube
-from .problem import ReachProblem
+from .problem import ProblemData, ReachProblem
 from .controller import AffineController
 from .simulation import SimulationResult, simulate, binomial_interval
 from .obstacle import ConvexShape, RigidBodyObstacle
@@ -32,6 +32,7 @@ __all__ = [
     "c2d",
     "TargetTube",
     "ReachProblem",
+    "ProblemData",
     "AffineController",
     "SimulationResult",
     "simulate",

@@ -1,24 +1,97 @@
 """HiGHS glue shared by every LP/MILP in the project (polytope support functions, the chance
-LPs, particle MILPs, set ray shooting, shields): a silent instance and one way to pass a model.
+LPs, particle MILPs, set ray shooting, shields): a silent instance, one way to pass a model,
+one run-and-retry, one status vocabulary and a finite default time limit.
+
+>>> model = LPModel(A, cost, col_lower, col_upper, row_lower, row_upper)
+>>> sol = model.solve()              # LPSolution(status=SolveStatus.OPTIMAL, x=..., ...)
+>>> model.set_row_bounds(rows, lower, upper); sol = model.solve()   # warm-started re-solve
 """
 
 from __future__ import annotations
 
+import enum
+import math
 import os
 import sys
-from typing import Mapping, Optional
+from dataclasses import dataclass, field
+from typing import Any, Dict, Mapping, Optional
 
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["new_highs", "highs_model"]
+__all__ = [
+    "new_highs",
+    "highs_model",
+    "SolveStatus",
+    "LPSolution",
+    "LPModel",
+    "run",
+    "solve_lp",
+    "DEFAULT_TIME_LIMIT",
+    "SIMPLEX_OPTIONS",
+]
+
+#: Default wall-clock limit (seconds) of every HiGHS solve; a solve that reaches it returns
+#: ``SolveStatus.TIME_LIMIT`` instead of hanging. Pass ``time_limit=`` to change it.
+DEFAULT_TIME_LIMIT = 60.0
+
+#: The options of the warm-started chance LPs: dual simplex, no presolve, tight tolerances.
+SIMPLEX_OPTIONS: Dict[str, Any] = {
+    "presolve": "off",
+    "solver": "simplex",
+    "simplex_strategy": 1,
+    "primal_feasibility_tolerance": 1e-9,
+    "dual_feasibility_tolerance": 1e-9,
+}
 
 _BANNER_DONE = False
 
 
+class SolveStatus(str, enum.Enum):
+    """Outcome of a solve (a ``str``, so ``status == "optimal"`` works)."""
+
+    OPTIMAL = "optimal"
+    INFEASIBLE = "infeasible"
+    UNBOUNDED = "unbounded"
+    TIME_LIMIT = "time-limit"
+    FAILED = "failed"
+
+    def __str__(self) -> str:  # pragma: no cover - cosmetic
+        return self.value
+
+
+@dataclass
+class LPSolution:
+    """``status``; ``x`` (column values, ``None`` unless optimal); ``objective``; HiGHS'
+    own status string and the simplex iteration count in ``info``."""
+
+    status: SolveStatus
+    x: Optional[np.ndarray] = None
+    objective: float = math.nan
+    info: Dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status is SolveStatus.OPTIMAL
+
+
+def check_time_limit(time_limit, name: str = "time_limit") -> float:
+    """``time_limit`` as a positive float (``None`` → :data:`DEFAULT_TIME_LIMIT`)."""
+    if time_limit is None:
+        return DEFAULT_TIME_LIMIT
+    try:
+        v = float(time_limit)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: expected a positive number of seconds, got {time_limit!r}") from None
+    if not (v > 0) or math.isnan(v):
+        raise ValueError(f"{name}: expected a positive number of seconds, got {time_limit!r}")
+    return v
+
+
 def new_highs(options: Optional[Mapping] = None):
-    """A silent ``highspy.Highs`` (``output_flag`` off); the one-time licence banner printed
-    by the first instance of a process is sent to /dev/null. ``options`` are set on it."""
+    """A silent ``highspy.Highs`` (``output_flag`` off) with the default time limit; the
+    one-time licence banner printed by the first instance of a process goes to /dev/null.
+    ``options`` are set on it."""
     global _BANNER_DONE
     import highspy
 
@@ -44,6 +117,7 @@ def new_highs(options: Optional[Mapping] = None):
             finally:
                 os.close(saved)
     h.setOptionValue("output_flag", False)
+    h.setOptionValue("time_limit", DEFAULT_TIME_LIMIT)
     for key, value in (options or {}).items():
         h.setOptionValue(key, value)
     return h
@@ -54,7 +128,7 @@ def highs_model(A, cost, col_lower, col_upper, row_lower, row_upper, *, maximize
     """A HiGHS instance holding  min/max costᵀx  s.t.  row_lower ≤ A x ≤ row_upper,
     col_lower ≤ x ≤ col_upper  (±inf allowed anywhere; ``integrality``: a bool mask of
     integer columns for a MILP). ``A`` may be dense or scipy-sparse. Raises ``RuntimeError``
-    when HiGHS rejects the model; solving is the caller's (``h.run()``)."""
+    when HiGHS rejects the model; solving is the caller's (:func:`run`)."""
     import highspy
 
     inf = highspy.kHighsInf
@@ -84,3 +158,120 @@ def highs_model(A, cost, col_lower, col_upper, row_lower, row_upper, *, maximize
     if h.passModel(lp) == highspy.HighsStatus.kError:
         raise RuntimeError("HiGHS rejected the model (passModel failed)")
     return h
+
+
+def _status(h) -> SolveStatus:
+    import highspy
+
+    S = highspy.HighsModelStatus
+    st = h.getModelStatus()
+    if st == S.kOptimal:
+        return SolveStatus.OPTIMAL
+    if st in (S.kInfeasible, S.kUnboundedOrInfeasible):
+        return SolveStatus.INFEASIBLE
+    if st == S.kUnbounded:
+        return SolveStatus.UNBOUNDED
+    if st == S.kTimeLimit:
+        return SolveStatus.TIME_LIMIT
+    return SolveStatus.FAILED
+
+
+def _is_mip(h) -> bool:
+    try:
+        return any(int(v) != 0 for v in h.getLp().integrality_)
+    except Exception:  # pragma: no cover - older highspy
+        return False
+
+
+def run(h, *, retry: bool = True, time_limit: Optional[float] = None) -> LPSolution:
+    """Run a HiGHS model: the one run-and-retry of the project.
+
+    On a status other than optimal/infeasible/unbounded/time-limit (numerical trouble after
+    many warm starts) the solve is retried once from scratch. A model that did not end
+    optimal is cleared, so the next warm-started call does not start from a bad basis.
+    A MILP reports ``x`` also at the time limit (or another limit) when HiGHS has a feasible
+    point (``info["has_solution"]``).
+    """
+    if time_limit is not None:
+        h.setOptionValue("time_limit", check_time_limit(time_limit))
+    h.run()
+    status = _status(h)
+    if retry and status is SolveStatus.FAILED and not _is_mip(h):
+        h.clearSolver()
+        h.run()
+        status = _status(h)
+    info_h = h.getInfo()
+    info = {"highs_status": h.modelStatusToString(h.getModelStatus()),
+            "simplex_iterations": int(getattr(info_h, "simplex_iteration_count", 0) or 0),
+            "mip_gap": float(getattr(info_h, "mip_gap", math.nan)),
+            "mip_dual_bound": float(getattr(info_h, "mip_dual_bound", math.nan))}
+    x = None
+    objective = math.nan
+    has_point = int(getattr(info_h, "primal_solution_status", 0) or 0) == 2  # kSolutionStatusFeasible
+    if status is SolveStatus.OPTIMAL or (status in (SolveStatus.TIME_LIMIT, SolveStatus.FAILED) and has_point):
+        x = np.array(h.getSolution().col_value, dtype=float)
+        objective = float(info_h.objective_function_value)
+        info["has_solution"] = True
+    if status is not SolveStatus.OPTIMAL:
+        h.clearSolver()
+    return LPSolution(status, x, objective, info)
+
+
+class LPModel:
+    """A HiGHS LP kept between solves: change bounds or costs, re-solve warm.
+
+    Parameters are those of :func:`highs_model`; ``options`` default to
+    :data:`SIMPLEX_OPTIONS`. Not thread-safe: callers that share a model hold ``lock``.
+    """
+
+    def __init__(self, A, cost, col_lower, col_upper, row_lower, row_upper, *, maximize: bool = False,
+                 integrality=None, options: Optional[Mapping] = None, time_limit: Optional[float] = None):
+        import threading
+
+        opts = dict(SIMPLEX_OPTIONS if options is None else options)
+        opts["time_limit"] = check_time_limit(time_limit)
+        self.highs = highs_model(A, cost, col_lower, col_upper, row_lower, row_upper, maximize=maximize,
+                                 integrality=integrality, options=opts)
+        self.n_rows, self.n_cols = np.shape(A)
+        self.lock = threading.Lock()
+        self.n_solves = 0
+
+    @staticmethod
+    def _inf(v):
+        import highspy
+
+        v = np.asarray(v, dtype=float)
+        return np.where(np.isposinf(v), highspy.kHighsInf, np.where(np.isneginf(v), -highspy.kHighsInf, v))
+
+    def set_row_bounds(self, rows, lower, upper) -> None:
+        rows = np.asarray(rows, dtype=np.int32)
+        lo = self._inf(np.broadcast_to(lower, rows.shape))
+        hi = self._inf(np.broadcast_to(upper, rows.shape))
+        self.highs.changeRowsBounds(rows.size, rows, lo, hi)
+
+    def set_col_bounds(self, cols, lower, upper) -> None:
+        cols = np.asarray(cols, dtype=np.int32)
+        lo = self._inf(np.broadcast_to(lower, cols.shape))
+        hi = self._inf(np.broadcast_to(upper, cols.shape))
+        self.highs.changeColsBounds(cols.size, cols, lo, hi)
+
+    def set_costs(self, cols, costs) -> None:
+        cols = np.asarray(cols, dtype=np.int32)
+        self.highs.changeColsCost(cols.size, cols, np.asarray(np.broadcast_to(costs, cols.shape), dtype=float))
+
+    def solve(self, time_limit: Optional[float] = None) -> LPSolution:
+        sol = run(self.highs, time_limit=time_limit)
+        self.n_solves += 1
+        return sol
+
+
+def solve_lp(A, cost, col_lower, col_upper, row_lower, row_upper, *, maximize: bool = False,
+             integrality=None, options: Optional[Mapping] = None, time_limit: Optional[float] = None) -> LPSolution:
+    """One-shot solve of the LP/MILP of :func:`highs_model`; never raises from the solver
+    (a rejected model gives ``SolveStatus.FAILED`` with the reason in ``info["error"]``)."""
+    try:
+        model = LPModel(A, cost, col_lower, col_upper, row_lower, row_upper, maximize=maximize,
+                        integrality=integrality, options=options, time_limit=time_limit)
+    except RuntimeError as exc:
+        return LPSolution(SolveStatus.FAILED, info={"error": str(exc)})
+    return model.solve()

@@ -1,0 +1,165 @@
+r"""Plans: what a shield holds between steps — a controller for the remaining horizon.
+
+A plan from time t is the rest of a certified controller: an open-loop input sequence
+(:class:`OpenLoopPlan`, U_t = (u_t, …, u_{N−1})) or an affine disturbance-feedback controller
+(:class:`AffinePlan`, U_t = M_t W_t + d_t with causal M_t). Every plan answers the same
+questions, so a shield's bookkeeping (:mod:`.base`) never looks inside one:
+
+- :meth:`~Plan.first_input` — u_t (deterministic for both kinds);
+- :meth:`~Plan.with_first` — the same plan with another first input (the shield's cheap
+  accept path: the agent's proposal followed by the previous plan's remainder);
+- :meth:`~Plan.clip` — the plan with its deterministic inputs in the input box (what is
+  executed is what is verified);
+- :meth:`~Plan.shift` — the remainder from t+1 after u_t was applied and x_{t+1} observed
+  (affine plans fold the recovered w_t into their bias, :meth:`AffineController.shifted`);
+- :meth:`~Plan.exact_risk` — the exact Boole risk R_t(π; x_t) from x_t: Σ exact Gaussian
+  tails of the tube rows (and, for feedback plans, of the input rows at times > t) —
+  :func:`~safety_filters.reach.chance.boole_risk`, never the PWA bound.
+
+Plans are immutable values (``numpy`` arrays marked read-only), so they can be shared,
+pickled and compared.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from sreach_gym.models import AffineController
+from safety_filters.reach.chance import boole_risk
+
+__all__ = ["Plan", "OpenLoopPlan", "AffinePlan"]
+
+
+def _frozen(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+class Plan:
+    """Interface of a plan for the remaining horizon from time ``t`` (see the module docstring)."""
+
+    m: int
+    t: int
+
+    @property
+    def steps(self) -> int:
+        """Number of inputs left (N − t)."""
+        raise NotImplementedError
+
+    def first_input(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def with_first(self, u) -> "Plan":
+        raise NotImplementedError
+
+    def clip(self, lo, hi) -> "Plan":
+        raise NotImplementedError
+
+    def shift(self, data_t, x, u, x_next) -> Optional["Plan"]:
+        raise NotImplementedError
+
+    def controller(self, p: int):
+        raise NotImplementedError
+
+    def exact_risk(self, data_t, x) -> float:
+        """R_t(π; x): exact Boole risk from x under the tail data ``data_t`` (states + inputs)."""
+        return boole_risk(data_t, x, self.controller(data_t.p)).total
+
+
+@dataclass(frozen=True)
+class OpenLoopPlan(Plan):
+    """U = (u_t, …, u_{N−1}) as one vector of length m (N − t)."""
+
+    U: np.ndarray
+    m: int
+    t: int = 0
+
+    def __post_init__(self):
+        object.__setattr__(self, "U", _frozen(self.U).reshape(-1))
+        if self.U.size % self.m:
+            raise ValueError(f"plan: {self.U.size} inputs is not a multiple of m = {self.m}")
+
+    @property
+    def steps(self) -> int:
+        return self.U.size // self.m
+
+    def first_input(self) -> np.ndarray:
+        return self.U[: self.m].copy()
+
+    def with_first(self, u) -> "OpenLoopPlan":
+        U = np.array(self.U)
+        U[: self.m] = u
+        return OpenLoopPlan(U, self.m, self.t)
+
+    def clip(self, lo, hi) -> "OpenLoopPlan":
+        k = self.steps
+        U = np.minimum(np.maximum(self.U, np.tile(lo, k)), np.tile(hi, k))
+        return self if np.array_equal(U, self.U) else OpenLoopPlan(U, self.m, self.t)
+
+    def shift(self, data_t=None, x=None, u=None, x_next=None) -> Optional["OpenLoopPlan"]:
+        if self.steps <= 1:
+            return None
+        return OpenLoopPlan(self.U[self.m:], self.m, self.t + 1)
+
+    def controller(self, p: int) -> AffineController:
+        return AffineController.open_loop(self.U, self.m, p)
+
+    def exact_risk(self, data_t, x) -> float:
+        return boole_risk(data_t, x, self.U).total  # open loop: no input rows at risk
+
+
+@dataclass(frozen=True)
+class AffinePlan(Plan):
+    """U = M W + d over the remaining horizon (M causal, (2.23)); u_t = d[:m] is deterministic."""
+
+    M: np.ndarray
+    d: np.ndarray
+    m: int
+    p: int
+    t: int = 0
+
+    def __post_init__(self):
+        object.__setattr__(self, "M", _frozen(self.M))
+        object.__setattr__(self, "d", _frozen(self.d).reshape(-1))
+        k = self.d.size // self.m
+        if self.M.shape != (self.m * k, self.p * k):
+            raise ValueError(f"plan: expected M of shape {(self.m * k, self.p * k)}, got {self.M.shape}")
+
+    @classmethod
+    def open_loop(cls, U, m: int, p: int, t: int = 0) -> "AffinePlan":
+        U = np.asarray(U, dtype=float).reshape(-1)
+        k = U.size // m
+        return cls(np.zeros((m * k, p * k)), U, m, p, t)
+
+    @property
+    def steps(self) -> int:
+        return self.d.size // self.m
+
+    def first_input(self) -> np.ndarray:
+        return self.d[: self.m].copy()
+
+    def with_first(self, u) -> "AffinePlan":
+        d = np.array(self.d)
+        d[: self.m] = u
+        return AffinePlan(self.M, d, self.m, self.p, self.t)
+
+    def clip(self, lo, hi) -> "AffinePlan":
+        u = np.minimum(np.maximum(self.d[: self.m], lo), hi)
+        return self if np.array_equal(u, self.d[: self.m]) else self.with_first(u)
+
+    def shift(self, data_t, x, u, x_next) -> Optional["AffinePlan"]:
+        """The remainder from t+1: w_t = F_t⁺(x_{t+1} − A_t x_t − B_t u_t) (exact for F_t of full
+        column rank) folded into the bias: d' = d[m:] + M[m:, :p] w_t."""
+        if self.steps <= 1:
+            return None
+        m, p = self.m, self.p
+        Fpinv = data_t.memo("F0-pinv", lambda: np.linalg.pinv(data_t.disturbance_matrices[0]))
+        w = Fpinv @ (np.asarray(x_next, float) - data_t.state_matrices[0] @ x - data_t.input_matrices[0] @ u)
+        return AffinePlan(self.M[m:, p:], self.d[m:] + self.M[m:, :p] @ w, m, p, self.t + 1)
+
+    def controller(self, p: Optional[int] = None) -> AffineController:
+        return AffineController(self.M, self.d, self.m, self.p)
