@@ -80,17 +80,27 @@ def test_own_plan_is_never_changed():
 def test_budget_is_exact_risk_and_admissible_proposals_pass():
     env = gym.make("sreach_gym/CwhRendezvous-v0")
     P = env.unwrapped.problem
-    sh = ChanceOpenShield(P, 0.5)
+    sh = ChanceOpenShield(P, 0.5, reset_budget="plan")
     env.reset(seed=1)
     info = sh.reset(env.unwrapped.state)
     assert info["shield/budget"] == pytest.approx(boole_risk(P, env.unwrapped.state, sh.plan.U).total)
     u, inf = sh.filter(sh.plan.first_input())
     assert not inf["shield/intervened"] and inf["shield/status"] == "accepted-plan"
+    assert inf["shield/slack"] == 0.0  # the plan's own risk is the whole budget
     env.step(u)
     sh.observe(env.unwrapped.state)
     sub = P.tail_problem(1)
     assert sub is sub_problem(P, 1)  # the deprecated name is the same cached tail
     assert sh.budget == pytest.approx(boole_risk(sub, env.unwrapped.state, sh.plan.U).total)
+    # the default budget is 1 - alpha; the unspent part is carried to the next step
+    sh2 = ChanceOpenShield(P, 0.5)
+    info = sh2.reset(np.array([-0.75, -0.75, 0.0, 0.0]))
+    assert info["shield/budget"] == pytest.approx(0.5) and info["shield/reset_certificate"] == pytest.approx(0.5)
+    u, inf = sh2.filter(sh2.plan.first_input())
+    assert inf["shield/slack"] == pytest.approx(0.5 - inf["shield/plan_risk"])
+    x1 = P.system.state_matrix(0) @ sh2.x + P.system.input_matrix(0) @ u
+    sh2.observe(x1)
+    assert sh2.budget == pytest.approx(inf["shield/slack"] + boole_risk(sub, x1, sh2.plan.U).total)
     # a proposal that is the first input of a plan the LP finds admissible passes unchanged
     u1 = sh.plan.first_input() * 0.999
     code, plan = sh.plan_with_first(1, sh.x, u1, sh.plan)
@@ -162,7 +172,7 @@ def test_chance_affine_own_plan_and_budget():
 
     env = gym.make("sreach_gym/CwhRendezvous-v0")
     base = env.unwrapped
-    sh = ChanceAffineShield(base.problem, 0.8)
+    sh = ChanceAffineShield(base.problem, 0.8, reset_budget="plan")
     for ep in range(3):
         env.reset(seed=ep)
         info = sh.reset(base.state)
@@ -258,3 +268,40 @@ def test_subproc_vec_env():
             assert all(0.0 <= i["shield/certificate"] <= 1.0 for i in infos)
     finally:
         venv.close()
+
+
+# ----------------------------------------------------------------------------- reproducibility
+def _episode_actions(env, seed, prop_seed):
+    rng = np.random.default_rng(prop_seed)
+    env.reset(seed=seed)
+    out, done = [], False
+    while not done:
+        _, _, term, trunc, info = env.step(random_policy(env, rng))
+        out.append(info["shield/executed_action"])
+        done = term or trunc
+    return np.array(out)
+
+
+@pytest.mark.parametrize("env_id,method", [("sreach_gym/CwhRendezvous-v0", "chance-open"),
+                                           ("sreach_gym/ChainOfIntegrators-v0", "chance-affine")])
+def test_same_seed_same_actions_whatever_ran_before(env_id, method):
+    """Issue [J] 8: solver warm starts made two shields with the same seed and proposals
+    execute different actions when one had run earlier episodes; a pickled copy diverged."""
+    kw = {"ccp_options": {"iter_max": 5}} if method == "chance-affine" else {}
+    fresh = ShieldWrapper(gym.make(env_id), method=method, **kw)
+    used = ShieldWrapper(gym.make(env_id), method=method, **kw)
+    for ep in range(4):  # history: other starts, other proposals
+        _episode_actions(used, 1000 + ep, ep)
+    a = _episode_actions(fresh, 7, 42)
+    b = _episode_actions(used, 7, 42)
+    assert np.array_equal(a, b)
+    # a pickled copy continues exactly like the original
+    rng = np.random.default_rng(5)
+    used.reset(seed=3)
+    used.step(random_policy(used, rng))
+    copy = pickle.loads(pickle.dumps(used))
+    for _ in range(3):
+        prop = random_policy(used, rng)
+        u1 = used.step(prop)[4]["shield/executed_action"]
+        u2 = copy.step(prop)[4]["shield/executed_action"]
+        assert np.array_equal(u1, u2)

@@ -34,7 +34,7 @@ from sreach_gym.models.validation import as_vector
 from .chance import ChanceOpenLP, as_data, boole_risk
 from .result import PointResult, Status, outside_initial_set
 
-__all__ = ["solve", "ChanceOpenModel", "get_model", "clear_cache", "check_pwa_accuracy"]
+__all__ = ["solve", "ChanceOpenModel", "get_model", "clear_cache", "check_pwa_accuracy", "reference_state"]
 
 METHOD = "chance-open"
 
@@ -66,8 +66,12 @@ class ChanceOpenModel:
         t0 = time.perf_counter()
         self.builder = ChanceOpenLP(problem, pwa_accuracy, form=form)
         self.lp = self.builder.model()
-        self.build_time = time.perf_counter() - t0
         self._rows = np.arange(self.builder.rows_tube.start, self.builder.rows_tube.stop)
+        # every solve starts from the optimal basis at a reference state (the Chebyshev centre
+        # of T_0): results do not depend on which x0 were solved before (reproducibility)
+        self.lp.set_row_bounds(self._rows, -np.inf, self.builder.tube_row_upper(reference_state(problem)))
+        self.lp.set_reference()
+        self.build_time = time.perf_counter() - t0
 
     @property
     def n_solves(self) -> int:
@@ -78,6 +82,18 @@ class ChanceOpenModel:
         with self.lp.lock:
             self.lp.set_row_bounds(self._rows, -np.inf, self.builder.tube_row_upper(x0))
             return self.lp.solve(time_limit)
+
+
+def reference_state(problem) -> np.ndarray:
+    """A fixed state of T_0 (its Chebyshev centre; the origin if that fails)."""
+    data = as_data(problem)
+    try:
+        c = data.problem.tube[0].chebyshev_center()[0]
+        if c is not None and np.all(np.isfinite(c)):
+            return np.asarray(c, dtype=float)
+    except Exception:  # pragma: no cover - unbounded or degenerate T_0
+        pass
+    return np.zeros(data.n)
 
 
 def get_model(problem, pwa_accuracy: float = 1e-3, form: str = "lambda"):

@@ -20,18 +20,30 @@ For a plan π from state x_t at time t, its *exact Boole risk* is
 inequality (5.7) with Φ, not the PWA bound ℓ⁺ of (5.2)). The input rows are present only for
 feedback plans (chance-affine), whose future inputs are random.
 
-* Reset (t = 0): synthesise a plan π_0 from x_0 (chance-open (5.15) / chance-affine (5.8)).
-  The budget is b_0 = R_0(π_0; x_0) and the certificate is 1 − b_0. If 1 − b_0 < α, or the
-  synthesis fails, ``info["shield/certified"] = False`` (the plan is still the method's
-  max-safety plan, and the bound 1 − b_0 — possibly 0 — still holds).
-* Step t (state x_t, proposal u_rl): the *fallback* φ_t is the previous chosen plan's
-  remainder (the previous plan shifted by one step; feedback plans fold the observed w_{t−1}
-  into their bias, :meth:`AffineController.shifted`); the budget is b_t = R_t(φ_t; x_t).
-  The shield looks for a plan π from x_t with first input close to u_rl whose *conservative*
-  risk (the LP variables δ with ℓ⁺, Σδ ≤ b_t) fits the budget, then **verifies** the exact
-  risk, R_t(π; x_t) ≤ b_t (no tolerance). A plan that fails the check is rejected and the
-  fallback is used; its exact risk is b_t by definition, so an admissible plan always exists.
-  The chosen plan π_t satisfies R_t(π_t; x_t) ≤ b_t in every branch.
+* Reset (t = 0): synthesise a plan π_0 from x_0 (chance-open (5.15) / chance-affine (5.8))
+  with exact risk r_0 = R_0(π_0; x_0). Default ``reset_budget="alpha"``: b_0 = max(r_0, 1 − α)
+  when the start is certified (r_0 ≤ 1 − α), so the certificate is exactly α and the agent
+  gets the slack 1 − α − r_0 from the first step; ``"plan"``: b_0 = r_0 (the tightest
+  certificate, least freedom). If 1 − r_0 < α, or the synthesis fails,
+  ``info["shield/certified"] = False`` and b_0 = r_0 (the plan is still the method's
+  max-safety plan, and the bound 1 − r_0 — possibly 0 — still holds).
+* Step t (state x_t, proposal u_rl, budget b_t): the *fallback* φ_t is the previous chosen
+  plan's remainder (the previous plan shifted by one step; feedback plans fold the observed
+  w_{t−1} into their bias); R_t(φ_t; x_t) ≤ b_t always (below). A plan π is *admissible* when
+  R_t(π; x_t) ≤ b_t. Cheapest first:
+
+  1. the proposal is φ_t's own first input: π = φ_t (no work);
+  2. the proposal followed by φ_t's remainder (exact risk by Gaussian tails, no LP);
+  3. the least-risk plan whose first input is the proposal (LP with ℓ⁺, then the exact risk);
+  4. the closest admissible first input, least risk among the closest (LP with Σδ ≤ b_t,
+     then the exact risk);
+  5. φ_t.
+
+  Every candidate is **verified** by its exact risk (no tolerance); a plan that fails is
+  rejected, so the chosen π_t satisfies R_t(π_t; x_t) ≤ b_t in every branch.
+* Carry the slack: b_{t+1} = b_t − R_t(π_t; x_t) + R_{t+1}(shift(π_t); x_{t+1}). What the
+  agent did not spend at t stays available later (instead of being thrown away), and
+  b_{t+1} ≥ R_{t+1}(shift(π_t); x_{t+1}), so the fallback at t+1 is admissible.
 
 Why P{episode leaves the tube} ≤ b_0 whatever the agent does
 ------------------------------------------------------------
@@ -55,8 +67,16 @@ filtration of the disturbances (tower property), so
     \mathbb E[c_{t+1} + R_{t+1}(\text{shift}(\pi_t); x_{t+1}) \mid \mathcal F_t]
     = R_t(\pi_t; x_t) \le b_t,
 
-and b_{t+1} = R_{t+1}(shift(π_t); x_{t+1}) is exactly the next budget. Hence
-Y_t = b_t + Σ_{s≤t} c_s is a supermartingale, and with τ the first time some c_s ≥ 1,
+and with the carried slack b_{t+1} = b_t − R_t(π_t; x_t) + R_{t+1}(shift(π_t); x_{t+1}),
+
+.. math::
+
+    \mathbb E[b_{t+1} + c_{t+1} \mid \mathcal F_t] = b_t - R_t(\pi_t; x_t) + R_t(\pi_t; x_t) = b_t .
+
+Hence Y_t = b_t + Σ_{s≤t} c_s is a martingale (a supermartingale for plans whose shift can
+only lower the rows' probabilities, e.g. the obstacle shield's re-linearisation), Y_t ≥ 0
+(b_t ≥ R_t(φ_t) ≥ 0), and with τ the first time some c_s ≥ 1 (Y_τ ≥ 1 there), optional
+stopping at the bounded time N ∧ τ gives
 
 .. math::
 
@@ -177,14 +197,14 @@ class Shield:
         risk is verified); a coarser η gives smaller LPs (CWH: 550 instead of 2890 columns,
         0.5 ms instead of 2.5–7 ms per solve) but a larger gap between the conservative and
         the exact risk, i.e. a slightly more cautious projection.
-    reset_budget : {"plan", "alpha"}
-        b_0 at a certified reset. ``"plan"`` (default, DESIGN.md): the exact risk r_0 of the
-        synthesised (max-safety) plan, certificate 1 − r_0 — the agent then has almost no
-        freedom at t = 0 (the conservative risk of any plan exceeds r_0) and gains it as the
-        budget martingale moves and re-planning from x_t beats the old plan's remainder.
-        ``"alpha"``: b_0 = 1 − alpha ≥ r_0, certificate alpha. Equally sound (the plan is an
-        admissible fallback at t = 0 since r_0 ≤ b_0, and the supermartingale starts at
-        Y_0 = b_0); it hands the agent the slack 1 − alpha − r_0 from the first step.
+    reset_budget : {"alpha", "plan"}
+        b_0 at a certified reset. ``"alpha"`` (default): b_0 = 1 − alpha ≥ r_0, certificate
+        exactly alpha — the agent may use the whole slack 1 − alpha − r_0 the certificate
+        allows (the reset plan is an admissible fallback since r_0 ≤ b_0, and the martingale
+        starts at Y_0 = b_0). ``"plan"``: b_0 = r_0, the exact risk of the synthesised
+        (max-safety) plan: the tightest certificate 1 − r_0, but the agent then has little
+        freedom (it gains some as the budget moves and re-planning from x_t beats the old
+        plan's remainder). An uncertified start (1 − r_0 < alpha) uses b_0 = r_0 either way.
     match_tol : float
         A proposal within this distance (∞-norm) of the fallback plan's input *is* that
         input (no solve, no intervention).
@@ -198,7 +218,7 @@ class Shield:
 
     def __init__(self, problem: ReachProblem, alpha: float = 0.8, *, norm: str = "l2", weights=None,
                  pwa_accuracy: float = 1e-3, step_pwa_accuracy: float = 3e-2, match_tol: float = 1e-9,
-                 reset_budget: str = "plan"):
+                 reset_budget: str = "alpha"):
         if not isinstance(problem, ReachProblem):
             raise TypeError(f"problem: expected a ReachProblem, got {type(problem).__name__}")
         problem.compile().require_gaussian("the shields")
@@ -244,6 +264,7 @@ class Shield:
         self.last_u: Optional[np.ndarray] = None
         self.chosen: Optional[Plan] = None
         self.chosen_risk: Optional[float] = None
+        self.step_budget: Optional[float] = None
 
     # ------------------------------------------------------------------ construction from an env
     @classmethod
@@ -366,8 +387,9 @@ class Shield:
         if not (np.all(np.isfinite(u)) and np.all(u >= self.u_lo) and np.all(u <= self.u_hi)):
             raise RuntimeError(f"shield: internal error, executed input {u} outside U")  # pragma: no cover
         self.chosen, self.chosen_risk, self.last_u = chosen, risk, u
+        self.step_budget = b_eff
         return u, {
-            "shield/step_budget": b_eff, "shield/plan_risk": risk,
+            "shield/step_budget": b_eff, "shield/plan_risk": risk, "shield/slack": b_eff - risk,
             # an intervention: the shield changed the (box-clipped) proposal
             "shield/intervened": bool(np.max(np.abs(u - u_prop)) > self.match_tol),
             "shield/proposed_action": u_prop_raw.copy(), "shield/executed_action": u.copy(),
@@ -394,8 +416,14 @@ class Shield:
     def _choose(self, u_prop, fb, budget, fb_risk, exhausted):
         """(plan, status, exact risk, solver code): cheapest admissible candidate first."""
         t, x = self.t, self.x
-        if not exhausted and np.max(np.abs(u_prop - fb.first_input())) <= self.match_tol:
-            return fb, ShieldStatus.FOLLOWS_PLAN, fb_risk, ""
+        if not exhausted:
+            if np.max(np.abs(u_prop - fb.first_input())) <= self.match_tol:
+                return fb, ShieldStatus.FOLLOWS_PLAN, fb_risk, ""
+            # the proposal followed by the fallback's remainder: exact risk, no LP
+            cand = fb.with_first(u_prop)
+            risk = self._verified(t, x, cand, budget)
+            if risk is not None:
+                return self.clip(cand), ShieldStatus.ACCEPTED, risk, "exact"
         code, plan = self._safe(self.plan_with_first, t, x, u_prop, fb)
         risk = self._verified(t, x, plan, budget)
         if risk is not None:
@@ -433,17 +461,21 @@ class Shield:
         t_start = time.perf_counter()
         x_next = self.check_state(x_next)
         t1 = self.t + 1
+        slack = self.step_budget - self.chosen_risk  # >= 0 exactly: R_t(π_t) <= b_t is checked
         if t1 >= self.N:
-            self.plan, self.budget = self.chosen, 0.0
+            self.plan, self.fb_risk = self.chosen, 0.0
         else:
             self.plan = self.shift(self.t, self.chosen, self.x, self.last_u, x_next)
-            self.budget = self.risk(t1, x_next, self.plan)
-        self.fb_risk = self.budget
+            self.fb_risk = self.risk(t1, x_next, self.plan)
+        # carry the slack: b_{t+1} = b_t − R_t(π_t; x_t) + R_{t+1}(shift(π_t); x_{t+1})
+        self.budget = slack + self.fb_risk
         self.t, self.x = t1, x_next
         self.chosen = None
         return {
             "shield/budget": self.budget,
-            "shield/certificate": max(0.0, 1.0 - self.budget),
+            # a lower bound, given everything seen so far, of P{the rest of the episode stays in
+            # the tube}: 1 − b_{t+1} (1 at the horizon: no rows are left)
+            "shield/certificate": 1.0 if t1 >= self.N else max(0.0, 1.0 - self.budget),
             "shield/observe_ms": 1e3 * (time.perf_counter() - t_start),
         }
 
@@ -457,7 +489,8 @@ class Shield:
         Returns ``(u, info)`` with ``info["shield/certificate"]`` = 1 − (exact risk of the chosen
         plan) and the step's entries."""
         saved = {k: getattr(self, k) for k in ("t", "x", "plan", "budget", "fb_risk", "reset_risk", "certified",
-                                               "reset_status", "reset_message", "last_u", "chosen", "chosen_risk")}
+                                               "reset_status", "reset_message", "last_u", "chosen", "chosen_risk",
+                                               "step_budget")}
         t = (self.t if self.t is not None and self.t < self.N else 0) if t is None else int(t)
         try:
             rinfo = self.reset(state, t)

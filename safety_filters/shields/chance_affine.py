@@ -52,6 +52,7 @@ import numpy as np
 
 from safety_filters.reach import chance_affine as _ca
 from safety_filters.reach.chance import ChanceRows, pwa_quantile
+from safety_filters.reach.chance_open import reference_state
 
 from .base import Shield
 from .plans import AffinePlan
@@ -122,7 +123,8 @@ class ChanceAffineShield(Shield):
             lo, hi = np.full(self.m * data.N, -np.inf), np.full(self.m * data.N, np.inf)
             lo[: self.m], hi[: self.m] = self.u_lo, self.u_hi
             lp = self._lps[key] = StepLP(ChanceRows.fixed_gain(data, M), pwa, lo, hi, self.m, self.norm,
-                                         self.weights, form="epigraph")
+                                         self.weights, form="epigraph",
+                                         reference_offset=self._offset(t, reference_state(data)))
         return lp
 
     def _offset(self, t, x):

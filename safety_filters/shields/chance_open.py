@@ -36,6 +36,7 @@ from __future__ import annotations
 
 
 from safety_filters.reach import chance_open as _co
+from safety_filters.reach.chance_open import reference_state
 from safety_filters.reach.chance import ChanceRows, pwa_quantile
 
 from .base import Shield
@@ -73,7 +74,7 @@ class ChanceOpenShield(Shield):
         def build():
             pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L, 1), 0.5)
             return StepLP(ChanceRows.open_loop(data), pwa, data.input_lower, data.input_upper, self.m, self.norm,
-                          self.weights)
+                          self.weights, reference_offset=data.GA @ reference_state(data))
 
         return data.memo(key, build)
 

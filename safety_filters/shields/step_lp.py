@@ -19,10 +19,11 @@ CWH (m = 2): HiGHS' QP solver with a 2×2 Hessian on u_t did not return within 6
 (set up once, warm-started) took 476 ms median and failed to reach "solved" on 193 of 250
 steps (the PWA epigraph rows are badly scaled for ADMM).
 
-The models are warm-started; to keep a shield's choices independent of what it solved
-before (same seed and proposals → same actions, whatever ran earlier, and a pickled copy
-continues identically), each model restores the basis of its first solve before every
-solve (``canonical_basis``): the warm start is then a fixed one.
+Every solve starts from a *reference basis* — the optimum at a reference state (the
+Chebyshev centre of T_t, the input box's centre as proposal, no budget), or a cold start
+when that reference LP has no optimum — never from the previous solve: a shield's choices
+then do not depend on what it solved before (same seed and proposals → same actions,
+whatever ran earlier, and a pickled copy continues identically).
 """
 
 from __future__ import annotations
@@ -73,21 +74,6 @@ def norm_rows(m: int, norm: str, w):
     return dirs * scale[None, :], np.zeros(dirs.shape[0], dtype=int), 1
 
 
-class _Model:
-    """One HiGHS model of the LP with a canonical warm start (module docstring)."""
-
-    def __init__(self, lp: ChanceLP, cost):
-        self.lp = lp.model(cost=cost)
-        self.basis = None
-
-    def solve(self):
-        h = self.lp.highs
-        if self.basis is not None:
-            h.setBasis(self.basis)
-        sol = self.lp.solve()
-        if self.basis is None and sol.ok:
-            self.basis = h.getBasis()
-        return sol
 
 
 class StepLP:
@@ -101,10 +87,12 @@ class StepLP:
     d_lower, d_upper : column bounds of d (u_t's are the input box)
     norm, weights : the distance of the projection
     form : ChanceLP form ("lambda" for models kept across steps, "epigraph" for one-shot)
+    reference_offset : (k,) array, optional
+        The chance rows' offset at the reference state; without it every solve is cold.
     """
 
     def __init__(self, rows: ChanceRows, pwa: PWAQuantile, d_lower, d_upper, m: int, norm: str, weights,
-                 form: str = "lambda"):
+                 form: str = "lambda", reference_offset=None):
         D, s_of_row, n_s = norm_rows(m, norm, weights)
         nr = D.shape[0]
         Dm = np.zeros((nr, rows.n_d))
@@ -124,22 +112,37 @@ class StepLP:
         self.row_cap = lp.rows_extra[1].start
         self.cols_u = np.arange(lp.cols_d.start, lp.cols_d.start + m)
         self.d_lower, self.d_upper = np.asarray(d_lower, float), np.asarray(d_upper, float)
-        self.fix = _Model(lp, lp.risk_cost)
         proj_cost = RISK_TIE_BREAK * lp.risk_cost
         proj_cost[lp.cols_extra] = 1.0
-        self.proj = _Model(lp, proj_cost)
         self.proj_cost = proj_cost
+        self.fix, self.proj = lp.model(), lp.model(cost=proj_cost)
+        if reference_offset is not None:
+            self.set_references(reference_offset)
+        else:
+            self.fix.cold_starts()
+            self.proj.cold_starts()
+
+    def set_references(self, offset) -> None:
+        """Reference bases of both models at the chance rows' ``offset`` (module docstring)."""
+        u = 0.5 * (self.d_lower[: self.m] + self.d_upper[: self.m])
+        u = np.where(np.isfinite(u), u, 0.0)
+        for model in (self.fix, self.proj):
+            model.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(offset))
+        self.fix.set_col_bounds(self.cols_u, u, u)
+        self.fix.set_reference()
+        self.proj.set_row_bounds(self.rows_dist, -(self.D @ u), np.inf)
+        self.proj.set_reference()
 
     def _d(self, sol) -> np.ndarray:
         return np.array(sol.x[self.lp.cols_d])
 
     def fixed_first(self, offset, u) -> Tuple[SolveStatus, Optional[np.ndarray]]:
         """min Σδ with u_t = u (no budget); (status, d or None)."""
-        lpm = self.fix.lp
+        lpm = self.fix
         with lpm.lock:
             lpm.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(offset))
             lpm.set_col_bounds(self.cols_u, u, u)
-            sol = self.fix.solve()
+            sol = lpm.solve()
         if not sol.ok:
             return sol.status, None
         d = self._d(sol)
@@ -148,14 +151,14 @@ class StepLP:
 
     def project(self, offset, r, budget) -> Tuple[SolveStatus, Optional[np.ndarray]]:
         """argmin ‖u_t − r‖ s.t. Σδ ≤ budget, then the least Σδ among the closest; (status, d)."""
-        lpm, lp = self.proj.lp, self.lp
+        lpm, lp = self.proj, self.lp
         with lpm.lock:
             lpm.set_row_bounds(self.rows_chance, -np.inf, lp.chance_upper(offset))
             lpm.set_row_bounds([lp.row_budget], -np.inf, float(budget))
             lpm.set_row_bounds(self.rows_dist, -(self.D @ r), np.inf)
             lpm.set_row_bounds([self.row_cap], -np.inf, np.inf)
             lpm.set_costs(np.arange(lp.n_cols), self.proj_cost)
-            sol = self.proj.solve()
+            sol = lpm.solve()
             if not sol.ok:
                 return sol.status, None
             d = self._d(sol)
@@ -163,14 +166,14 @@ class StepLP:
             # lexicographic second stage: least risk among the (numerically) closest plans
             lpm.set_row_bounds([self.row_cap], -np.inf, dist * (1 + 1e-9) + 1e-12)
             lpm.set_costs(np.arange(lp.n_cols), lp.risk_cost)
-            sol2 = lpm.solve()
+            sol2 = lpm.solve(warm=True)  # continues from the (deterministic) first stage
             lpm.set_row_bounds([self.row_cap], -np.inf, np.inf)
             lpm.set_costs(np.arange(lp.n_cols), self.proj_cost)
         return SolveStatus.OPTIMAL, (self._d(sol2) if sol2.ok else d)
 
     def min_risk(self, offset) -> Tuple[SolveStatus, Optional[np.ndarray]]:
         """min Σδ over every plan (no budget, u_t free); (status, d or None)."""
-        lpm = self.fix.lp
+        lpm = self.fix
         with lpm.lock:
             lpm.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(offset))
             lpm.set_col_bounds(self.cols_u, self.d_lower[: self.m], self.d_upper[: self.m])

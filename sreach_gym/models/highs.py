@@ -89,9 +89,10 @@ def check_time_limit(time_limit, name: str = "time_limit") -> float:
 
 
 def new_highs(options: Optional[Mapping] = None):
-    """A silent ``highspy.Highs`` (``output_flag`` off) with the default time limit; the
-    one-time licence banner printed by the first instance of a process goes to /dev/null.
-    ``options`` are set on it."""
+    """A silent ``highspy.Highs`` (``output_flag`` off); the one-time licence banner printed by
+    the first instance of a process goes to /dev/null. ``options`` are set on it. Solve with
+    :func:`run`, which sets the time limit of each run (HiGHS' own ``time_limit`` option is
+    measured on the instance's cumulative clock)."""
     global _BANNER_DONE
     import highspy
 
@@ -117,7 +118,6 @@ def new_highs(options: Optional[Mapping] = None):
             finally:
                 os.close(saved)
     h.setOptionValue("output_flag", False)
-    h.setOptionValue("time_limit", DEFAULT_TIME_LIMIT)
     for key, value in (options or {}).items():
         h.setOptionValue(key, value)
     return h
@@ -186,18 +186,24 @@ def _is_mip(h) -> bool:
 def run(h, *, retry: bool = True, time_limit: Optional[float] = None) -> LPSolution:
     """Run a HiGHS model: the one run-and-retry of the project.
 
+    ``time_limit`` (seconds, default :data:`DEFAULT_TIME_LIMIT`) bounds this run's wall time.
+
     On a status other than optimal/infeasible/unbounded/time-limit (numerical trouble after
     many warm starts) the solve is retried once from scratch. A model that did not end
     optimal is cleared, so the next warm-started call does not start from a bad basis.
     A MILP reports ``x`` also at the time limit (or another limit) when HiGHS has a feasible
     point (``info["has_solution"]``).
     """
-    if time_limit is not None:
-        h.setOptionValue("time_limit", check_time_limit(time_limit))
+    # HiGHS' time_limit is measured on the instance's cumulative run clock, so a model that is
+    # re-solved many times would hit a fixed limit after its first minute of total work: the
+    # limit is set relative to the clock before every run.
+    limit = check_time_limit(time_limit)
+    h.setOptionValue("time_limit", h.getRunTime() + limit)
     h.run()
     status = _status(h)
     if retry and status is SolveStatus.FAILED and not _is_mip(h):
         h.clearSolver()
+        h.setOptionValue("time_limit", h.getRunTime() + limit)
         h.run()
         status = _status(h)
     info_h = h.getInfo()
@@ -229,12 +235,14 @@ class LPModel:
         import threading
 
         opts = dict(SIMPLEX_OPTIONS if options is None else options)
-        opts["time_limit"] = check_time_limit(time_limit)
+        self.time_limit = check_time_limit(opts.pop("time_limit", time_limit))
         self.highs = highs_model(A, cost, col_lower, col_upper, row_lower, row_upper, maximize=maximize,
                                  integrality=integrality, options=opts)
         self.n_rows, self.n_cols = np.shape(A)
         self.lock = threading.Lock()
         self.n_solves = 0
+        self.reference = None  # the basis every solve starts from (set_reference)
+        self.from_reference = False
 
     @staticmethod
     def _inf(v):
@@ -259,8 +267,30 @@ class LPModel:
         cols = np.asarray(cols, dtype=np.int32)
         self.highs.changeColsCost(cols.size, cols, np.asarray(np.broadcast_to(costs, cols.shape), dtype=float))
 
-    def solve(self, time_limit: Optional[float] = None) -> LPSolution:
-        sol = run(self.highs, time_limit=time_limit)
+    def set_reference(self) -> bool:
+        """Solve at the current data and keep the optimal basis as the start of every later
+        solve (the model then answers a query the same way whatever it solved before: a
+        warm start that does not depend on history). Without an optimum every later solve
+        starts cold. Returns whether a reference basis was kept."""
+        self.highs.clearSolver()
+        sol = run(self.highs, retry=False, time_limit=self.time_limit)
+        self.reference = self.highs.getBasis() if sol.ok else None
+        self.from_reference = True
+        return self.reference is not None
+
+    def cold_starts(self) -> None:
+        """Start every later solve cold (history-independent, like :meth:`set_reference`)."""
+        self.reference, self.from_reference = None, True
+
+    def solve(self, time_limit: Optional[float] = None, *, warm: bool = False) -> LPSolution:
+        """Solve with the current data: warm from the previous solve, or — after
+        :meth:`set_reference` / :meth:`cold_starts` — from the reference basis (cold when
+        there is none); ``warm=True`` continues from the previous solve regardless."""
+        if self.from_reference and not warm:
+            self.highs.clearSolver()  # no state of earlier solves survives (scaling, edge weights)
+            if self.reference is not None:
+                self.highs.setBasis(self.reference)
+        sol = run(self.highs, time_limit=self.time_limit if time_limit is None else time_limit)
         self.n_solves += 1
         return sol
 
