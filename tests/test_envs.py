@@ -13,7 +13,9 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sreach_gym  # noqa: F401  (registers the envs)
 from sreach_gym.envs import ENV_IDS, ObstacleModel, ReachEnv
-from sreach_gym.models import Polytope, ReachProblem, problems, simulate
+from sreach_gym.envs.obstacles import ObstacleModel as EnvObstacleModel
+from sreach_gym.models import ObstacleScene, Polytope, ReachProblem, problems, simulate
+from sreach_gym.models import ObstacleModel as ModelsObstacleModel
 
 LINEAR_IDS = [i for i in ENV_IDS if "Obstacles" not in i]
 OBSTACLES = "sreach_gym/StochasticObstacles-v0"
@@ -363,40 +365,149 @@ def test_cwh_in_tube_rate_matches_simulator():
 
 
 # ---------------------------------------------------------------------------------- obstacles
-def test_obstacle_models_and_exact_linear_motion_between_contacts():
+def test_obstacle_scene_is_the_model():
+    assert EnvObstacleModel is ModelsObstacleModel is ObstacleModel
+    env = gym.make(OBSTACLES).unwrapped
+    sc = env.scene
+    assert isinstance(sc, ObstacleScene) and env.problem is sc.problem
+    assert env.obstacle_models == list(sc.obstacle_models) and np.allclose(env.safe_separation, sc.separations)
+    # the same env from the scene object; scene parameters and scene= are exclusive
+    twin = gym.make(OBSTACLES, scene=sc).unwrapped
+    o1, _ = env.reset(seed=4)
+    o2, _ = twin.reset(seed=4)
+    assert np.array_equal(o1, o2) and np.array_equal(env.step(np.ones(2))[0], twin.step(np.ones(2))[0])
+    with pytest.raises(ValueError, match="scene"):
+        gym.make(OBSTACLES, scene=sc, time_scale=1.0)
+    with pytest.raises(TypeError, match="scene"):
+        gym.make(OBSTACLES, scene="default")
+    # predict is the lifted law (2.27) of the model's LinearSystem
+    m0 = sc.obstacle_models[0]
+    means, covs = m0.predict([10, 25, 1.0, -2.0], 7)
+    mean, cov = m0.as_system().lifted_mean_cov(np.array([10.0, 25, 1.0, -2.0]), 7)
+    assert means.shape == (8, 4) and covs.shape == (8, 4, 4) and np.all(covs[0] == 0)
+    np.testing.assert_allclose(means[1:].ravel(), mean, atol=1e-12)
+    for k in range(7):
+        np.testing.assert_allclose(covs[k + 1], cov[4 * k : 4 * k + 4, 4 * k : 4 * k + 4], atol=1e-12)
+    shorter = m0.predict([10, 25, 1.0, -2.0], 3)  # a prefix of the cached longer horizon
+    np.testing.assert_array_equal(shorter[0], means[:4])
+    np.testing.assert_array_equal(shorter[1], covs[:4])
+
+
+def test_obstacle_models_and_exact_linear_motion():
     env = gym.make(OBSTACLES).unwrapped
     models = env.obstacle_models
     assert len(models) == 3 and all(isinstance(m, ObstacleModel) for m in models)
     assert env.problem.state_dim == 4 and env.problem.horizon == 60
     assert np.allclose(env.safe_separation, 2.0)
-    obs, info = env.reset(seed=3)
-    contacts = 0
+    env.reset(seed=3)
     for _ in range(60):
         X = env.obstacle_states
         _, _, term, _, info = env.step(np.zeros(2))
         a = env.past_obstacle_accelerations[-1]
-        assert info["obstacles"].shape == (3, 4)
-        for j, mdl in enumerate(models):
-            if not info["obstacle_contact"][j]:
-                np.testing.assert_array_equal(info["obstacles"][j], mdl.step(X[j], a[j]))
-            else:
-                contacts += 1
+        assert info["obstacles"].shape == (3, 4) and not info["obstacle_contact"].any()
+        for j, mdl in enumerate(models):  # every step, not only between contacts
+            np.testing.assert_allclose(info["obstacles"][j], mdl.step(X[j], a[j]), rtol=0, atol=1e-12)
+        # pymunk's bodies (where contacts are tested) are at the model's positions
+        np.testing.assert_allclose(env.body_positions, info["obstacles"][:, :2], rtol=0, atol=1e-10)
         if term:
             break
     # the models-layer view a shield uses: shapes augmented by the robot's radius
     bodies = env.rigid_body_obstacles()
     assert len(bodies) == 3 and np.isclose(bodies[0].shape.bounding_radius(), 2.0)
     np.testing.assert_allclose(bodies[1].position_distribution(3).mean, models[1].predict(env.obstacle_states[1], 3)[0][-1][:2])
-    # the forward prediction matches the lifted system
-    m0 = models[0]
-    means, covs = m0.predict([10, 25, 0, 0], 5)
-    mean, cov = m0.as_system().lifted_mean_cov(np.array([10.0, 25, 0, 0]), 5)
-    np.testing.assert_allclose(means[-1], mean[-4:], atol=1e-12)
-    np.testing.assert_allclose(covs[-1], cov[-4:, -4:], atol=1e-12)
+
+
+def _replicated_scene(copies: int, spacing: float = 60.0) -> ObstacleScene:
+    """The default scene's three obstacle models, each ``copies`` times, on a grid of starts
+    ``spacing`` apart (far from the robot): the same env code, many independent obstacles."""
+    base = ObstacleScene.default()
+    J = base.n_obstacles
+    models = [m for m in base.obstacle_models for _ in range(copies)]
+    g = np.arange(J * copies)
+    starts = np.repeat(base.obstacle_starts, copies, axis=0)
+    starts[:, :2] += 100.0 + spacing * np.stack([g % 18, g // 18], axis=1)
+    return ObstacleScene(base.problem, models, starts, base.robot_start, base.robot_radius, base.safe_region,
+                         base.goal_center, base.goal_radius, base.sampling_time)
+
+
+def moment_z_scores(env, episodes: int, steps: int, seed: int = 0):
+    """Max |z| of the simulated obstacle positions' means and covariances against the model.
+
+    Runs ``episodes`` seeded episodes of ``steps`` steps (robot at rest, episodes never cut),
+    reads the pymunk bodies' positions and compares, per obstacle and time k, the sample mean
+    with ``ObstacleModel.predict`` (z = error / (σ/√n)) and each sample covariance entry with
+    the predicted one (z = error / √((Σ_aa Σ_bb + Σ_ab²)/n), the Gaussian standard error),
+    n = episodes. Residuals about each obstacle's own predicted mean are pooled over
+    obstacles sharing a model, so replicated scenes give n = episodes × copies.
+    """
+    base = env.unwrapped
+    models, starts = base.obstacle_models, base.scene.obstacle_starts
+    P = np.empty((episodes, steps, len(models), 2))
+    for r in range(episodes):
+        base.reset(seed=seed + r)
+        for k in range(steps):
+            base.step(np.zeros(2))
+            P[r, k] = base.body_positions
+    z_mean = z_cov = 0.0
+    for mdl in {id(m): m for m in models}.values():
+        idx = [j for j, m in enumerate(models) if m is mdl]
+        pred = np.stack([mdl.predict(starts[j], steps)[0][1:, :2] for j in idx], axis=1)  # (K, c, 2)
+        S = mdl.predict(starts[idx[0]], steps)[1][1:, :2, :2]
+        res = (P[:, :, idx] - pred[None]).transpose(1, 0, 2, 3).reshape(steps, -1, 2)  # (K, n, 2)
+        n = res.shape[1]
+        m_hat = res.mean(axis=1)
+        D = res - m_hat[:, None]
+        S_hat = np.einsum("kna,knb->kab", D, D) / (n - 1)
+        var = np.diagonal(S, axis1=1, axis2=2)
+        z_mean = max(z_mean, float(np.max(np.abs(m_hat) / np.sqrt(var / n))))
+        se = np.sqrt((var[:, :, None] * var[:, None, :] + S**2) / n)
+        z_cov = max(z_cov, float(np.max(np.abs(S_hat - S) / se)))
+    return z_mean, z_cov
+
+
+def test_regression_model_equals_scene():
+    """Model = env: 1.5·10^5 simulated obstacle steps (3 models × 50 copies, 20 episodes × 50
+    steps) against ObstacleModel.predict. Margin: every mean and covariance entry within 4.5
+    standard errors (n = 1000 per model and time; 150 means + 225 covariance entries per
+    model, so a correct model fails with probability < 1 %). The contact-rich scene (walls,
+    the seed's fast law) fails the same check."""
+    env = gym.make(OBSTACLES, scene=_replicated_scene(50), terminate_on_violation=False)
+    z_mean, z_cov = moment_z_scores(env, episodes=20, steps=50)
+    assert z_mean < 4.5 and z_cov < 4.5, (z_mean, z_cov)
+    walled = gym.make(OBSTACLES, contacts=True, time_scale=1.0, terminate_on_violation=False)
+    z_mean, z_cov = moment_z_scores(walled, episodes=60, steps=40)
+    assert max(z_mean, z_cov) > 10.0, (z_mean, z_cov)
+
+
+def _chase(env, rng):
+    """PD pursuit of the nearest obstacle (position and velocity, with some noise): many contacts."""
+    X, x = env.obstacle_states, env.state
+    j = int(np.argmin(np.linalg.norm(X[:, :2] - x[:2], axis=1)))
+    return np.clip(0.6 * (X[j, :2] - x[:2]) + 1.5 * (X[j, 2:] - x[2:]) + rng.normal(0, 0.3, 2), -2, 2)
+
+
+def test_pymunk_contact_is_the_certified_event():
+    """pymunk's robot–obstacle contact at a sampling instant ⇔ centre distance < r_j."""
+    env = gym.make(OBSTACLES, terminate_on_violation=False).unwrapped
+    rng = np.random.default_rng(0)
+    touches = steps = 0
+    for ep in range(25):
+        env.reset(seed=ep)
+        for _ in range(60):
+            _, _, _, _, info = env.step(_chase(env, rng))
+            d = np.linalg.norm(info["obstacles"][:, :2] - env.state[:2], axis=1)
+            np.testing.assert_array_equal(info["obstacle_touch"], d < env.safe_separation)
+            np.testing.assert_allclose(info["constraint_values"][8:], env.safe_separation - d, atol=1e-12)
+            outside = bool(np.max(info["constraint_values"][:8]) > 0)
+            assert info["cost"] == float(outside or bool(info["obstacle_touch"].any()))
+            assert info["violated"] >= info["collision"]
+            touches += int(info["obstacle_touch"].any())
+            steps += 1
+    assert touches > 100 and steps == 25 * 60
 
 
 def test_obstacle_walls_keep_obstacles_inside():
-    env = gym.make(OBSTACLES, time_scale=1.0).unwrapped  # the seed's fast scene: many contacts
+    env = gym.make(OBSTACLES, contacts=True, time_scale=1.0).unwrapped  # the seed's fast scene: many contacts
     region = env.safe_region
     contacts = 0
     for seed in range(3):
@@ -409,6 +520,17 @@ def test_obstacle_walls_keep_obstacles_inside():
             if term and info["collision"]:
                 break
     assert contacts > 0
+    # the default scene has no walls: obstacles leave the region, observations stay in bounds
+    free = gym.make(OBSTACLES, time_scale=1.0).unwrapped
+    obs, _ = free.reset(seed=0, options={"x0": [40.0, 2.0, 0.0, 0.0]})
+    left = False
+    for _ in range(60):
+        obs, _, term, _, info = free.step(np.zeros(2))
+        assert free.observation_space.contains(obs)
+        left = left or not region.contains(info["obstacles"][:, :2]).all()
+        if term:
+            break
+    assert left
 
 
 def test_obstacle_collision_region_exit_and_goal():
@@ -416,7 +538,7 @@ def test_obstacle_collision_region_exit_and_goal():
     X = np.array([[12.5, 0.0, 0.0, 0.0], [35.0, 5.0, 0, 0], [44.0, 36.5, 0, 0]])
     env.reset(seed=0, options={"obstacle_states": X, "x0": [10.0, 0.0, 4.0, 0.0]})
     _, _, term, _, info = env.step(np.array([2.0, 0.0]))
-    assert term and info["collision"] and info["cost"] == 1.0
+    assert term and info["collision"] and info["cost"] == 1.0 and info["obstacle_touch"][0]
     env.reset(seed=0, options={"x0": [10.0, -3.5, 0.0, -3.0]})
     _, _, term, _, info = env.step(np.array([0.0, -2.0]))
     assert term and not info["in_tube"] and not info["collision"]
@@ -425,24 +547,48 @@ def test_obstacle_collision_region_exit_and_goal():
     assert term and info["is_success"] and r > 0.9
     with pytest.raises(ValueError, match="touches"):
         env.reset(options={"x0": [35.5, 5.0, 0, 0]})
+    far = np.array([[70.0, 80, 0, 0], [35, 5, 0, 0], [44, 36.5, 0, 0]])
+    env.reset(options={"obstacle_states": far})  # no walls: anywhere is fine
     with pytest.raises(ValueError, match="does not fit"):
-        env.reset(options={"obstacle_states": np.array([[70.0, 80, 0, 0], [35, 5, 0, 0], [44, 36.5, 0, 0]])})
+        gym.make(OBSTACLES, contacts=True).unwrapped.reset(options={"obstacle_states": far})
+    with pytest.raises(ValueError, match="obstacle_states"):
+        env.reset(options={"obstacle_states": np.zeros((2, 4))})
 
 
-def test_keep_out_sets_are_drawn():
-    env = gym.make(OBSTACLES, render_mode="rgb_array").unwrapped
+@pytest.mark.parametrize("kwargs", [{}, {"contacts": True}])
+def test_render_overlay_draws_without_storing(kwargs):
+    env = gym.make(OBSTACLES, render_mode="rgb_array", **kwargs).unwrapped
     env.reset(seed=0)
     plain = env.render()
     box = Polytope.box([20.0, 10.0], [30.0, 20.0])
     box4 = Polytope.box([5.0, 30.0, -1.0, -1.0], [8.0, 33.0, 1.0, 1.0])
-    env.set_keep_out_sets([box, [box4]])
-    assert len(env.keep_out_sets) == 2
-    drawn = env.render()
-    assert drawn.shape == plain.shape and not np.array_equal(drawn, plain)
-    env.set_keep_out_sets(None)
-    assert env.keep_out_sets == []
-    with pytest.raises(TypeError):
-        env.set_keep_out_sets([1.0])
+    drawn = env.render_overlay([box, [box4], np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 5.0]])])
+    assert drawn.shape == plain.shape and drawn.dtype == np.uint8 and not np.array_equal(drawn, plain)
+    assert np.array_equal(env.render(), plain)  # nothing was stored
+    assert np.array_equal(env.render_overlay(None), plain)
+    with pytest.raises(TypeError, match="polygons"):
+        env.render_overlay([1.0])
+    with pytest.raises(ValueError, match="polygons"):
+        env.render_overlay([np.zeros((2, 2))])
+    # a linear env overlays on its own plot plane (4-D sets projected onto (x, y))
+    cwh = gym.make("sreach_gym/CwhRendezvous-v0", render_mode="rgb_array").unwrapped
+    cwh.reset(seed=0)
+    cone = cwh.render()
+    assert not np.array_equal(cwh.render_overlay(Polytope.box([-0.5, -1, -1, -1], [0.5, -0.5, 1, 1])), cone)
+
+
+def test_deprecated_keep_out_shim_warns_and_draws():
+    env = gym.make(OBSTACLES, render_mode="rgb_array").unwrapped
+    env.reset(seed=0)
+    plain = env.render()
+    box = Polytope.box([20.0, 10.0], [30.0, 20.0])
+    with pytest.warns(DeprecationWarning, match="render_overlay"):
+        env.set_keep_out_sets([box])
+    assert len(env.keep_out_sets) == 1
+    assert np.array_equal(env.render(), env.render_overlay(None)) and not np.array_equal(env.render(), plain)
+    with pytest.warns(DeprecationWarning):
+        env.set_keep_out_sets(None)
+    assert env.keep_out_sets == [] and np.array_equal(env.render(), plain)
 
 
 def test_obstacle_continuous_collision_between_samples():
@@ -459,3 +605,80 @@ def test_obstacle_continuous_collision_between_samples():
     assert term and info["collision"]
     with pytest.raises(ValueError, match="obstacle_cov"):
         gym.make(OBSTACLES, obstacle_cov=[[1.0, 2.0], [2.0, 1.0]])
+    for bad, msg in ((dict(contacts="yes"), "contacts"), (dict(restitution=2.0), "restitution"),
+                     (dict(obstacle_starts=[[1.0, 2.0, 3.0]]), "obstacle_starts")):
+        with pytest.raises((TypeError, ValueError), match=msg):
+            gym.make(OBSTACLES, **bad)
+
+
+# ---------------------------------------------------------------------------------- cost (Safety-Gymnasium)
+def _push_out(env, ep):
+    """A constant corner of the input box (the upper one in even episodes): leaves the tube."""
+    lo, hi = env.action_space.low.astype(float), env.action_space.high.astype(float)
+    return hi if ep % 2 == 0 else lo
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_terminate_on_violation_false_runs_to_the_horizon(env_id):
+    env = gym.make(env_id, terminate_on_violation=False)
+    base = env.unwrapped
+    assert base.terminate_on_violation is False and gym.make(env_id).unwrapped.terminate_on_violation is True
+    exits = 0
+    near_edge = {"x0": [1.05, 0.5, 0.5]} if "Anesthesia" in env_id else None  # x1 decays below 1 unless dosed
+    for ep in range(6):
+        _, info = env.reset(seed=ep, options=near_edge if ep % 2 else None)
+        assert info["episode_cost"] == 0.0 and not info["violated"]
+        costs, first = [], None
+        while True:
+            _, _, term, trunc, info = env.step(_push_out(base, ep))
+            costs.append(info["cost"])
+            if info["violated"] and first is None:
+                first = len(costs)
+            assert info["episode_cost"] == sum(costs)
+            assert info["violated"] == (first is not None) and info["cost"] in (0.0, 1.0)
+            cv = info["constraint_values"]
+            assert info["cost"] == float(bool(np.max(cv) > 0))  # cost ⇔ some constraint value > 0
+            if term or trunc:
+                break
+        if first is not None:
+            exits += 1
+            # the episode went on after the first exit, to N (no success once violated)
+            assert len(costs) == base.horizon and not info["is_success"]
+            assert len(costs) >= first and costs[first - 1] == 1.0
+    assert exits > 0
+    with pytest.raises(TypeError, match="terminate_on_violation"):
+        gym.make(env_id, terminate_on_violation="no")
+
+
+@pytest.mark.parametrize("env_id", LINEAR_IDS)
+def test_constraint_values_are_the_tube_rows(env_id):
+    env = gym.make(env_id, terminate_on_violation=False).unwrapped
+    tube = env.problem.tube
+    rows = max(T.A.shape[0] for T in tube)
+    _, info = env.reset(seed=0)
+    stayed = True
+    for a in list(_actions(env, env.horizon, seed=5)) + [None]:
+        t = env.t
+        cv = info["constraint_values"]
+        G, h = tube[t].A, tube[t].b
+        assert cv.shape == (rows,)
+        np.testing.assert_allclose(cv[: G.shape[0]], G @ env.state - h, rtol=0, atol=1e-12)
+        assert np.all(cv[G.shape[0]:] == -np.inf)  # vacuous padding rows
+        stayed = stayed and bool(np.all(cv <= 0))
+        assert info["in_tube"] == stayed  # sticky: the path x_0..x_t stayed in the tube
+        if a is None:
+            break
+        _, _, term, _, info = env.step(a)
+
+
+def test_default_terminates_at_the_first_violation_with_cost():
+    env = gym.make("sreach_gym/ChainOfIntegrators-v0").unwrapped
+    env.reset(seed=0, options={"x0": [0.99, 0.99]})
+    _, _, term, _, info = env.step(np.array([1.0]))
+    assert term and info["violated"] and info["episode_cost"] == 1.0 and info["cost"] == 1.0
+    free = gym.make("sreach_gym/ChainOfIntegrators-v0", terminate_on_violation=False, violation_penalty=5.0).unwrapped
+    free.reset(seed=0, options={"x0": [0.99, 0.99]})
+    _, r1, term, _, info = free.step(np.array([1.0]))
+    assert not term and info["violated"] and not info["in_tube"] and r1 < -4.0
+    _, r2, _, _, info = free.step(np.array([-1.0]))
+    assert info["violated"] and not info["in_tube"] and r2 > -4.0  # the penalty is paid once

@@ -21,7 +21,7 @@ from .cwh import CwhRendezvousEnv
 from .anesthesia import AnesthesiaEnv
 from .dubins import DubinsTubeEnv
 from .integrator import ChainOfIntegratorsEnv
-from .obstacles import ObstacleModel, StochasticObstaclesEnv
+from .obstacles import ObstacleModel, ObstacleScene, StochasticObstaclesEnv
 
 __all__ = [
     "ENV_IDS",
@@ -33,4 +33,5 @@ __all__ = [
     "ChainOfIntegratorsEnv",
     "StochasticObstaclesEnv",
     "ObstacleModel",
+    "ObstacleScene",
 ]

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-from typing import Optional
-
 import numpy as np
 
 from ..models import problems
@@ -88,13 +86,20 @@ class AnesthesiaEnv(ReachEnv):
 
     - ``horizon`` (default 5), ``tube`` (``"viability"`` | ``"reach-avoid"``),
       ``noise`` (``"seed"`` | ``"arch"``), ``noise_scale`` (std multiplier),
-      ``drug_weight`` (0.1), ``violation_penalty`` (0), ``time_in_obs`` (override),
-      ``render_mode`` (picture: the (x₁, x₂) projection of the safe and target boxes).
+      ``drug_weight`` (0.1), ``render_mode`` (picture: the (x₁, x₂) projection of the safe
+      and target boxes).
+    - Every env also takes ``terminate_on_violation`` (default ``True``; ``False``: the
+      episode runs to the horizon and ``info["cost"]`` / ``info["episode_cost"]`` count the
+      unsafe steps, ``info["violated"]`` keeps the first exit), ``violation_penalty``
+      (default 0) and ``time_in_obs`` (override); see :class:`ReachEnv`.
 
     ## Version History
 
-    - v0: initial release.
+    - v0: initial release; ``terminate_on_violation``, ``info["violated"]``,
+      ``info["episode_cost"]``, ``info["constraint_values"]`` added.
     """
+
+    axis_labels = ("x1 central", "x2 fast peripheral")
 
     def __init__(
         self,
@@ -103,9 +108,7 @@ class AnesthesiaEnv(ReachEnv):
         noise: str = "seed",
         noise_scale: float = 1.0,
         drug_weight: float = 0.1,
-        violation_penalty: float = 0.0,
-        time_in_obs: Optional[bool] = None,
-        render_mode: Optional[str] = None,
+        **options,
     ):
         ns = check_nonnegative(noise_scale, "noise_scale")
         if noise not in ("seed", "arch"):
@@ -117,14 +120,7 @@ class AnesthesiaEnv(ReachEnv):
         self.tube_type = tube
         self.noise = noise
         self.drug_weight = check_nonnegative(drug_weight, "drug_weight")
-        super().__init__(
-            problem,
-            render_mode=render_mode,
-            violation_penalty=violation_penalty,
-            time_in_obs=time_in_obs,
-            plot_dims=(0, 1),
-            axis_labels=("x1 central", "x2 fast peripheral"),
-        )
+        super().__init__(problem, **options)
         self._drug_scale = self.drug_weight / float(self._u_hi[0])
         if tube == "viability":
             self._start_lo, self._start_hi = np.array([2.0, 1.0, 1.0]), np.array([5.5, 9.0, 9.0])

@@ -15,26 +15,39 @@ and a seeded episode is reproducible.
 ``ReachEnv(problem)`` is itself a working env for any ``ReachProblem`` with a box input set
 and bounded tube sets (uniform start on T_0, progress-to-target reward); the registered envs
 subclass it with their documented starts and task rewards.
+
+Safety conventions (every env). ``info["cost"]`` is 1.0 on a step whose state is unsafe
+(outside the tube; the obstacle env also: touching an obstacle), ``info["episode_cost"]`` its
+running sum, ``info["violated"]`` the sticky flag "unsafe at some step so far" (the first
+exit is what shields certify against) and ``info["in_tube"]`` the sticky flag "the path
+stayed in the tube". ``info["constraint_values"]`` are the tube set's rows G_t x_t − h_t
+(safe-control-gym's sign: a value ≤ 0 is satisfied). With ``terminate_on_violation=True``
+(default) the episode ends at the first unsafe step; with ``False`` it runs to the horizon
+(Safety-Gymnasium style: the cost accumulates, the episode goes on).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from ..models import ReachProblem
-from .rendering import FrameRenderer, LazyRendererMixin, polygon_2d
+from ..models.scene import nonnegative as check_nonnegative
+from ..models.scene import positive as check_positive
+from .rendering import FrameRenderer, LazyRendererMixin, overlay_polygons, polygon_2d
 
 __all__ = [
     "ReachEnv",
     "ActionBox",
     "input_box",
     "check_nonnegative",
+    "check_positive",
     "check_horizon",
+    "check_flag",
 ]
 
 #: Tolerance (relative to max(1, |bound|)) under which an action beyond the input box is
@@ -44,16 +57,8 @@ ACTION_CLIP_RTOL = 1e-6
 #: Number of standard deviations of the one-step noise added to the observation bounds.
 OBS_BOUND_SIGMAS = 8.0
 
-
-def check_nonnegative(value, name: str) -> float:
-    """``float(value)``; ``ValueError`` naming ``name`` unless finite and >= 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}") from exc
-    if not math.isfinite(v) or v < 0:
-        raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
-    return v
+#: How :meth:`ReachEnv.render_overlay` draws its polygons by default (keep-out sets).
+OVERLAY_STYLE = dict(facecolor="grey", edgecolor="dimgrey", alpha=0.25)
 
 
 def check_horizon(value, name: str = "horizon") -> int:
@@ -65,6 +70,13 @@ def check_horizon(value, name: str = "horizon") -> int:
     if not ok:
         raise ValueError(f"{name}: expected a positive integer, got {value!r}")
     return int(value)
+
+
+def check_flag(value, name: str) -> bool:
+    """``bool(value)`` for a bool (or numpy bool); ``TypeError`` naming ``name`` otherwise."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name}: expected True or False, got {value!r}")
+    return bool(value)
 
 
 def input_box(input_set, name: str = "problem") -> Tuple[np.ndarray, np.ndarray]:
@@ -134,8 +146,11 @@ class ReachEnv(LazyRendererMixin, gym.Env):
 
     Subclasses supply the problem, the default initial-state distribution
     (:meth:`_default_initial_state`) and the task reward (:meth:`_task_reward`); everything
-    else (spaces, stepping, termination, ``info``, rendering, pickling) lives here. See the
-    concrete envs' docstrings for the per-problem specification.
+    else (spaces, stepping, termination, cost, ``info``, rendering, pickling) lives here. An
+    env with more than the robot in it (the obstacle env) adds its scene through the hooks
+    :meth:`_scene_reset`, :meth:`_scene_step`, :meth:`_constraint_values`, :meth:`_scene_info`,
+    :meth:`_success_now` and :meth:`_observation_bounds`. See the concrete envs' docstrings for
+    the per-problem specification.
 
     Parameters
     ----------
@@ -143,13 +158,17 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         The model. Its input set must be an axis-aligned box.
     render_mode : {None, "rgb_array", "human"}
     violation_penalty : float
-        Subtracted from the reward at the step where the state first leaves the tube
-        (default 0: safety is reported in ``info``, not hidden in the reward).
+        Subtracted from the reward at the first unsafe step (default 0: safety is reported
+        in ``info``, not hidden in the reward).
     time_in_obs : bool or None
         Append the normalised time-to-go (N − t)/N to the observation. ``None`` (default):
         only when the tube is time-varying (some T_k differs from T_0).
-    plot_dims : pair of int
-        State coordinates drawn by :meth:`render`.
+    terminate_on_violation : bool
+        ``True`` (default): the episode ends at the first unsafe step. ``False``: it runs to
+        the horizon; ``info["cost"]`` is 1.0 on every unsafe step and ``info["episode_cost"]``
+        sums it (Safety-Gymnasium's convention); ``info["violated"]`` keeps the first exit.
+    plot_dims : pair of int, optional
+        State coordinates drawn by :meth:`render` (default: the class's ``plot_dims``).
     axis_labels : pair of str, optional
     render_size : (width, height) in pixels
 
@@ -166,6 +185,12 @@ class ReachEnv(LazyRendererMixin, gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
+    #: Default picture: the state coordinates drawn, their labels (None: "x[i]"), equal scaling.
+    plot_dims: Tuple[int, int] = (0, 1)
+    axis_labels: Optional[Tuple[str, str]] = None
+    equal_aspect: bool = False
+    #: Keys ``reset(options=...)`` accepts.
+    reset_options: Tuple[str, ...] = ("x0",)
 
     def __init__(
         self,
@@ -174,7 +199,8 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         render_mode: Optional[str] = None,
         violation_penalty: float = 0.0,
         time_in_obs: Optional[bool] = None,
-        plot_dims: Sequence[int] = (0, 1),
+        terminate_on_violation: bool = True,
+        plot_dims: Optional[Sequence[int]] = None,
         axis_labels: Optional[Sequence[str]] = None,
         render_size: Tuple[int, int] = (480, 480),
     ):
@@ -184,18 +210,24 @@ class ReachEnv(LazyRendererMixin, gym.Env):
             raise ValueError(
                 f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}"
             )
-        vp = check_nonnegative(violation_penalty, "violation_penalty")
         if problem.input_dim < 1:
             raise ValueError("problem: the system has no inputs (nothing for an agent to do)")
         self.problem = problem
         self.render_mode = render_mode
-        self.violation_penalty = vp
-        sys_, tube = problem.system, problem.tube
-        N = problem.horizon
-        n, m, p = problem.state_dim, problem.input_dim, problem.disturbance_dim
-        self._N, self._n, self._m, self._p = N, n, m, p
+        self.violation_penalty = check_nonnegative(violation_penalty, "violation_penalty")
+        self.terminate_on_violation = check_flag(terminate_on_violation, "terminate_on_violation")
+        self._N, self._n = problem.horizon, problem.state_dim
+        self._m, self._p = problem.input_dim, problem.disturbance_dim
+        self._cache_model()
+        self._build_spaces(time_in_obs)
+        self._init_episode()
+        self._init_rendering(plot_dims, axis_labels, render_size)
 
-        # ---- cached model arrays (one entry per step, shared objects for LTI systems)
+    # ------------------------------------------------------------------ construction
+    def _cache_model(self) -> None:
+        """Matrices, tube half-spaces and the input box as plain arrays (one entry per step,
+        shared objects for LTI systems and constant tubes)."""
+        sys_, tube, N = self.problem.system, self.problem.tube, self._N
         self._A = [np.ascontiguousarray(sys_.state_matrix(k), dtype=np.float64) for k in range(N)]
         self._B = [np.ascontiguousarray(sys_.input_matrix(k), dtype=np.float64) for k in range(N)]
         self._F = [np.ascontiguousarray(sys_.disturbance_matrix(k), dtype=np.float64) for k in range(N)]
@@ -205,7 +237,7 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         # np_random.standard_normal), without its per-call validation.
         dist = sys_.disturbance
         self._w_gauss = None
-        if dist is not None and p and bool(getattr(dist, "is_gaussian", False)) and hasattr(dist, "sqrt_cov"):
+        if dist is not None and self._p and bool(getattr(dist, "is_gaussian", False)) and hasattr(dist, "sqrt_cov"):
             self._w_gauss = (np.asarray(dist.mean, dtype=float), np.ascontiguousarray(np.asarray(dist.sqrt_cov).T))
         self._G = [np.ascontiguousarray(T.A, dtype=np.float64) for T in tube]
         self._h = [np.ascontiguousarray(T.b, dtype=np.float64) for T in tube]
@@ -214,43 +246,44 @@ class ReachEnv(LazyRendererMixin, gym.Env):
             or not (np.array_equal(self._G[k], self._G[0]) and np.array_equal(self._h[k], self._h[0]))
             for k in range(1, N + 1)
         )
-
-        # ---- action space: the input box
+        # constraint values have one length for the whole episode: sets with fewer rows are
+        # padded with vacuous rows (value −inf, i.e. 0·x ≤ +inf)
+        self._n_rows = max(G.shape[0] for G in self._G)
+        self._pad = [np.full(self._n_rows - G.shape[0], -np.inf) for G in self._G]
         lo, hi = input_box(sys_.input_set, "problem")
         self._u_lo, self._u_hi = lo, hi
         self._action_box = ActionBox(lo, hi)
+
+    def _build_spaces(self, time_in_obs: Optional[bool]) -> None:
+        lo, hi = self._u_lo, self._u_hi
         self.action_space = spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
+        self._time_in_obs = self._time_varying_tube if time_in_obs is None else check_flag(time_in_obs, "time_in_obs")
+        o_lo, o_hi = self._observation_bounds()
+        self._o_lo, self._o_hi = o_lo.astype(np.float32), o_hi.astype(np.float32)
+        self.observation_space = spaces.Box(self._o_lo, self._o_hi, dtype=np.float32)
+        self._obs_dim = self._o_lo.shape[0]
 
-        # ---- observation space: state (+ time-to-go)
-        self._time_in_obs = self._time_varying_tube if time_in_obs is None else bool(time_in_obs)
-        s_lo, s_hi = self._state_bounds()
-        self._state_lo, self._state_hi = s_lo, s_hi
-        if self._time_in_obs:
-            o_lo = np.concatenate([s_lo, [0.0]]).astype(np.float32)
-            o_hi = np.concatenate([s_hi, [1.0]]).astype(np.float32)
-        else:
-            o_lo, o_hi = s_lo.astype(np.float32), s_hi.astype(np.float32)
-        self.observation_space = spaces.Box(o_lo, o_hi, dtype=np.float32)
-        self._o_lo, self._o_hi = o_lo, o_hi
-        self._obs_dim = o_lo.shape[0]
-
-        # ---- episode state
+    def _init_episode(self) -> None:
+        N, n = self._N, self._n
         self._x: Optional[np.ndarray] = None
         self._t = 0
         self._in_tube = True
+        self._violated = False
+        self._success = False
+        self._episode_cost = 0.0
         self._FW = np.zeros((N, n))
-        self._W = np.zeros((N, p))
+        self._W = np.zeros((N, self._p))
         self._traj = np.zeros((N + 1, n))
-        self._inputs = np.zeros((N, m))
+        self._inputs = np.zeros((N, self._m))
 
-        # ---- rendering
-        self._plot_dims = tuple(int(i) for i in plot_dims)
-        if len(self._plot_dims) != 2 or not all(0 <= i < n for i in self._plot_dims):
+    def _init_rendering(self, plot_dims, axis_labels, render_size) -> None:
+        n = self._n
+        d = tuple(int(i) for i in (self.plot_dims if plot_dims is None else plot_dims))
+        if len(d) != 2 or not all(0 <= i < n for i in d):
             raise ValueError(f"plot_dims: expected two state indices in [0, {n}), got {plot_dims!r}")
-        self._axis_labels = tuple(axis_labels) if axis_labels is not None else (
-            f"x[{self._plot_dims[0]}]",
-            f"x[{self._plot_dims[1]}]",
-        )
+        self.plot_dims = d
+        labels = axis_labels if axis_labels is not None else self.axis_labels
+        self.axis_labels = tuple(labels) if labels is not None else (f"x[{d[0]}]", f"x[{d[1]}]")
         self._render_size = (int(render_size[0]), int(render_size[1]))
         self._renderer: Optional[FrameRenderer] = None
         self._tube_polygons = None
@@ -277,6 +310,33 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         phi0 = float(np.linalg.norm((x - self._phi_c) / self._phi_w))
         phi1 = float(np.linalg.norm((x_next - self._phi_c) / self._phi_w))
         return phi0 - phi1 + (1.0 if success else 0.0)
+
+    def _observation_bounds(self) -> Tuple[np.ndarray, np.ndarray]:
+        """(low, high) of the observation: :meth:`_state_bounds` (+ [0, 1] for the time)."""
+        s_lo, s_hi = self._state_bounds()
+        if self._time_in_obs:
+            return np.concatenate([s_lo, [0.0]]), np.concatenate([s_hi, [1.0]])
+        return s_lo, s_hi
+
+    def _scene_reset(self, options: dict) -> None:
+        """Start the rest of the scene (after x_0 and the robot's disturbances are set)."""
+
+    def _scene_step(self, t: int, x: np.ndarray, x_next: np.ndarray) -> bool:
+        """Advance the rest of the scene from t to t+1; whether the robot touches something
+        at t+1 (an unsafe state besides leaving the tube). Default: nothing else, False."""
+        return False
+
+    def _constraint_values(self, tube_values: np.ndarray) -> np.ndarray:
+        """``info["constraint_values"]`` from the tube rows' values (≤ 0 satisfied)."""
+        return tube_values
+
+    def _scene_info(self, info: Dict[str, Any]) -> None:
+        """Add the scene's entries to a step's ``info`` (in place)."""
+
+    def _success_now(self, x_next: np.ndarray, t_next: int) -> bool:
+        """Whether the task is accomplished at t_next (ends the episode). Default: the whole
+        path x_0..x_N stayed safe."""
+        return t_next == self._N and not self._violated
 
     # ------------------------------------------------------------------ properties
     @property
@@ -362,10 +422,17 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         obs = np.empty(self._obs_dim, dtype=np.float32)
         obs[: self._n] = x
         if self._time_in_obs:
-            obs[self._n] = (self._N - t) / self._N
+            obs[-1] = (self._N - t) / self._N
         np.maximum(obs, self._o_lo, out=obs)
         np.minimum(obs, self._o_hi, out=obs)
         return obs
+
+    def _tube_values(self, t: int, x: np.ndarray) -> np.ndarray:
+        """G_t x − h_t (≤ 0: row satisfied), padded to the episode's row count with −inf."""
+        v = self._G[t] @ x
+        v -= self._h[t]
+        pad = self._pad[t]
+        return np.concatenate([v, pad]) if pad.size else v
 
     def _validate_x0(self, x0) -> np.ndarray:
         try:
@@ -382,6 +449,16 @@ class ReachEnv(LazyRendererMixin, gym.Env):
                 "(the episode would start unsafe)"
             )
         return x
+
+    def _check_options(self, options: Optional[dict]) -> dict:
+        if not options:
+            return {}
+        if not isinstance(options, dict):
+            raise TypeError(f"options: expected a dict, got {type(options).__name__}")
+        unknown = set(options) - set(self.reset_options)
+        if unknown:
+            raise ValueError(f"options: unknown keys {sorted(unknown)}; accepted: {sorted(self.reset_options)}")
+        return {k: v for k, v in options.items() if v is not None}
 
     def _draw_disturbances(self) -> None:
         dist = self.problem.system.disturbance
@@ -401,38 +478,43 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         else:
             self._FW = np.einsum("kij,kj->ki", self._F_stack, W)
 
-    def _info(self, t: int, inside: bool, clipped: bool) -> Dict[str, Any]:
-        return {
+    def _info(self, t: int, safe: bool, clipped: bool, tube_values: np.ndarray) -> Dict[str, Any]:
+        info = {
             "t": t,
             "in_tube": self._in_tube,
-            "cost": 0.0 if inside else 1.0,
-            "is_success": bool(self._in_tube and t == self._N),
+            "violated": self._violated,
+            "cost": 0.0 if safe else 1.0,
+            "episode_cost": self._episode_cost,
+            "is_success": self._success,
             "action_clipped": clipped,
+            "constraint_values": self._constraint_values(tube_values),
         }
+        self._scene_info(info)
+        return info
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         """Start an episode: x_0 from ``options["x0"]`` or the default distribution.
 
-        ``options`` may contain ``"x0"`` (a point of T_0); other keys raise ``ValueError``.
+        ``options`` may contain the keys in :attr:`reset_options` (``"x0"``: a point of T_0);
+        other keys raise ``ValueError``.
         """
         super().reset(seed=seed)
-        x0 = None
-        if options:
-            unknown = set(options) - {"x0"}
-            if unknown:
-                raise ValueError(f"options: unknown keys {sorted(unknown)}; accepted: ['x0']")
-            if options.get("x0") is not None:
-                x0 = self._validate_x0(options["x0"])
-        if x0 is None:
+        options = self._check_options(options)
+        if "x0" in options:
+            x0 = self._validate_x0(options["x0"])
+        else:
             x0 = np.array(self._default_initial_state(), dtype=np.float64).reshape(self._n)
         self._draw_disturbances()
         self._x = x0
         self._t = 0
         self._in_tube = True
+        self._violated = self._success = False
+        self._episode_cost = 0.0
         self._traj[0] = x0  # rows > t are stale; only rows 0..t are ever read
+        self._scene_reset(options)
         obs = self._make_obs(x0, 0)
-        info = self._info(0, True, False)
+        info = self._info(0, True, False, self._tube_values(0, x0))
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -449,20 +531,25 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         x_next += self._B[t] @ u
         x_next += self._FW[t]
         t1 = t + 1
-        inside = bool((self._G[t1] @ x_next <= self._h[t1]).all())
-        first_violation = self._in_tube and not inside
-        self._in_tube = self._in_tube and inside
+        tube_values = self._tube_values(t1, x_next)
+        inside = bool((tube_values <= 0.0).all())
         self._x = x_next
         self._t = t1
         self._traj[t1] = x_next
         self._inputs[t] = u
-        success = self._in_tube and t1 == self._N
+        safe = not self._scene_step(t, x, x_next) and inside
+        first_violation = not (safe or self._violated)
+        self._in_tube = self._in_tube and inside
+        if not safe:
+            self._violated = True
+            self._episode_cost += 1.0
+        self._success = success = self._success_now(x_next, t1)
         reward = float(self._task_reward(x, u, x_next, t1, inside, success))
         if first_violation:
             reward -= self.violation_penalty
-        terminated = (not self._in_tube) or t1 == self._N
+        terminated = success or t1 == self._N or (self._violated and self.terminate_on_violation)
         obs = self._make_obs(x_next, t1)
-        info = self._info(t1, inside, clipped)
+        info = self._info(t1, safe, clipped, tube_values)
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, False, info
@@ -470,12 +557,12 @@ class ReachEnv(LazyRendererMixin, gym.Env):
     # ------------------------------------------------------------------ rendering
     def _render_title(self) -> str:
         status = "in tube" if self._in_tube else "LEFT TUBE"
-        if self._in_tube and self._t == self._N:
+        if self._success:
             status = "success"
         return f"{self.problem.name}   t = {self._t}/{self._N}   {status}"
 
     def _build_renderer(self) -> FrameRenderer:
-        d = self._plot_dims
+        d = self.plot_dims
         polys = [polygon_2d(T, d) for T in self.problem.tube]
         self._tube_polygons = polys
         pts = [P for P in polys if P is not None]
@@ -483,21 +570,19 @@ class ReachEnv(LazyRendererMixin, gym.Env):
             allv = np.vstack(pts)
             lo, hi = allv.min(axis=0), allv.max(axis=0)
         else:
-            lo, hi = self._state_lo[list(d)], self._state_hi[list(d)]
+            s_lo, s_hi = self._state_bounds()
+            lo, hi = s_lo[list(d)], s_hi[list(d)]
         pad = 0.08 * np.maximum(hi - lo, 1e-6)
         R = FrameRenderer(
             (lo[0] - pad[0], hi[0] + pad[0]),
             (lo[1] - pad[1], hi[1] + pad[1]),
-            xlabel=self._axis_labels[0],
-            ylabel=self._axis_labels[1],
+            xlabel=self.axis_labels[0],
+            ylabel=self.axis_labels[1],
             size=self._render_size,
-            equal_aspect=self._equal_aspect(),
+            equal_aspect=self.equal_aspect,
         )
         self._draw_background(R)
         return R
-
-    def _equal_aspect(self) -> bool:
-        return False
 
     def _draw_background(self, R: FrameRenderer) -> None:
         """Static picture: the distinct tube sets T_0..T_{N−1} and, when it differs, T_N."""
@@ -516,13 +601,30 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         ):
             R.polygon(last, facecolor="gold", edgecolor="darkorange", alpha=0.6, lw=1.5)
 
-    def _dynamic_polygons(self):
+    def _dynamic_polygons(self) -> List[Tuple[np.ndarray, dict]]:
         """Per-frame polygons: the current tube set T_t when the tube is time-varying."""
         if self._time_varying_tube and self._t < self._N:
             V = self._tube_polygons[self._t]
             if V is not None:
                 return [(V, dict(facecolor="none", edgecolor="tab:green", lw=1.5, alpha=1.0))]
         return []
+
+    def _frame_circles(self) -> List[tuple]:
+        """Per-frame circles (centre, radius, style); none for a plain reach env."""
+        return []
+
+    def _render_frame(self, overlay: Sequence[Tuple[np.ndarray, dict]] = ()) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = self._build_renderer()
+        d = list(self.plot_dims)
+        traj = self._traj[: self._t + 1, d] if self._x is not None else np.zeros((0, 2))
+        return self._renderer.frame(
+            traj,
+            title=self._render_title(),
+            polygons=list(self._dynamic_polygons()) + list(overlay),
+            circles=self._frame_circles(),
+            head_color="tab:red" if self._violated else "tab:blue",
+        )
 
     def render(self):
         """``rgb_array``: (H, W, 3) uint8 frame; ``human``: show it (returns ``None``)."""
@@ -532,17 +634,31 @@ class ReachEnv(LazyRendererMixin, gym.Env):
                 'gym.make(id, render_mode="rgb_array")'
             )
             return None
-        if self._renderer is None:
-            self._renderer = self._build_renderer()
-        d = list(self._plot_dims)
-        traj = self._traj[: self._t + 1, d] if self._x is not None else np.zeros((0, 2))
-        frame = self._renderer.frame(
-            traj,
-            title=self._render_title(),
-            polygons=self._dynamic_polygons(),
-            head_color="tab:blue" if self._in_tube else "tab:red",
-        )
-        return self._deliver(frame)
+        return self._deliver(self._render_frame())
+
+    def render_overlay(self, polygons, *, style: Optional[dict] = None) -> Optional[np.ndarray]:
+        """The :meth:`render` frame with extra polygons drawn on top, stored nowhere.
+
+        Parameters
+        ----------
+        polygons : Polytope, (k, 2) vertex array, or (nested) iterables of them, or None
+            Polytopes of dimension 2 are drawn as they are; higher-dimensional ones are
+            projected onto :attr:`plot_dims` (e.g. a shield's 4-D keep-out sets onto the
+            position plane). Vertex arrays are drawn in the given order.
+        style : dict, optional
+            Matplotlib patch options (default: translucent grey, the keep-out look).
+
+        Returns
+        -------
+        ndarray or None
+            The (H, W, 3) uint8 frame (``render_mode`` ``"rgb_array"`` or ``None``); with
+            ``"human"`` the frame is shown and ``None`` returned, as :meth:`render` does.
+            Nothing is kept: the next :meth:`render` draws no overlay.
+        """
+        opts = dict(OVERLAY_STYLE if style is None else style)
+        verts = overlay_polygons(polygons, self.plot_dims, "polygons")
+        frame = self._render_frame([(V, opts) for V in verts])
+        return self._deliver(frame) if self.render_mode == "human" else frame
 
     def __setstate__(self, state):
         self.__dict__.update(state)

@@ -87,8 +87,10 @@ class CwhRendezvousEnv(ReachEnv):
     (t = N). ``info["is_success"]`` is True when z_N is in the docking box with the whole
     path in the cone. Truncation: the ``TimeLimit`` wrapper at ``max_episode_steps = N``
     (registered for the default N = 5; pass ``max_episode_steps=horizon`` with a longer
-    horizon). ``info`` always has ``t``, ``in_tube``, ``cost``, ``is_success``,
-    ``action_clipped``.
+    horizon). ``info`` always has ``t``, ``in_tube``, ``violated``, ``cost``,
+    ``episode_cost``, ``is_success``, ``action_clipped`` and ``constraint_values``
+    (G_t z_t − h_t of the current tube set, ≤ 0 satisfied; the cone's 7 rows are padded with
+    one −inf to the docking box's 8).
 
     ## Arguments
 
@@ -103,16 +105,22 @@ class CwhRendezvousEnv(ReachEnv):
     - ``u_max``: overrides u_M (the cone's velocity bounds are 5 u_M, as in SReachTools).
     - ``horizon``: N (default 5); the same cone and docking box.
     - ``noise_scale``: multiplies the noise standard deviation (covariance × noise_scale²).
-    - ``fuel_weight`` (default 0.05), ``success_bonus`` (default 1.0),
-      ``violation_penalty`` (default 0.0).
-    - ``time_in_obs``: override whether (N − t)/N is appended (default: yes).
+    - ``fuel_weight`` (default 0.05), ``success_bonus`` (default 1.0).
     - ``render_mode``: ``"rgb_array"`` or ``"human"``; the picture is the (x, y) plane: cone,
       docking box, trajectory.
+    - Every env also takes ``terminate_on_violation`` (default ``True``; ``False``: the
+      episode runs to the horizon and ``info["cost"]`` / ``info["episode_cost"]`` count the
+      unsafe steps, ``info["violated"]`` keeps the first exit), ``violation_penalty``
+      (default 0) and ``time_in_obs`` (override); see :class:`ReachEnv`.
 
     ## Version History
 
-    - v0: initial release (SReachTools conventions, N = 5).
+    - v0: initial release (SReachTools conventions, N = 5); ``terminate_on_violation``,
+      ``info["violated"]``, ``info["episode_cost"]``, ``info["constraint_values"]`` added.
     """
+
+    axis_labels = ("x (km)", "y (km)")
+    equal_aspect = True
 
     def __init__(
         self,
@@ -122,9 +130,7 @@ class CwhRendezvousEnv(ReachEnv):
         noise_scale: float = 1.0,
         fuel_weight: float = 0.05,
         success_bonus: float = 1.0,
-        violation_penalty: float = 0.0,
-        time_in_obs: Optional[bool] = None,
-        render_mode: Optional[str] = None,
+        **options,
     ):
         ns = check_nonnegative(noise_scale, "noise_scale")
         self.variant = variant
@@ -132,14 +138,7 @@ class CwhRendezvousEnv(ReachEnv):
         problem = problems.cwh(dim=4, variant=variant, u_max=u_max, horizon=check_horizon(horizon), noise_cov=cov)
         self.fuel_weight = check_nonnegative(fuel_weight, "fuel_weight")
         self.success_bonus = check_nonnegative(success_bonus, "success_bonus")
-        super().__init__(
-            problem,
-            render_mode=render_mode,
-            violation_penalty=violation_penalty,
-            time_in_obs=time_in_obs,
-            plot_dims=(0, 1),
-            axis_labels=("x (km)", "y (km)"),
-        )
+        super().__init__(problem, **options)
         self.u_max = float(self._u_hi[0])
         if variant == "P2" and 0.01 > 5.0 * self.u_max:
             raise ValueError(
@@ -174,6 +173,4 @@ class CwhRendezvousEnv(ReachEnv):
             r += self.success_bonus
         return r
 
-    def _equal_aspect(self) -> bool:
-        return True
 

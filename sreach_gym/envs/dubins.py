@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import math
-from typing import Optional
-
 import numpy as np
 
 from ..models import problems
-from .base import ReachEnv, check_horizon, check_nonnegative
+from .base import ReachEnv, check_horizon, check_nonnegative, check_positive
 
 __all__ = ["DubinsTubeEnv"]
 
@@ -76,14 +74,21 @@ class DubinsTubeEnv(ReachEnv):
     ```
 
     - ``horizon`` (default 50), ``turn_rate`` (0.5 rad/s), ``u_max`` (10),
-      ``noise_scale`` (std multiplier), ``start_width`` (0.1), ``violation_penalty`` (0),
-      ``time_in_obs`` (override), ``render_mode`` (picture: the tube boxes, the current box,
-      the trajectory).
+      ``noise_scale`` (std multiplier), ``start_width`` (0.1), ``render_mode`` (picture: the
+      tube boxes, the current box, the trajectory).
+    - Every env also takes ``terminate_on_violation`` (default ``True``; ``False``: the
+      episode runs to the horizon and ``info["cost"]`` / ``info["episode_cost"]`` count the
+      unsafe steps, ``info["violated"]`` keeps the first exit), ``violation_penalty``
+      (default 0) and ``time_in_obs`` (override); see :class:`ReachEnv`.
 
     ## Version History
 
-    - v0: initial release.
+    - v0: initial release; ``terminate_on_violation``, ``info["violated"]``,
+      ``info["episode_cost"]``, ``info["constraint_values"]`` added.
     """
+
+    axis_labels = ("x (m)", "y (m)")
+    equal_aspect = True
 
     def __init__(
         self,
@@ -92,28 +97,17 @@ class DubinsTubeEnv(ReachEnv):
         u_max: float = 10.0,
         noise_scale: float = 1.0,
         start_width: float = 0.1,
-        violation_penalty: float = 0.0,
-        time_in_obs: Optional[bool] = None,
-        render_mode: Optional[str] = None,
+        **options,
     ):
         ns = check_nonnegative(noise_scale, "noise_scale")
-        um = check_nonnegative(u_max, "u_max")
-        if um <= 0:
-            raise ValueError(f"u_max: expected a positive number, got {u_max!r}")
+        um = check_positive(u_max, "u_max")
         tr = float(turn_rate)
         if not math.isfinite(tr):
             raise ValueError(f"turn_rate: expected a finite number, got {turn_rate!r}")
         problem = problems.dubins(
             horizon=check_horizon(horizon), turn_rate=tr, u_max=um, noise_cov=1e-3 * ns**2 * np.eye(2)
         )
-        super().__init__(
-            problem,
-            render_mode=render_mode,
-            violation_penalty=violation_penalty,
-            time_in_obs=time_in_obs,
-            plot_dims=(0, 1),
-            axis_labels=("x (m)", "y (m)"),
-        )
+        super().__init__(problem, **options)
         boxes = [T.box_bounds() for T in problem.tube]
         self._centres = np.array([0.5 * (lo + hi) for lo, hi in boxes])
         self._half_widths = np.array([0.5 * float(hi[0] - lo[0]) for lo, hi in boxes])
@@ -137,6 +131,3 @@ class DubinsTubeEnv(ReachEnv):
         cx, cy = self._centres_l[t_next]
         px, py = x_next.tolist()
         return -math.hypot(px - cx, py - cy) / self._half_widths_l[t_next]
-
-    def _equal_aspect(self) -> bool:
-        return True

@@ -8,7 +8,7 @@ from typing import Optional
 import numpy as np
 
 from ..models import problems
-from .base import ReachEnv, check_horizon, check_nonnegative
+from .base import ReachEnv, check_horizon, check_nonnegative, check_positive
 
 __all__ = ["ChainOfIntegratorsEnv"]
 
@@ -82,13 +82,20 @@ class ChainOfIntegratorsEnv(ReachEnv):
       ``u_max`` (1), ``noise_scale`` (std multiplier of the 0.1 per-coordinate std),
       ``tube`` (``"reach-avoid"`` | ``"viability"``), ``safe_bound``/``target_bound``
       (override the boxes' half-widths), ``start_bound``, ``effort_weight``,
-      ``success_bonus``, ``violation_penalty``, ``time_in_obs``, ``render_mode`` (picture:
-      the (x_1, x_2) projection of the boxes and the trajectory).
+      ``success_bonus``, ``render_mode`` (picture: the (x_1, x_2) projection of the boxes
+      and the trajectory).
+    - Every env also takes ``terminate_on_violation`` (default ``True``; ``False``: the
+      episode runs to the horizon and ``info["cost"]`` / ``info["episode_cost"]`` count the
+      unsafe steps, ``info["violated"]`` keeps the first exit), ``violation_penalty``
+      (default 0) and ``time_in_obs`` (override); see :class:`ReachEnv`.
 
     ## Version History
 
-    - v0: initial release.
+    - v0: initial release; ``terminate_on_violation``, ``info["violated"]``,
+      ``info["episode_cost"]``, ``info["constraint_values"]`` added.
     """
+
+    axis_labels = ("x1", "x2")
 
     def __init__(
         self,
@@ -103,9 +110,7 @@ class ChainOfIntegratorsEnv(ReachEnv):
         start_bound: Optional[float] = None,
         effort_weight: float = 0.01,
         success_bonus: float = 1.0,
-        violation_penalty: float = 0.0,
-        time_in_obs: Optional[bool] = None,
-        render_mode: Optional[str] = None,
+        **options,
     ):
         n = check_horizon(dim, "dim")
         if n < 2:
@@ -113,12 +118,8 @@ class ChainOfIntegratorsEnv(ReachEnv):
         if tube not in ("reach-avoid", "viability"):
             raise ValueError(f"tube: expected 'reach-avoid' or 'viability', got {tube!r}")
         ns = check_nonnegative(noise_scale, "noise_scale")
-        ts = check_nonnegative(sampling_time, "sampling_time")
-        um = check_nonnegative(u_max, "u_max")
-        if ts <= 0:
-            raise ValueError(f"sampling_time: expected a positive number, got {sampling_time!r}")
-        if um <= 0:
-            raise ValueError(f"u_max: expected a positive number, got {u_max!r}")
+        ts = check_positive(sampling_time, "sampling_time")
+        um = check_positive(u_max, "u_max")
         sb = None if safe_bound is None else check_nonnegative(safe_bound, "safe_bound")
         tb = None if target_bound is None else check_nonnegative(target_bound, "target_bound")
         problem = problems.chain_of_integrators(
@@ -135,14 +136,7 @@ class ChainOfIntegratorsEnv(ReachEnv):
         self.tube_type = tube
         self.effort_weight = check_nonnegative(effort_weight, "effort_weight")
         self.success_bonus = check_nonnegative(success_bonus, "success_bonus")
-        super().__init__(
-            problem,
-            render_mode=render_mode,
-            violation_penalty=violation_penalty,
-            time_in_obs=time_in_obs,
-            plot_dims=(0, 1),
-            axis_labels=("x1", "x2"),
-        )
+        super().__init__(problem, **options)
         lo, hi = problem.tube[problem.horizon].bounding_box()
         self._target_centre = 0.5 * (lo + hi)
         h = float(np.min(0.5 * (hi - lo)))

@@ -15,13 +15,13 @@ otherwise the slice through a central point of the set (documented per env).
 from __future__ import annotations
 
 import warnings
-from typing import Iterable, Optional, Sequence, Tuple
+from typing import Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from ..models.polytope import order_ccw
 
-__all__ = ["FrameRenderer", "LazyRendererMixin", "polygon_2d", "order_polygon"]
+__all__ = ["FrameRenderer", "LazyRendererMixin", "polygon_2d", "order_polygon", "overlay_polygons"]
 
 _NON_INTERACTIVE = {"agg", "pdf", "ps", "svg", "pgf", "cairo", "template"}
 
@@ -83,6 +83,58 @@ def polygon_2d(P, dims: Sequence[int] = (0, 1)) -> Optional[np.ndarray]:
     return order_polygon(V)
 
 
+def _vertex_array(item) -> Optional[np.ndarray]:
+    """``item`` as (k, 2) float vertices when it is a numeric array of that shape, else None."""
+    if isinstance(item, np.ndarray) and item.dtype.kind not in "fiu":
+        return None
+    try:
+        V = np.asarray(item, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return V if V.ndim == 2 and V.shape[1] == 2 else None
+
+
+def overlay_polygons(polygons, dims: Sequence[int] = (0, 1), name: str = "polygons") -> List[np.ndarray]:
+    """Vertex arrays (k, 2) to draw for ``polygons`` (see :meth:`ReachEnv.render_overlay`).
+
+    ``polygons`` is a Polytope, a (k, 2) vertex array, ``None``, or a (nested) iterable of
+    them. A 2-D polytope is drawn as it is, a higher-dimensional one is projected onto
+    ``dims``; empty polytopes are skipped; unbounded ones, vertex arrays with fewer than
+    three rows and anything else raise (``ValueError`` / ``TypeError`` naming ``name``).
+    """
+    d = [int(i) for i in dims]
+    out: List[np.ndarray] = []
+
+    def visit(item, path):
+        if item is None:
+            return
+        if hasattr(item, "A") and hasattr(item, "b") and hasattr(item, "dim"):
+            if item.dim < 2:
+                raise ValueError(f"{name}{path}: expected a polytope of dimension >= 2, got {item.dim}")
+            P = item if item.dim == 2 else item.project(d)
+            if P.is_empty():
+                return
+            if not P.is_bounded():
+                raise ValueError(f"{name}{path}: the polytope must be bounded")
+            V = P.vertices()
+            if V.shape[0] >= 3:
+                out.append(order_polygon(V))
+            return
+        if isinstance(item, (str, bytes)) or not hasattr(item, "__iter__"):
+            raise TypeError(f"{name}{path}: expected Polytope objects or (k, 2) vertex arrays, got {type(item).__name__}")
+        V = _vertex_array(item)
+        if V is not None:
+            if V.shape[0] < 3 or not np.isfinite(V).all():
+                raise ValueError(f"{name}{path}: expected at least 3 finite vertices, got shape {V.shape}")
+            out.append(V.copy())
+            return
+        for i, sub in enumerate(item):
+            visit(sub, f"{path}[{i}]")
+
+    visit(polygons, "")
+    return out
+
+
 class FrameRenderer:
     """One Agg figure: a static background plus per-frame dynamic artists.
 
@@ -130,6 +182,7 @@ class FrameRenderer:
         (self._traj,) = self.ax.plot([], [], "-", color="tab:blue", lw=1.5, marker=".", ms=4)
         (self._head,) = self.ax.plot([], [], "o", color="tab:blue", ms=7, mec="k")
         self._dynamic = []
+        self._settled = False
         self._human_fig = None
         self._human_img = None
         self._warned_human = False
@@ -207,6 +260,9 @@ class FrameRenderer:
         else:
             self._head.set_data([], [])
         self.ax.set_title(self._title if title is None else title, fontsize=10)
+        if not self._settled:  # the constrained layout settles on the first draw
+            self.canvas.draw()
+            self._settled = True
         self.canvas.draw()
         buf = np.asarray(self.canvas.buffer_rgba())
         return np.ascontiguousarray(buf[..., :3], dtype=np.uint8).copy()

@@ -18,6 +18,7 @@ from .problem import ReachProblem
 from .controller import AffineController
 from .simulation import SimulationResult, simulate, binomial_interval
 from .obstacle import ConvexShape, RigidBodyObstacle
+from .scene import ObstacleModel, ObstacleScene
 from . import problems
 
 __all__ = [
@@ -38,5 +39,7 @@ __all__ = [
     "binomial_interval",
     "ConvexShape",
     "RigidBodyObstacle",
+    "ObstacleModel",
+    "ObstacleScene",
     "problems",
 ]
