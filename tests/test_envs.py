@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sreach_gym  # noqa: F401  (registers the envs)
-from sreach_gym.envs import ENV_IDS, ObstacleModel, ReachEnv
+from sreach_gym.envs import ENV_IDS, ObstacleModel, ReachEnv, obstacle_moments
 from sreach_gym.envs.obstacles import ObstacleModel as EnvObstacleModel
 from sreach_gym.models import ObstacleScene, Polytope, ReachProblem, problems, simulate
 from sreach_gym.models import ObstacleModel as ModelsObstacleModel
@@ -430,41 +430,6 @@ def _replicated_scene(copies: int, spacing: float = 60.0) -> ObstacleScene:
                          base.goal_center, base.goal_radius, base.sampling_time)
 
 
-def moment_z_scores(env, episodes: int, steps: int, seed: int = 0):
-    """Max |z| of the simulated obstacle positions' means and covariances against the model.
-
-    Runs ``episodes`` seeded episodes of ``steps`` steps (robot at rest, episodes never cut),
-    reads the pymunk bodies' positions and compares, per obstacle and time k, the sample mean
-    with ``ObstacleModel.predict`` (z = error / (σ/√n)) and each sample covariance entry with
-    the predicted one (z = error / √((Σ_aa Σ_bb + Σ_ab²)/n), the Gaussian standard error),
-    n = episodes. Residuals about each obstacle's own predicted mean are pooled over
-    obstacles sharing a model, so replicated scenes give n = episodes × copies.
-    """
-    base = env.unwrapped
-    models, starts = base.obstacle_models, base.scene.obstacle_starts
-    P = np.empty((episodes, steps, len(models), 2))
-    for r in range(episodes):
-        base.reset(seed=seed + r)
-        for k in range(steps):
-            base.step(np.zeros(2))
-            P[r, k] = base.body_positions
-    z_mean = z_cov = 0.0
-    for mdl in {id(m): m for m in models}.values():
-        idx = [j for j, m in enumerate(models) if m is mdl]
-        pred = np.stack([mdl.predict(starts[j], steps)[0][1:, :2] for j in idx], axis=1)  # (K, c, 2)
-        S = mdl.predict(starts[idx[0]], steps)[1][1:, :2, :2]
-        res = (P[:, :, idx] - pred[None]).transpose(1, 0, 2, 3).reshape(steps, -1, 2)  # (K, n, 2)
-        n = res.shape[1]
-        m_hat = res.mean(axis=1)
-        D = res - m_hat[:, None]
-        S_hat = np.einsum("kna,knb->kab", D, D) / (n - 1)
-        var = np.diagonal(S, axis1=1, axis2=2)
-        z_mean = max(z_mean, float(np.max(np.abs(m_hat) / np.sqrt(var / n))))
-        se = np.sqrt((var[:, :, None] * var[:, None, :] + S**2) / n)
-        z_cov = max(z_cov, float(np.max(np.abs(S_hat - S) / se)))
-    return z_mean, z_cov
-
-
 def test_regression_model_equals_scene():
     """Model = env: 1.5·10^5 simulated obstacle steps (3 models × 50 copies, 20 episodes × 50
     steps) against ObstacleModel.predict. Margin: every mean and covariance entry within 4.5
@@ -472,11 +437,14 @@ def test_regression_model_equals_scene():
     model, so a correct model fails with probability < 1 %). The contact-rich scene (walls,
     the seed's fast law) fails the same check."""
     env = gym.make(OBSTACLES, scene=_replicated_scene(50), terminate_on_violation=False)
-    z_mean, z_cov = moment_z_scores(env, episodes=20, steps=50)
-    assert z_mean < 4.5 and z_cov < 4.5, (z_mean, z_cov)
+    check = obstacle_moments(env, episodes=20, steps=50)
+    assert check.n == (1000, 1000, 1000) and check.predicted_cov.shape == (3, 50, 2, 2)
+    assert check.z_mean < 4.5 and check.z_cov < 4.5, (check.z_mean, check.z_cov)
     walled = gym.make(OBSTACLES, contacts=True, time_scale=1.0, terminate_on_violation=False)
-    z_mean, z_cov = moment_z_scores(walled, episodes=60, steps=40)
-    assert max(z_mean, z_cov) > 10.0, (z_mean, z_cov)
+    bad = obstacle_moments(walled, episodes=60, steps=40)
+    assert max(bad.z_mean, bad.z_cov) > 10.0, (bad.z_mean, bad.z_cov)
+    with pytest.raises(ValueError, match="terminate_on_violation"):
+        obstacle_moments(gym.make(OBSTACLES), episodes=2, steps=3)
 
 
 def _chase(env, rng):

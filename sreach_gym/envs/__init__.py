@@ -11,6 +11,7 @@
 - :class:`DubinsTubeEnv` — ``sreach_gym/DubinsTube-v0`` (§5.8.3)
 - :class:`ChainOfIntegratorsEnv` — ``sreach_gym/ChainOfIntegrators-v0`` (§5.8.1)
 - :class:`StochasticObstaclesEnv` — ``sreach_gym/StochasticObstacles-v0`` (§3.7.3, pymunk)
+- :func:`obstacle_moments` — model = env check of the obstacle scene (moments vs prediction).
 - :class:`ReachEnv` — the shared base; ``ReachEnv(problem)`` turns any ``ReachProblem``
   with a box input set into an env (uniform start on T_0, progress-to-target reward).
 """
@@ -22,6 +23,7 @@ from .anesthesia import AnesthesiaEnv
 from .dubins import DubinsTubeEnv
 from .integrator import ChainOfIntegratorsEnv
 from .obstacles import ObstacleModel, ObstacleScene, StochasticObstaclesEnv
+from .checks import ObstacleMoments, obstacle_moments
 
 __all__ = [
     "ENV_IDS",
@@ -34,4 +36,6 @@ __all__ = [
     "StochasticObstaclesEnv",
     "ObstacleModel",
     "ObstacleScene",
+    "ObstacleMoments",
+    "obstacle_moments",
 ]

@@ -88,15 +88,13 @@ class AnesthesiaEnv(ReachEnv):
       ``noise`` (``"seed"`` | ``"arch"``), ``noise_scale`` (std multiplier),
       ``drug_weight`` (0.1), ``render_mode`` (picture: the (x₁, x₂) projection of the safe
       and target boxes).
-    - Every env also takes ``terminate_on_violation`` (default ``True``; ``False``: the
-      episode runs to the horizon and ``info["cost"]`` / ``info["episode_cost"]`` count the
-      unsafe steps, ``info["violated"]`` keeps the first exit), ``violation_penalty``
-      (default 0) and ``time_in_obs`` (override); see :class:`ReachEnv`.
+    - ``terminate_on_violation`` (True; False: Safety-Gymnasium costs), ``violation_penalty``
+      (0), ``time_in_obs``: the options of every env (:class:`ReachEnv`).
 
     ## Version History
 
-    - v0: initial release; ``terminate_on_violation``, ``info["violated"]``,
-      ``info["episode_cost"]``, ``info["constraint_values"]`` added.
+    - v0: initial release; later the cost conventions of :class:`ReachEnv` (``info["violated"]``,
+      ``"episode_cost"``, ``"constraint_values"``, ``terminate_on_violation``).
     """
 
     axis_labels = ("x1 central", "x2 fast peripheral")

@@ -108,15 +108,13 @@ class CwhRendezvousEnv(ReachEnv):
     - ``fuel_weight`` (default 0.05), ``success_bonus`` (default 1.0).
     - ``render_mode``: ``"rgb_array"`` or ``"human"``; the picture is the (x, y) plane: cone,
       docking box, trajectory.
-    - Every env also takes ``terminate_on_violation`` (default ``True``; ``False``: the
-      episode runs to the horizon and ``info["cost"]`` / ``info["episode_cost"]`` count the
-      unsafe steps, ``info["violated"]`` keeps the first exit), ``violation_penalty``
-      (default 0) and ``time_in_obs`` (override); see :class:`ReachEnv`.
+    - ``terminate_on_violation`` (True; False: Safety-Gymnasium costs), ``violation_penalty``
+      (0), ``time_in_obs``: the options of every env (:class:`ReachEnv`).
 
     ## Version History
 
-    - v0: initial release (SReachTools conventions, N = 5); ``terminate_on_violation``,
-      ``info["violated"]``, ``info["episode_cost"]``, ``info["constraint_values"]`` added.
+    - v0: initial release (SReachTools conventions, N = 5); later the cost conventions of
+      :class:`ReachEnv`.
     """
 
     axis_labels = ("x (km)", "y (km)")

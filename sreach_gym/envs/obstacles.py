@@ -11,6 +11,7 @@ import pymunk
 
 from ..models.scene import (
     DEFAULT_TIME_SCALE,
+    SCENE_PARAMETERS,
     SEED_GOAL,
     SEED_SAFE_REGION,
     ObstacleModel,
@@ -33,13 +34,6 @@ __all__ = [
 # pymunk shape filter categories and collision types
 _ROBOT, _OBSTACLE, _WALL = 1, 2, 4
 _ROBOT_TYPE, _OBSTACLE_TYPE0 = 1, 100
-
-#: The scene parameters of ``ObstacleScene.default`` the env accepts, with their defaults.
-_SCENE_DEFAULTS = dict(
-    horizon=60, time_scale=DEFAULT_TIME_SCALE, noise_scale=1.0, obstacle_starts=None, obstacle_means=None,
-    obstacle_cov=None, obstacle_radius=1.0, robot_radius=1.0, max_speed=10.0, robot_noise_std=0.0,
-)
-
 
 def _record_touch(arbiter, space, touching: list) -> None:
     """pymunk pre-solve callback of the robot's sensor: note the obstacle it touches."""
@@ -176,7 +170,7 @@ class StochasticObstaclesEnv(ReachEnv):
     walled = gym.make("sreach_gym/StochasticObstacles-v0", contacts=True)   # outside the certificate
     ```
 
-    - Scene (:meth:`ObstacleScene.default`): ``horizon`` (60), ``time_scale`` (2; 1 = the
+    - Scene (keywords of :meth:`ObstacleScene.default`): ``horizon`` (60), ``time_scale`` (2; 1 = the
       seed's law), ``noise_scale`` (extra std multiplier of the obstacle accelerations),
       ``obstacle_starts`` ((k, 2), k ≥ 1 obstacles; with ``obstacle_means`` (k, 2) and
       ``obstacle_cov`` (2, 2)), ``obstacle_radius`` (1), ``robot_radius`` (1), ``max_speed``
@@ -204,16 +198,7 @@ class StochasticObstaclesEnv(ReachEnv):
 
     def __init__(
         self,
-        horizon: int = 60,
-        time_scale: float = DEFAULT_TIME_SCALE,
-        noise_scale: float = 1.0,
-        obstacle_starts=None,
-        obstacle_means=None,
-        obstacle_cov=None,
-        obstacle_radius: float = 1.0,
-        robot_radius: float = 1.0,
-        max_speed: float = 10.0,
-        robot_noise_std: float = 0.0,
+        *,
         contacts: bool = False,
         restitution: float = 1.0,
         substeps: int = 5,
@@ -222,11 +207,9 @@ class StochasticObstaclesEnv(ReachEnv):
         effort_weight: float = 0.01,
         success_bonus: float = 1.0,
         scene: Optional[ObstacleScene] = None,
-        **options,
+        **kwargs,
     ):
-        given = dict(horizon=horizon, time_scale=time_scale, noise_scale=noise_scale, obstacle_starts=obstacle_starts,
-                     obstacle_means=obstacle_means, obstacle_cov=obstacle_cov, obstacle_radius=obstacle_radius,
-                     robot_radius=robot_radius, max_speed=max_speed, robot_noise_std=robot_noise_std)
+        given = {k: kwargs.pop(k) for k in SCENE_PARAMETERS if k in kwargs}
         self.scene = _scene_from(scene, given)
         self.contacts = check_flag(contacts, "contacts")
         self.restitution = check_nonnegative(restitution, "restitution")
@@ -237,11 +220,11 @@ class StochasticObstaclesEnv(ReachEnv):
         self.progress_weight = check_nonnegative(progress_weight, "progress_weight")
         self.effort_weight = check_nonnegative(effort_weight, "effort_weight")
         self.success_bonus = check_nonnegative(success_bonus, "success_bonus")
-        self.time_scale = float(time_scale) if scene is None else None
-        self.noise_scale = float(noise_scale) if scene is None else None
+        self.time_scale = float(given.get("time_scale", DEFAULT_TIME_SCALE)) if scene is None else None
+        self.noise_scale = float(given.get("noise_scale", 1.0)) if scene is None else None
         self._init_obstacles()
-        options.setdefault("time_in_obs", True)
-        super().__init__(self.scene.problem, **options)
+        kwargs.setdefault("time_in_obs", True)
+        super().__init__(self.scene.problem, **kwargs)  # the ReachEnv options
         self._check_obstacle_states(self.scene.obstacle_starts, "obstacle_starts")
         g, x0 = self.scene.goal_center, self.scene.robot_start
         d_ref = max(float(np.linalg.norm(x0[:2] - g)) - self.scene.goal_radius, 1e-9)
@@ -622,19 +605,15 @@ class StochasticObstaclesEnv(ReachEnv):
 
 
 def _scene_from(scene: Optional[ObstacleScene], given: Dict[str, Any]) -> ObstacleScene:
-    """``scene`` itself (then the scene parameters must be left at their defaults), or
-    ``ObstacleScene.default(**given)``."""
+    """``scene`` itself (then no scene parameter may be given), or ``ObstacleScene.default(**given)``."""
     if scene is None:
-        given["horizon"] = check_horizon(given["horizon"])
+        if "horizon" in given:
+            given["horizon"] = check_horizon(given["horizon"])
         return ObstacleScene.default(**given)
     if not isinstance(scene, ObstacleScene):
         raise TypeError(f"scene: expected an ObstacleScene, got {type(scene).__name__}")
-    changed = sorted(
-        k for k, v in given.items()
-        if (v is not None) != (_SCENE_DEFAULTS[k] is not None) or (v is not None and v != _SCENE_DEFAULTS[k])
-    )
-    if changed:
-        raise ValueError(f"scene: given together with scene parameters {changed}; pass one or the other")
+    if given:
+        raise ValueError(f"scene: given together with scene parameters {sorted(given)}; pass one or the other")
     return scene
 
 

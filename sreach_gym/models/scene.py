@@ -21,6 +21,7 @@ the env's defaults.
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass, field
 from typing import Optional, Sequence, Tuple
@@ -45,6 +46,7 @@ __all__ = [
     "SEED_OBSTACLE_COV",
     "DEFAULT_OBSTACLE_STARTS",
     "DEFAULT_TIME_SCALE",
+    "SCENE_PARAMETERS",
 ]
 
 #: Vertices of the seed's SafeSet = conv((50, 40), (40, 0), (0, −5), (10, 30)) (§3.7.3).
@@ -395,6 +397,10 @@ class ObstacleScene:
         X0 = np.hstack([starts, np.zeros_like(starts)])
         return cls(problem, models, X0, SEED_ROBOT_START.copy(), positive(robot_radius, "robot_radius"), region,
                    SEED_GOAL[0].copy(), float(SEED_GOAL[1]), T)
+
+
+#: The keywords of :meth:`ObstacleScene.default` (the obstacle env passes them through).
+SCENE_PARAMETERS = tuple(inspect.signature(ObstacleScene.default).parameters)
 
 
 def _robot_problem(region: Polytope, A, B, N: int, vmax: float, noise_std: float) -> ReachProblem:
