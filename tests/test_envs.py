@@ -208,9 +208,10 @@ def test_rescale_action_wrapper():
 
 
 # ---------------------------------------------------------------------------------- the model
-@pytest.mark.parametrize("env_id", LINEAR_IDS)
+@pytest.mark.parametrize("env_id", ENV_IDS + ((OBSTACLES, {"robot_noise_std": 0.05}),))
 def test_step_applies_the_problem_exactly(env_id):
-    env = gym.make(env_id).unwrapped
+    env_id, kwargs = env_id if isinstance(env_id, tuple) else (env_id, {})
+    env = gym.make(env_id, **kwargs).unwrapped  # the obstacle env's robot is ReachEnv's too
     assert isinstance(env, ReachEnv) and isinstance(env.problem, ReachProblem)
     sys_ = env.problem.system
     env.reset(seed=11)

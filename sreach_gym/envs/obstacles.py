@@ -539,8 +539,13 @@ class StochasticObstaclesEnv(ReachEnv):
         return hit
 
     def _constraint_values(self, tube_values: np.ndarray) -> np.ndarray:
+        """The tube rows, then r_j − ‖p − p_j‖ per obstacle (≤ 0: not touching)."""
         d = self._X[:, :2] - self._x[:2]
-        return np.concatenate([tube_values, self._sep - np.sqrt((d * d).sum(axis=1))])
+        n = tube_values.shape[0]
+        out = np.empty(n + self._n_obs)
+        out[:n] = tube_values
+        np.subtract(self._sep, np.hypot(d[:, 0], d[:, 1]), out=out[n:])
+        return out
 
     def _scene_info(self, info: Dict[str, Any]) -> None:
         info["collision"] = self._collision
