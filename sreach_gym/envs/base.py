@@ -21,7 +21,9 @@ Safety conventions (every env). ``info["cost"]`` is 1.0 on a step whose state is
 running sum, ``info["violated"]`` the sticky flag "unsafe at some step so far" (the first
 exit is what shields certify against) and ``info["in_tube"]`` the sticky flag "the path
 stayed in the tube". ``info["constraint_values"]`` are the tube set's rows G_t x_t − h_t
-(safe-control-gym's sign: a value ≤ 0 is satisfied). With ``terminate_on_violation=True``
+(safe-control-gym's sign: a value ≤ 0 is satisfied; sets with fewer rows than the largest
+set of the tube are padded with −inf, so the length is fixed), one small mat-vec that the
+tube check needs anyway; the obstacle env appends one value per obstacle. With ``terminate_on_violation=True``
 (default) the episode ends at the first unsafe step; with ``False`` it runs to the horizon
 (Safety-Gymnasium style: the cost accumulates, the episode goes on).
 """
