@@ -18,6 +18,7 @@ from .problem import ProblemData, ReachProblem
 from .controller import AffineController
 from .simulation import SimulationResult, simulate, binomial_interval
 from .obstacle import ConvexShape, RigidBodyObstacle
+from .scene import ObstacleModel, ObstacleScene
 from . import problems
 
 __all__ = [
@@ -39,5 +40,7 @@ __all__ = [
     "binomial_interval",
     "ConvexShape",
     "RigidBodyObstacle",
+    "ObstacleModel",
+    "ObstacleScene",
     "problems",
 ]
