@@ -2,6 +2,6 @@
 and shields built on it (:mod:`safety_filters.shields`, :class:`ShieldWrapper`)."""
 
 from . import reach  # noqa: F401
-from .wrappers import ExecutedActionCallback, ShieldWrapper  # noqa: F401
+from .wrappers import ExecutedActionCallback, ShieldWrapper, UncertifiedStartWarning  # noqa: F401
 
-__all__ = ["reach", "ShieldWrapper", "ExecutedActionCallback"]
+__all__ = ["reach", "ShieldWrapper", "UncertifiedStartWarning", "ExecutedActionCallback"]

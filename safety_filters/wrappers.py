@@ -55,8 +55,13 @@ import gymnasium as gym
 import numpy as np
 
 from .shields import SHIELD_METHODS, shield_for_env
+from .shields.registry import choose_method
 
-__all__ = ["ShieldWrapper", "executed_actions"]
+__all__ = ["ShieldWrapper", "UncertifiedStartWarning", "executed_actions"]
+
+
+class UncertifiedStartWarning(UserWarning):
+    """A reset whose certificate is below alpha (its guarantee is that smaller certificate)."""
 
 
 def _action_wrappers_below(env: gym.Env):
@@ -80,11 +85,14 @@ class ShieldWrapper(gym.Wrapper):
         disturbance and a box input set), ``state``, ``t`` and ``applied_inputs``. Wrappers
         between this one and the base env must not change the action (``ValueError``
         otherwise; put ``RescaleAction`` & co. above the shield).
-    method : {"chance-open", "chance-affine"}
+    method : {None, "chance-open", "chance-affine"}
         The shield family; the class is looked up in
         :data:`~safety_filters.shields.registry.SHIELDS` by (method, kind of env), e.g. on
         ``StochasticObstacles-v0`` "chance-open" is the
-        :class:`~safety_filters.shields.ObstacleShield`.
+        :class:`~safety_filters.shields.ObstacleShield`. ``None`` (default) picks the method
+        that certifies ``alpha`` from the env's default starts
+        (:func:`~safety_filters.shields.registry.choose_method`: chance-open where it does,
+        the affine-feedback shield otherwise); ``info["shield/method"]`` says which.
     alpha : float
         Required reset certificate (``info["shield/certified"]``).
     norm : {"l2", "l1", "linf"}
@@ -101,7 +109,7 @@ class ShieldWrapper(gym.Wrapper):
         ``reset_budget``; chance-affine: ``max_input_viol_prob``, ...).
     """
 
-    def __init__(self, env: gym.Env, method: str = "chance-open", alpha: float = 0.8, norm: str = "l2",
+    def __init__(self, env: gym.Env, method: Optional[str] = None, alpha: float = 0.8, norm: str = "l2",
                  weights=None, executed_action_in_info: bool = True, keep_out_alpha: float = 1e-3,
                  keep_out_steps: int = 13, **shield_kwargs):
         super().__init__(env)
@@ -111,10 +119,16 @@ class ShieldWrapper(gym.Wrapper):
                 f"env: {', '.join(below)} changes the action below the ShieldWrapper, so the base env "
                 "would not apply the input the shield certified; put it above the ShieldWrapper "
                 "(e.g. RescaleAction(ShieldWrapper(env), -1, 1))")
-        if method not in SHIELD_METHODS:
-            raise ValueError(f"method: expected one of {SHIELD_METHODS}, got {method!r}")
+        if method is not None and method not in SHIELD_METHODS:
+            raise ValueError(f"method: expected None or one of {SHIELD_METHODS}, got {method!r}")
+        if getattr(env.unwrapped, "problem", None) is None:
+            raise TypeError("env: the unwrapped env must expose `problem` (a sreach_gym ReachEnv)")
+        self.method_choice = None
+        if method is None:
+            method, self.method_choice = choose_method(env, alpha)
         self.method = method
         self.shield = shield_for_env(env, method, alpha=alpha, norm=norm, weights=weights, **shield_kwargs)
+        self._warned_uncertified = False
         self.executed_action_in_info = bool(executed_action_in_info)
         self.keep_out_alpha = float(keep_out_alpha)
         self.keep_out_steps = int(keep_out_steps)
@@ -133,6 +147,14 @@ class ShieldWrapper(gym.Wrapper):
         info = dict(info)
         self.shield.sync(self.env)
         info.update(self.shield.reset(base.state))
+        if not info["shield/certified"]:
+            info["shield/uncertified"] = (f"the start is not certified at alpha = {self.shield.alpha}: the "
+                                          f"certificate is {info['shield/reset_certificate']:.4g}")
+            if not self._warned_uncertified:
+                self._warned_uncertified = True
+                warnings.warn(f"ShieldWrapper({self.shield.method}): {info['shield/uncertified']} "
+                              f"({info['shield/status']}); the guarantee is only that certificate "
+                              "(warned once per wrapper)", UncertifiedStartWarning, stacklevel=2)
         return obs, info
 
     def _check_in_step(self, base) -> None:
@@ -172,8 +194,6 @@ class ShieldWrapper(gym.Wrapper):
             polys = self.shield.overlays(self.env, alpha=self.keep_out_alpha, steps=self.keep_out_steps)
             if polys and hasattr(base, "render_overlay"):
                 return base.render_overlay(polys)
-            if polys and hasattr(base, "set_keep_out_sets"):  # envs without an overlay renderer
-                base.set_keep_out_sets(polys)
         return self.env.render()
 
 

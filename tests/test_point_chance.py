@@ -349,3 +349,29 @@ def test_non_box_input_set():
     raw = ca.validate(20_000, rng=6)  # no clipping for a diamond: check the joint event
     joint = float(np.mean(raw.in_tube & ~raw.input_violation))
     assert ca.probability <= joint + 3 * _se(joint, 20_000)
+
+
+def test_risk_lower_bound_is_below_every_plan_and_skips_hopeless_lps():
+    """open_loop_risk_lower_bound <= the exact Boole risk of any U in the box and <= the LP optimum;
+    when it exceeds 1 chance-open returns the (exact) trivial bound 0 without an LP ([J] 10)."""
+    from safety_filters.reach.chance import open_loop_risk_lower_bound
+
+    rng = np.random.default_rng(4)
+    for prob in (problems.cwh(), problems.double_integrator(horizon=12), problems.dubins(horizon=10)):
+        d = prob.compile()
+        for _ in range(5):
+            x0 = prob.tube[0].chebyshev_center()[0] + 0.01 * rng.normal(size=d.n)
+            if not prob.tube.contains_initial(x0):
+                continue
+            lb = open_loop_risk_lower_bound(prob, x0)
+            assert lb >= 0
+            for _ in range(50):
+                U = rng.uniform(d.input_lower, d.input_upper)
+                assert lb <= boole_risk(prob, x0, U).state + 1e-12
+            r = chance_open.solve(prob, x0)
+            if "objective" in r.extra:
+                assert lb <= r.extra["objective"] + 1e-9
+    long = problems.double_integrator(horizon=300)
+    r = sreach_point(long, np.zeros(2), "chance-open")
+    assert r.status == Status.OPTIMAL and r.probability == 0.0 and r.extra["risk_lower_bound"] > 1
+    assert r.validate(2000, rng=0).probability <= 0.05  # the trivial bound is right: almost surely unsafe

@@ -132,11 +132,31 @@ def test_norms_project_into_box(norm):
 
 
 def test_uncertified_start_is_reported():
-    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), alpha=0.999)
-    _, info = env.reset(seed=0)
+    from safety_filters import UncertifiedStartWarning
+
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), method="chance-open", alpha=0.999)
+    with pytest.warns(UncertifiedStartWarning, match="not certified"):
+        _, info = env.reset(seed=0)
     assert info["shield/certified"] is False and info["shield/status"] == "uncertified"
+    assert "shield/uncertified" in info
     _, _, _, _, info = env.step(np.zeros(2))
     assert info["shield/certified"] is False
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UncertifiedStartWarning)  # warned once per wrapper
+        _, info = env.reset(seed=1)
+    assert info["shield/certified"] is False
+
+
+def test_method_is_chosen_per_env():
+    """method=None: chance-open where it certifies alpha from the default starts, else affine."""
+    cwh = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), alpha=0.8)
+    assert cwh.method == "chance-open" and cwh.method_choice["chance-open mean certificate"] >= 0.8
+    _, info = cwh.reset(seed=0)
+    assert info["shield/method"] == "chance-open"
+    strict = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), alpha=0.999)
+    assert strict.method == "chance-affine"  # open loop reaches ~0.87, feedback ~1.00
 
 
 def test_pickle_and_dummy_vec_env():

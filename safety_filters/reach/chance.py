@@ -73,6 +73,7 @@ __all__ = [
     "BooleRisk",
     "boole_risk",
     "affine_moments",
+    "open_loop_risk_lower_bound",
     "ChanceRows",
     "LinearRows",
     "hard_row_rhs",
@@ -364,6 +365,66 @@ def boole_risk(problem, x0, controller) -> BooleRisk:
     inp = gaussian_tail(mom["input_margin"], mom["input_sigma"], det_tol=INPUT_TOL)
     return BooleRisk(state, inp, mom["state_margin"], mom["state_sigma"])
 
+
+
+def _opposite_pairs(data):
+    """Index pairs (i, j) of tube rows at the same time with g_j = −c g_i (c > 0), kept with
+    the data; and the mask of rows in no pair."""
+    def build():
+        A = data.row_coeffs
+        nrm = np.linalg.norm(A, axis=1)
+        used = np.zeros(data.L, dtype=bool)
+        pairs = []
+        for t in np.unique(data.row_block):
+            rows = np.flatnonzero((data.row_block == t) & (nrm > 0))
+            U = A[rows] / nrm[rows, None]
+            for a, i in enumerate(rows):
+                if used[i]:
+                    continue
+                for b in range(a + 1, rows.size):
+                    j = rows[b]
+                    if not used[j] and np.allclose(U[a], -U[b], atol=1e-12):
+                        pairs.append((i, j))
+                        used[i] = used[j] = True
+                        break
+        return np.array(pairs, dtype=int).reshape(-1, 2), ~used
+    return data.memo("opposite-row-pairs", build)
+
+
+def open_loop_risk_lower_bound(problem, x0) -> float:
+    r"""A lower bound of Σ_i P{row i violated} over every open-loop U ∈ 𝒰^N from x0 (exact
+    tails), computed without an LP — used to skip the LP (5.15) when its Boole bound must be
+    trivial (Σ > 1, certificate 0 whatever U).
+
+    Rows g_i and g_j = −c g_i (c > 0) of the same time (the faces of a box) have margins with
+    W = margin_i + margin_j / c independent of U (the width of the slab) and σ_j = c σ_i, so
+    their risks sum to at least 2(1 − Φ(W / 2σ_i)) (the sum of two Gaussian tails with a fixed
+    total standardised margin is least at equal margins). A row in no pair contributes 1 − Φ(M_i/σ_i) with M_i its largest margin
+    over the input box (interval arithmetic; 0 when 𝒰 is not a bounded box).
+    """
+    data = as_data(problem)
+    if data.input_box is None or not (np.all(np.isfinite(data.input_lower)) and np.all(np.isfinite(data.input_upper))):
+        return 0.0
+    base = data.h - data.x0_offset(x0)  # margin at U = 0
+    sig = data.sigma_open
+    pairs, single = _opposite_pairs(data)
+    total = 0.0
+    if pairs.size:
+        i, j = pairs[:, 0], pairs[:, 1]
+        # g_j = −c g_i: margin_i + margin_j / c is independent of U
+        c = np.linalg.norm(data.row_coeffs[j], axis=1) / np.linalg.norm(data.row_coeffs[i], axis=1)
+        W = base[i] + base[j] / c
+        s = sig[i]
+        ok = s > 0
+        total += float(np.sum(2.0 * ndtr(-W[ok] / (2.0 * s[ok]))))
+        det = ~ok  # deterministic pairs: both hold only if W >= 0
+        total += float(np.sum(W[det] < 0))
+    rows = np.flatnonzero(single)
+    if rows.size:
+        GH = data.GH[rows]
+        best = base[rows] + np.maximum(-GH * data.input_lower, -GH * data.input_upper).sum(axis=1)
+        total += float(np.sum(gaussian_tail(best, sig[rows])))
+    return total
 
 
 # ============================================================================================

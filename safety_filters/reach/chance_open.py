@@ -31,7 +31,7 @@ from sreach_gym.models import AffineController
 from sreach_gym.models.highs import SolveStatus, check_time_limit
 from sreach_gym.models.validation import as_vector
 
-from .chance import ChanceOpenLP, as_data, boole_risk
+from .chance import ChanceOpenLP, as_data, boole_risk, open_loop_risk_lower_bound
 from .result import PointResult, Status, outside_initial_set
 
 __all__ = ["solve", "ChanceOpenModel", "get_model", "clear_cache", "check_pwa_accuracy", "reference_state"]
@@ -149,6 +149,15 @@ def solve(problem, x0, *, pwa_accuracy: float = 1e-3, time_limit: Optional[float
     if out is not None:
         return out
     extra = {}
+    lower = open_loop_risk_lower_bound(data, x0)
+    if lower > 1.0:  # every open-loop U has a Boole risk sum > 1: certificate 0, no LP needed
+        mid = 0.5 * (data.input_lower + data.input_upper)
+        U = np.where(np.isfinite(mid), mid, 0.0)
+        ctrl = AffineController.open_loop(U, data.m, data.p) if data.m else AffineController(None, np.zeros(0), 0, data.p)
+        return PointResult.solved(
+            METHOD, problem, x0, 0.0, ctrl, t0, is_lower_bound=True, extra={"risk_lower_bound": lower},
+            message=f"the Boole bound is trivial for every open-loop input: the risks of the tube rows sum "
+                    f"to at least {lower:.3g} > 1 (paired faces / best margins), so (5.15) is not solved")
     try:
         model, hit = get_model(data, pwa_accuracy)
         extra.update(cache_hit=hit, build_time=0.0 if hit else model.build_time,

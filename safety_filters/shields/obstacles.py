@@ -39,12 +39,14 @@ for any agent, **under the linear Gaussian obstacle models**.
 What the certificate covers — exactly. Horizon: the env's whole episode t = 0..N
 (plans always run to N). Events: robot outside safe region × velocity box at t = 1..N, or
 centre distance < r_j at a sampling instant t = 1..N (the env's ``collision`` without
-``continuous_collision``). Model: robot linear (exact in the env); obstacles linear Gaussian
-*between contacts*. Outside the model: pymunk contacts between obstacles and with the walls
-(they change obstacle velocities). After a contact the shield re-observes the obstacle, so
-the plan adapts, but the probability statement made before the contact is about the model,
-not the pymunk scene; benchmarks/bench_shields.py measures the effect (collision rate among
-episodes with and without obstacle contacts vs. the certificate).
+``continuous_collision``). Model: robot linear (exact in the env); obstacles linear
+Gaussian. In the env's default scene that is exactly how pymunk moves them (no walls, no
+obstacle–obstacle contacts; the robot–obstacle contact pymunk detects is the violation, and
+``sreach_gym.envs.obstacle_moments`` checks model = env by regression), so the certificate is
+about the scene itself. The contact-rich scene (``contacts=True``: walls and elastic
+obstacle contacts) is outside the model: after a contact the shield re-observes the
+obstacle and the plan adapts, but the probability statement made before the contact is
+about the model, not that scene (benchmarks/bench_shields.py measures it).
 
 Reset synthesis: successive convexification from a zero-input plan — linearise, solve the
 min-risk LP, re-linearise about its solution, a few rounds; keep the plan with the smallest
@@ -126,6 +128,7 @@ class ObstacleShield(Shield):
             raise ValueError("problem: the robot state must start with its 2-D position")
         self._X_obs = None
         self._pred = None
+        self._step_lp = None
 
     @classmethod
     def from_env(cls, env, **kwargs) -> "ObstacleShield":
@@ -156,6 +159,7 @@ class ObstacleShield(Shield):
             raise ValueError(f"obstacles: expected {self.J} finite obstacle states, got shape {X.shape}")
         self._X_obs = X
         self._pred = None
+        self._step_lp = None
 
     def _predictions(self, t):
         """(means (K, J, 2), covs (K, J, 2, 2)) of the obstacle positions at times t+1..N."""
@@ -212,7 +216,16 @@ class ObstacleShield(Shield):
         return ObstaclePlan(U, self.m, t, self._normals_about(t, x, U))
 
     def _lp(self, t, x, normals) -> StepLP:
-        """Tube rows + linearised avoidance rows (module docstring) about ``normals``."""
+        """Tube rows + linearised avoidance rows (module docstring) about ``normals`` — built once
+        per step (the admissibility and the projection solves of a step share it)."""
+        key = (t, x.tobytes(), normals.tobytes(), None if self._X_obs is None else self._X_obs.tobytes())
+        if self._step_lp is not None and self._step_lp[0] == key:
+            return self._step_lp[1]
+        lp = self._build_lp(t, x, normals)
+        self._step_lp = (key, lp)
+        return lp
+
+    def _build_lp(self, t, x, normals) -> StepLP:
         data = self.data(t)
         n, K, m = data.n, data.N, self.m
         means, covs = self._predictions(t)
@@ -227,7 +240,7 @@ class ObstacleShield(Shield):
         rows = ChanceRows.stack(ChanceRows.open_loop(data), ChanceRows.make(sp.csr_matrix(G_obs), rhs_obs,
                                                                             sig_obs.ravel()))
         pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L + K * self.J, 1), 0.5)
-        return StepLP(rows, pwa, data.input_lower, data.input_upper, m, self.norm, self.weights, form="epigraph")
+        return StepLP(rows, pwa, data.input_lower, data.input_upper, m, self.norm, self.weights)
 
     def _offset(self, t, x):
         return np.concatenate([self.data(t).GA @ x, np.zeros((self.N - t) * self.J)])
@@ -266,6 +279,11 @@ class ObstacleShield(Shield):
         p_old = gaussian_tail(m_old.ravel(), s_old.ravel()).reshape(m_old.shape)
         p_new = gaussian_tail(m_new.ravel(), s_new.ravel()).reshape(m_new.shape)
         return ObstaclePlan(U1, self.m, t1, np.where((p_new < p_old)[..., None], n_new, n_old))
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_step_lp"] = None  # HiGHS models: rebuilt on first use
+        return state
 
     def plan_with_first(self, t, x, u, fallback):
         code, d = self._lp(t, x, fallback.normals).fixed_first(self._offset(t, x), u)

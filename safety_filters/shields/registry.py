@@ -7,14 +7,18 @@ with ``from_env``, so :class:`~safety_filters.ShieldWrapper` has no special case
 
 from __future__ import annotations
 
-from typing import Dict, Tuple, Type
+import copy
+from typing import Dict, Optional, Tuple, Type
 
-from .base import Shield
+import numpy as np
+
+from .base import Shield, check_alpha
 from .chance_affine import ChanceAffineShield
 from .chance_open import ChanceOpenShield
 from .obstacles import ObstacleShield
 
-__all__ = ["SHIELDS", "SHIELD_METHODS", "env_kind", "shield_class", "make_shield", "shield_for_env"]
+__all__ = ["SHIELDS", "SHIELD_METHODS", "env_kind", "shield_class", "make_shield", "shield_for_env",
+           "default_starts", "choose_method"]
 
 #: (method, env kind) → shield class.
 SHIELDS: Dict[Tuple[str, str], Type[Shield]] = {
@@ -48,8 +52,54 @@ def make_shield(problem, method: str = "chance-open", **kwargs) -> Shield:
     return shield_class(method, "linear")(problem, **kwargs)
 
 
-def shield_for_env(env, method: str = "chance-open", **kwargs) -> Shield:
-    """The shield of ``method`` for ``env`` (its kind decides the class)."""
+def default_starts(env, n: int = 8) -> np.ndarray:
+    """(n, state dim) initial states drawn from the env's own start distribution (resets of a
+    copy of ``env.unwrapped`` with seeds 0..n−1; the env itself is not touched)."""
+    base = copy.deepcopy(env.unwrapped)
+    out = []
+    for seed in range(int(n)):
+        base.reset(seed=seed)
+        out.append(np.array(base.state, dtype=float))
+    base.close()
+    return np.array(out)
+
+
+def choose_method(env, alpha: float, n_starts: int = 8) -> Tuple[str, Dict[str, float]]:
+    """The method that certifies ``alpha`` from the env's default starts, and why.
+
+    Chance-open (the fastest shield) when the mean exact certificate of its plans from
+    :func:`default_starts` reaches alpha, the affine-feedback shield otherwise (e.g. Dubins at
+    N = 50, where Boole's inequality over 200 open-loop rows is vacuous). The open-loop
+    certificates are computed with the per-step PWA accuracy (3e-2: a small LP) and their
+    plans' exact Boole risk, so the test is cheap and never optimistic. Obstacle envs have one
+    shield family (chance-open). The decision is kept with the problem's compiled data.
+    """
+    alpha = check_alpha(alpha)
+    if env_kind(env) == "obstacles":
+        return "chance-open", {}
+    problem = env.unwrapped.problem
+    data = problem.compile()
+
+    def decide():
+        from safety_filters.reach import chance_open
+        from safety_filters.reach.chance import boole_risk
+
+        certs = []
+        for x0 in default_starts(env, n_starts):
+            r = chance_open.solve(problem, x0, pwa_accuracy=3e-2)
+            certs.append(boole_risk(data, x0, r.controller.d).certificate if r.success else 0.0)
+        return {"chance-open mean certificate": float(np.mean(certs)),
+                "chance-open min certificate": float(np.min(certs))}
+
+    info = data.memo(("shield-choice", int(n_starts)), decide)
+    return ("chance-open" if info["chance-open mean certificate"] >= alpha else "chance-affine"), info
+
+
+def shield_for_env(env, method: Optional[str] = "chance-open", **kwargs) -> Shield:
+    """The shield of ``method`` for ``env`` (its kind decides the class; ``method=None``
+    chooses with :func:`choose_method`)."""
     if getattr(env.unwrapped, "problem", None) is None:
         raise TypeError("env: the unwrapped env must expose `problem` (a sreach_gym ReachEnv)")
+    if method is None:
+        method, _ = choose_method(env, kwargs.get("alpha", 0.8))
     return shield_class(method, env_kind(env)).from_env(env, **kwargs)

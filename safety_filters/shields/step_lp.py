@@ -115,23 +115,40 @@ class StepLP:
         proj_cost = RISK_TIE_BREAK * lp.risk_cost
         proj_cost[lp.cols_extra] = 1.0
         self.proj_cost = proj_cost
-        self.fix, self.proj = lp.model(), lp.model(cost=proj_cost)
-        if reference_offset is not None:
-            self.set_references(reference_offset)
-        else:
-            self.fix.cold_starts()
-            self.proj.cold_starts()
+        self.reference_offset = None if reference_offset is None else np.asarray(reference_offset, float)
+        self._fix = self._proj = None  # HiGHS models, built on first use
 
-    def set_references(self, offset) -> None:
-        """Reference bases of both models at the chance rows' ``offset`` (module docstring)."""
+    @property
+    def fix(self):
+        """The admissibility model (built on first use, with its reference basis)."""
+        if self._fix is None:
+            self._fix = self._new_model(self.lp.risk_cost, fixed=True)
+        return self._fix
+
+    @property
+    def proj(self):
+        """The projection model (built on first use, with its reference basis)."""
+        if self._proj is None:
+            self._proj = self._new_model(self.proj_cost, fixed=False)
+        return self._proj
+
+    def _new_model(self, cost, fixed: bool):
+        """A model of the LP whose every solve starts from its reference basis: the optimum at
+        the reference offset with the input box's centre as u_t / proposal (module docstring),
+        or cold when there is no reference offset."""
+        model = self.lp.model(cost=cost)
+        if self.reference_offset is None:
+            model.cold_starts()
+            return model
         u = 0.5 * (self.d_lower[: self.m] + self.d_upper[: self.m])
         u = np.where(np.isfinite(u), u, 0.0)
-        for model in (self.fix, self.proj):
-            model.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(offset))
-        self.fix.set_col_bounds(self.cols_u, u, u)
-        self.fix.set_reference()
-        self.proj.set_row_bounds(self.rows_dist, -(self.D @ u), np.inf)
-        self.proj.set_reference()
+        model.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(self.reference_offset))
+        if fixed:
+            model.set_col_bounds(self.cols_u, u, u)
+        else:
+            model.set_row_bounds(self.rows_dist, -(self.D @ u), np.inf)
+        model.set_reference()
+        return model
 
     def _d(self, sol) -> np.ndarray:
         return np.array(sol.x[self.lp.cols_d])
