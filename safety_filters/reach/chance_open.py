@@ -155,7 +155,8 @@ def solve(problem, x0, *, pwa_accuracy: float = 1e-3, time_limit: Optional[float
         U = np.where(np.isfinite(mid), mid, 0.0)
         ctrl = AffineController.open_loop(U, data.m, data.p) if data.m else AffineController(None, np.zeros(0), 0, data.p)
         return PointResult.solved(
-            METHOD, problem, x0, 0.0, ctrl, t0, is_lower_bound=True, extra={"risk_lower_bound": lower},
+            METHOD, problem, x0, 0.0, ctrl, t0, is_lower_bound=True,
+            extra={"risk_lower_bound": lower, "boole_exact": boole_risk(data, x0, U).certificate},
             message=f"the Boole bound is trivial for every open-loop input: the risks of the tube rows sum "
                     f"to at least {lower:.3g} > 1 (paired faces / best margins), so (5.15) is not solved")
     try:
