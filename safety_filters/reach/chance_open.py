@@ -62,10 +62,10 @@ class ChanceOpenModel:
         Seconds spent assembling the LP and passing it to HiGHS.
     """
 
-    def __init__(self, problem, pwa_accuracy: float, form: str = "lambda"):
+    def __init__(self, problem, pwa_accuracy: float, form: str = "lambda", time_limit: Optional[float] = None):
         t0 = time.perf_counter()
         self.builder = ChanceOpenLP(problem, pwa_accuracy, form=form)
-        self.lp = self.builder.model()
+        self.lp = self.builder.model(time_limit=time_limit)
         self._rows = np.arange(self.builder.rows_tube.start, self.builder.rows_tube.stop)
         # every solve starts from the optimal basis at a reference state (the Chebyshev centre
         # of T_0): results do not depend on which x0 were solved before (reproducibility)
@@ -96,12 +96,13 @@ def reference_state(problem) -> np.ndarray:
     return np.zeros(data.n)
 
 
-def get_model(problem, pwa_accuracy: float = 1e-3, form: str = "lambda"):
-    """(model, cache_hit): the :class:`ChanceOpenModel` kept with ``problem.compile()``."""
+def get_model(problem, pwa_accuracy: float = 1e-3, form: str = "lambda", time_limit: Optional[float] = None):
+    """(model, cache_hit): the :class:`ChanceOpenModel` kept with ``problem.compile()``
+    (``time_limit`` bounds its reference solve when it is built)."""
     data = as_data(problem)
     key = ("chance-open-model", float(pwa_accuracy), form)
     hit = data.has(key)
-    return data.memo(key, lambda: ChanceOpenModel(data, pwa_accuracy, form)), hit
+    return data.memo(key, lambda: ChanceOpenModel(data, pwa_accuracy, form, time_limit)), hit
 
 
 def clear_cache(problem) -> None:
@@ -160,7 +161,7 @@ def solve(problem, x0, *, pwa_accuracy: float = 1e-3, time_limit: Optional[float
             message=f"the Boole bound is trivial for every open-loop input: the risks of the tube rows sum "
                     f"to at least {lower:.3g} > 1 (paired faces / best margins), so (5.15) is not solved")
     try:
-        model, hit = get_model(data, pwa_accuracy)
+        model, hit = get_model(data, pwa_accuracy, time_limit=time_limit)
         extra.update(cache_hit=hit, build_time=0.0 if hit else model.build_time,
                      n_pwa_pieces=model.builder.pwa.n_pieces, delta_lb=model.builder.pwa.delta_lb)
         sol = model.solve(x0, time_limit)
