@@ -29,7 +29,7 @@ import numpy as np
 
 from sreach_gym.models import AffineController
 from sreach_gym.models.highs import SolveStatus, check_time_limit
-from sreach_gym.models.validation import as_vector
+from sreach_gym.models.validation import as_vector, check_probability
 
 from .chance import ChanceOpenLP, as_data, boole_risk, open_loop_risk_lower_bound
 from .result import PointResult, Status, outside_initial_set
@@ -41,13 +41,7 @@ METHOD = "chance-open"
 
 def check_pwa_accuracy(value, name: str = "pwa_accuracy") -> float:
     """η of Alg. 5 as a float in (0, 1)."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name}: expected a positive number, got {value!r}") from exc
-    if not (np.isfinite(v) and 0 < v < 1):
-        raise ValueError(f"{name}: expected a number in (0, 1), got {value!r}")
-    return v
+    return check_probability(value, name)
 
 
 class ChanceOpenModel:

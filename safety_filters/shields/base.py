@@ -111,6 +111,7 @@ import numpy as np
 
 from sreach_gym.models import ReachProblem
 from sreach_gym.models.highs import SolveStatus
+from sreach_gym.models.validation import check_probability
 
 from .plans import OpenLoopPlan, Plan
 
@@ -142,23 +143,7 @@ _FALLBACKS = (ShieldStatus.FALLBACK_INFEASIBLE, ShieldStatus.FALLBACK_VERIFY, Sh
 
 def check_alpha(alpha) -> float:
     """α as a float in (0, 1) — the one rule of the project (shields, sets, evaluation)."""
-    try:
-        a = float(alpha)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"alpha: expected a probability in (0, 1), got {alpha!r}") from exc
-    if not (math.isfinite(a) and 0.0 < a < 1.0):
-        raise ValueError(f"alpha: expected a probability in (0, 1), got {alpha!r}")
-    return a
-
-
-def _unit_interval(value, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name}: expected a number in (0, 1), got {value!r}") from exc
-    if not (math.isfinite(v) and 0 < v < 1):
-        raise ValueError(f"{name}: expected a number in (0, 1), got {value!r}")
-    return v
+    return check_probability(alpha, "alpha")
 
 
 def sub_problem(problem: ReachProblem, t: int) -> ReachProblem:
@@ -234,8 +219,8 @@ class Shield:
         if w.size != m or not np.all(np.isfinite(w)) or np.any(w <= 0):
             raise ValueError(f"weights: expected {m} positive finite numbers, got {weights!r}")
         self.weights = w
-        self.pwa_accuracy = _unit_interval(pwa_accuracy, "pwa_accuracy")
-        self.step_pwa_accuracy = _unit_interval(step_pwa_accuracy, "step_pwa_accuracy")
+        self.pwa_accuracy = check_probability(pwa_accuracy, "pwa_accuracy")
+        self.step_pwa_accuracy = check_probability(step_pwa_accuracy, "step_pwa_accuracy")
         mt = float(match_tol)
         if not (math.isfinite(mt) and mt >= 0):
             raise ValueError(f"match_tol: expected a finite number >= 0, got {match_tol!r}")
