@@ -325,3 +325,29 @@ def test_same_seed_same_actions_whatever_ran_before(env_id, method):
         u1 = used.step(prop)[4]["shield/executed_action"]
         u2 = copy.step(prop)[4]["shield/executed_action"]
         assert np.array_equal(u1, u2)
+
+
+def test_fixed_gain_once_per_problem_and_saved_with_a_fingerprint(tmp_path):
+    """[I] 1: the affine gain is synthesised once per problem (any env instance of the same
+    problem reuses it), the reset only solves the bias LP, and the gain can be saved/loaded."""
+    from safety_filters.shields import ChanceAffineShield
+
+    kw = {"horizon": 8, "max_episode_steps": 8}
+    env = ShieldWrapper(gym.make("sreach_gym/DubinsTube-v0", **kw), method="chance-affine",
+                        ccp_options={"iter_max": 10})
+    sh = env.shield
+    M, info = sh.fixed_gain()
+    assert M.shape == (8, 16) and info["status"] in ("optimal", "not-converged")
+    env2 = ShieldWrapper(gym.make("sreach_gym/DubinsTube-v0", **kw), method="chance-affine",
+                         ccp_options={"iter_max": 10})
+    assert env2.shield.fixed_gain()[0] is M  # same fingerprint: no second synthesis
+    _, inf = env.reset(seed=0)
+    assert inf["shield/certified"] and np.array_equal(sh.plan.M, M)
+    path = tmp_path / "gain.npz"
+    sh.save_gain(path)
+    other = ChanceAffineShield(gym.make("sreach_gym/DubinsTube-v0", **kw).unwrapped.problem, 0.8,
+                               gain_file=path, gain_state=sh.gain_state, ccp_options={"iter_max": 10})
+    assert np.array_equal(other.fixed_gain()[0], M)
+    wrong = gym.make("sreach_gym/DubinsTube-v0", horizon=8, max_episode_steps=8, noise_scale=2.0).unwrapped.problem
+    with pytest.raises(ValueError, match="another problem"):
+        ChanceAffineShield(wrong, 0.8, gain_file=path)

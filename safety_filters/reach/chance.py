@@ -50,7 +50,6 @@ Improvements over SReachTools
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import Optional
@@ -164,8 +163,7 @@ class PWAQuantile:
         return float(delta) if np.ndim(delta) == 0 else delta
 
 
-@functools.lru_cache(maxsize=64)
-def _pwa_cached(accuracy: float, n_rows: int, max_delta: float) -> PWAQuantile:
+def _pwa_knots(accuracy: float, n_rows: int, max_delta: float) -> PWAQuantile:
     delta_lb = max(accuracy / n_rows / 10.0, 1e-8)
     if not delta_lb < max_delta:
         raise ValueError(
@@ -206,7 +204,8 @@ def pwa_quantile(accuracy: float = 1e-3, n_rows: int = 1, max_delta: float = 0.5
     Returns
     -------
     PWAQuantile
-        Chords through the knots z_{j+1} = z_j + sqrt(8 η / ∇²Φ⁻¹(1 − z_j)) (5.5), cached.
+        Chords through the knots z_{j+1} = z_j + sqrt(8 η / ∇²Φ⁻¹(1 − z_j)) (5.5) (a loop of
+        a few dozen steps, ~0.1 ms; every LP that uses it keeps its own).
     """
     try:
         accuracy = float(accuracy)
@@ -223,7 +222,7 @@ def pwa_quantile(accuracy: float = 1e-3, n_rows: int = 1, max_delta: float = 0.5
     max_delta = float(max_delta)
     if not 0 < max_delta <= 0.5:
         raise ValueError(f"max_delta: expected a value in (0, 0.5], got {max_delta!r}")
-    return _pwa_cached(accuracy, int(n_rows), max_delta)
+    return _pwa_knots(accuracy, int(n_rows), max_delta)
 
 
 

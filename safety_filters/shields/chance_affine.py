@@ -54,6 +54,7 @@ Solves: the LP of step t depends on the episode's gain M_t only, so it is built 
 from __future__ import annotations
 
 import hashlib
+import threading
 
 import numpy as np
 
@@ -75,6 +76,14 @@ def problem_fingerprint(problem) -> str:
     for a in (d.Abar, d.H, d.E, d.G, d.h, d.S_w, d.mu_W, d.P, d.q):
         h.update(np.ascontiguousarray(a, dtype=float).tobytes())
     return h.hexdigest()
+
+
+#: Fixed affine gains by (problem fingerprint, options) — a process-wide cache: the CCP
+#: synthesis takes seconds (Dubins N = 50: ~5 s) and every ``gym.make`` builds a new problem
+#: object, so a cache on the problem alone would re-synthesise for every env instance.
+#: Bounded (32 entries), locked.
+_GAINS: dict = {}
+_GAINS_LOCK = threading.Lock()
 
 
 def _digest(M) -> bytes:
@@ -148,8 +157,21 @@ class ChanceAffineShield(Shield):
         return ("affine-gain", self.max_input_viol_prob, self.pwa_accuracy, opts, self.gain_state.tobytes())
 
     def fixed_gain(self):
-        """(M*, info): the gain of the problem (synthesised on first use, then kept)."""
-        return self.problem.compile().memo(self._gain_key(), self._synthesise_gain)
+        """(M*, info): the gain of the problem, synthesised once per process for every problem
+        with the same fingerprint (:data:`_GAINS`) and kept with the problem's data."""
+        def lookup():
+            key = (problem_fingerprint(self.problem),) + self._gain_key()
+            with _GAINS_LOCK:
+                hit = _GAINS.get(key)
+            if hit is None:
+                hit = self._synthesise_gain()
+                with _GAINS_LOCK:
+                    if len(_GAINS) >= 32:
+                        _GAINS.clear()
+                    _GAINS[key] = hit
+            return hit
+
+        return self.problem.compile().memo(self._gain_key(), lookup)
 
     def _synthesise_gain(self):
         res = _ca.solve(self.problem, self.gain_state, max_input_viol_prob=self.max_input_viol_prob,
