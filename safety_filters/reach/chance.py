@@ -525,7 +525,8 @@ class ChanceRows:
         r"""The tube rows of (5.15): g_iᵀ H U + σ_i z_i ≤ h_i − g_iᵀE μ_W − g_iᵀĀ x0, σ the
         open-loop σ_i. With ``x0_variable`` x0 is a column block (coefficients G Ā)."""
         data = as_data(problem)
-        return cls.make(data.GH, data.h - data.Gc, data.sigma_open, data.GA if x0_variable else None)
+        return data.memo(("open-loop-rows", bool(x0_variable)), lambda: cls.make(
+            data.GH, data.h - data.Gc, data.sigma_open, data.GA if x0_variable else None))
 
     @classmethod
     def fixed_gain(cls, problem, M, *, first_inputs_hard: bool = True) -> "ChanceRows":
@@ -570,6 +571,10 @@ class ChanceRows:
         X = self.x_coeffs
         return ChanceRows(self.coeffs, self.rhs - X @ np.asarray(c, float), self.sigma,
                           _csr(X @ np.asarray(Z, float)))
+
+    def with_offset(self, offset) -> "ChanceRows":
+        """The same rows with right-hand sides r − offset (e.g. offset = G Ā x0 for a fixed x0)."""
+        return ChanceRows(self.coeffs, self.rhs - np.asarray(offset, float), self.sigma, self.x_coeffs)
 
     def screen(self, pwa: PWAQuantile, d_lower, d_upper, x_lower=None, x_upper=None) -> np.ndarray:
         r"""Rows that can be active somewhere in the box of (d, x): a sound presolve.

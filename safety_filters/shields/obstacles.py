@@ -237,13 +237,18 @@ class ObstacleShield(Shield):
         rhs_obs = (-self.sep[None, :] - np.einsum("kjd,kjd->kj", normals, means)
                    + np.einsum("kjd,kd->kj", normals, bpos)).ravel()
         sig_obs = np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, covs + Sr[:, None], normals), 0.0))
-        rows = ChanceRows.stack(ChanceRows.open_loop(data), ChanceRows.make(sp.csr_matrix(G_obs), rhs_obs,
-                                                                            sig_obs.ravel()))
         pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L + K * self.J, 1), 0.5)
+        # x_t is fixed for this LP: its tube rows carry G Ā x_t in the right-hand side, and the
+        # rows that hold for every input in the box (interval arithmetic) are left out — sound,
+        # since every plan is verified on all rows by its exact risk
+        tube = ChanceRows.open_loop(data).with_offset(data.GA @ x)
+        tube = tube.subset(np.flatnonzero(tube.screen(pwa, data.input_lower, data.input_upper)))
+        rows = ChanceRows.stack(tube, ChanceRows.make(sp.csr_matrix(G_obs), rhs_obs, sig_obs.ravel()))
         return StepLP(rows, pwa, data.input_lower, data.input_upper, m, self.norm, self.weights)
 
-    def _offset(self, t, x):
-        return np.concatenate([self.data(t).GA @ x, np.zeros((self.N - t) * self.J)])
+    @staticmethod
+    def _offset(t, x):
+        return None  # the step LP is built for x_t (its right-hand sides already hold x_t)
 
     def synthesise(self, t, x):
         """Successive convexification from a zero-input plan: linearise, solve the min-risk LP,

@@ -4,10 +4,12 @@ r"""The per-step LPs of the shields, built on the one chance LP family
 At step t a shield looks for a plan π from x_t whose conservative risk fits a budget. The
 chance rows of π's free part d (open-loop inputs, the bias of a fixed-gain affine plan, …)
 are a :class:`~safety_filters.reach.chance.ChanceRows` block whose right-hand sides depend on
-x_t through an ``offset``; :class:`StepLP` holds two HiGHS models of the same LP:
+x_t through an ``offset``; :class:`StepLP` holds one HiGHS model of the LP and solves it in
+two modes:
 
 1. *admissibility* (:meth:`StepLP.fixed_first`): the first input fixed to the proposal
    (column bounds), minimise Σδ — the least-risk plan that starts with the proposal;
+   :meth:`StepLP.min_risk` is the same with u_t free;
 2. *projection* (:meth:`StepLP.project`): minimise ‖u_t − u_rl‖ subject to Σδ ≤ b, then
    (lexicographically) the least risk among the closest plans: a second solve with the
    distance capped at its optimum (+1e-9 relative) and cost Σδ.
@@ -77,7 +79,8 @@ def norm_rows(m: int, norm: str, w):
 
 
 class StepLP:
-    """The admissibility and projection LPs of one step (module docstring).
+    """The admissibility and projection LPs of one step (module docstring), as one HiGHS model
+    whose costs and bounds are set per call (one model to build per step, not two).
 
     Parameters
     ----------
@@ -86,7 +89,7 @@ class StepLP:
     pwa : PWAQuantile
     d_lower, d_upper : column bounds of d (u_t's are the input box)
     norm, weights : the distance of the projection
-    form : ChanceLP form ("lambda" for models kept across steps, "epigraph" for one-shot)
+    form : ChanceLP form
     reference_offset : (k,) array, optional
         The chance rows' offset at the reference state; without it every solve is cold.
     """
@@ -111,55 +114,54 @@ class StepLP:
         self.rows_dist = np.arange(lp.rows_extra[0].start, lp.rows_extra[0].stop)
         self.row_cap = lp.rows_extra[1].start
         self.cols_u = np.arange(lp.cols_d.start, lp.cols_d.start + m)
+        self.all_cols = np.arange(lp.n_cols)
         self.d_lower, self.d_upper = np.asarray(d_lower, float), np.asarray(d_upper, float)
         proj_cost = RISK_TIE_BREAK * lp.risk_cost
         proj_cost[lp.cols_extra] = 1.0
         self.proj_cost = proj_cost
         self.reference_offset = None if reference_offset is None else np.asarray(reference_offset, float)
-        self._fix = self._proj = None  # HiGHS models, built on first use
+        self._model = None  # the HiGHS model, built on first use
 
     @property
-    def fix(self):
-        """The admissibility model (built on first use, with its reference basis)."""
-        if self._fix is None:
-            self._fix = self._new_model(self.lp.risk_cost, fixed=True)
-        return self._fix
+    def model(self):
+        """The HiGHS model (built on first use; every solve starts from its reference basis:
+        the optimum at the reference offset with u_t fixed to the input box's centre, or cold
+        when there is no reference offset)."""
+        if self._model is None:
+            model = self.lp.model()
+            if self.reference_offset is None:
+                model.cold_starts()
+            else:
+                u = 0.5 * (self.d_lower[: self.m] + self.d_upper[: self.m])
+                u = np.where(np.isfinite(u), u, 0.0)
+                model.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(self.reference_offset))
+                model.set_col_bounds(self.cols_u, u, u)
+                model.set_reference()
+            self._model = model
+        return self._model
 
-    @property
-    def proj(self):
-        """The projection model (built on first use, with its reference basis)."""
-        if self._proj is None:
-            self._proj = self._new_model(self.proj_cost, fixed=False)
-        return self._proj
-
-    def _new_model(self, cost, fixed: bool):
-        """A model of the LP whose every solve starts from its reference basis: the optimum at
-        the reference offset with the input box's centre as u_t / proposal (module docstring),
-        or cold when there is no reference offset."""
-        model = self.lp.model(cost=cost)
-        if self.reference_offset is None:
-            model.cold_starts()
-            return model
-        u = 0.5 * (self.d_lower[: self.m] + self.d_upper[: self.m])
-        u = np.where(np.isfinite(u), u, 0.0)
-        model.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(self.reference_offset))
-        if fixed:
-            model.set_col_bounds(self.cols_u, u, u)
+    def _mode(self, model, offset, *, u_lower, u_upper, budget=np.inf, r=None, cost=None):
+        """Set the data of one solve: tube offset, u_t's bounds, budget, proposal, costs."""
+        lp = self.lp
+        model.set_row_bounds(self.rows_chance, -np.inf, lp.chance_upper(offset))
+        model.set_col_bounds(self.cols_u, u_lower, u_upper)
+        model.set_row_bounds([lp.row_budget], -np.inf, float(budget))
+        if r is None:
+            model.set_row_bounds(self.rows_dist, -np.inf, np.inf)
         else:
-            model.set_row_bounds(self.rows_dist, -(self.D @ u), np.inf)
-        model.set_reference()
-        return model
+            model.set_row_bounds(self.rows_dist, -(self.D @ r), np.inf)
+        model.set_row_bounds([self.row_cap], -np.inf, np.inf)
+        model.set_costs(self.all_cols, lp.risk_cost if cost is None else cost)
 
     def _d(self, sol) -> np.ndarray:
         return np.array(sol.x[self.lp.cols_d])
 
     def fixed_first(self, offset, u) -> Tuple[SolveStatus, Optional[np.ndarray]]:
         """min Σδ with u_t = u (no budget); (status, d or None)."""
-        lpm = self.fix
-        with lpm.lock:
-            lpm.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(offset))
-            lpm.set_col_bounds(self.cols_u, u, u)
-            sol = lpm.solve()
+        model = self.model
+        with model.lock:
+            self._mode(model, offset, u_lower=u, u_upper=u)
+            sol = model.solve()
         if not sol.ok:
             return sol.status, None
         d = self._d(sol)
@@ -168,31 +170,25 @@ class StepLP:
 
     def project(self, offset, r, budget) -> Tuple[SolveStatus, Optional[np.ndarray]]:
         """argmin ‖u_t − r‖ s.t. Σδ ≤ budget, then the least Σδ among the closest; (status, d)."""
-        lpm, lp = self.proj, self.lp
-        with lpm.lock:
-            lpm.set_row_bounds(self.rows_chance, -np.inf, lp.chance_upper(offset))
-            lpm.set_row_bounds([lp.row_budget], -np.inf, float(budget))
-            lpm.set_row_bounds(self.rows_dist, -(self.D @ r), np.inf)
-            lpm.set_row_bounds([self.row_cap], -np.inf, np.inf)
-            lpm.set_costs(np.arange(lp.n_cols), self.proj_cost)
-            sol = lpm.solve()
+        model, lp = self.model, self.lp
+        with model.lock:
+            self._mode(model, offset, u_lower=self.d_lower[: self.m], u_upper=self.d_upper[: self.m],
+                       budget=budget, r=r, cost=self.proj_cost)
+            sol = model.solve()
             if not sol.ok:
                 return sol.status, None
             d = self._d(sol)
             dist = float(np.sum(sol.x[lp.cols_extra]))
             # lexicographic second stage: least risk among the (numerically) closest plans
-            lpm.set_row_bounds([self.row_cap], -np.inf, dist * (1 + 1e-9) + 1e-12)
-            lpm.set_costs(np.arange(lp.n_cols), lp.risk_cost)
-            sol2 = lpm.solve(warm=True)  # continues from the (deterministic) first stage
-            lpm.set_row_bounds([self.row_cap], -np.inf, np.inf)
-            lpm.set_costs(np.arange(lp.n_cols), self.proj_cost)
+            model.set_row_bounds([self.row_cap], -np.inf, dist * (1 + 1e-9) + 1e-12)
+            model.set_costs(self.all_cols, lp.risk_cost)
+            sol2 = model.solve(warm=True)  # continues from the (deterministic) first stage
         return SolveStatus.OPTIMAL, (self._d(sol2) if sol2.ok else d)
 
     def min_risk(self, offset) -> Tuple[SolveStatus, Optional[np.ndarray]]:
         """min Σδ over every plan (no budget, u_t free); (status, d or None)."""
-        lpm = self.fix
-        with lpm.lock:
-            lpm.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(offset))
-            lpm.set_col_bounds(self.cols_u, self.d_lower[: self.m], self.d_upper[: self.m])
-            sol = lpm.solve()
+        model = self.model
+        with model.lock:
+            self._mode(model, offset, u_lower=self.d_lower[: self.m], u_upper=self.d_upper[: self.m])
+            sol = model.solve()
         return sol.status, (self._d(sol) if sol.ok else None)

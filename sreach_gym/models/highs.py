@@ -132,30 +132,27 @@ def highs_model(A, cost, col_lower, col_upper, row_lower, row_upper, *, maximize
     import highspy
 
     inf = highspy.kHighsInf
-    A = sp.csc_matrix(A, dtype=float)
+    A = A.tocsc(copy=True) if sp.issparse(A) else sp.csc_matrix(np.asarray(A, dtype=float))
+    A = A.astype(float, copy=False)
     A.eliminate_zeros()
     A.sort_indices()
     n_rows, n_cols = A.shape
-    fin = lambda v, s, n: np.where(np.isfinite(v), v, s * inf) * np.ones(n)  # noqa: E731
+
+    def vec(v, n, fill):
+        v = np.broadcast_to(np.asarray(v, dtype=float), (n,))
+        return np.ascontiguousarray(np.where(np.isfinite(v), v, fill * inf), dtype=np.float64)
+
     h = new_highs(options) if highs is None else highs
-    lp = highspy.HighsLp()
-    lp.num_col_, lp.num_row_ = n_cols, n_rows
-    lp.col_cost_ = np.asarray(cost, dtype=float) * np.ones(n_cols)
-    lp.col_lower_ = fin(np.asarray(col_lower, dtype=float), -1, n_cols)
-    lp.col_upper_ = fin(np.asarray(col_upper, dtype=float), 1, n_cols)
-    lp.row_lower_ = fin(np.asarray(row_lower, dtype=float), -1, n_rows)
-    lp.row_upper_ = fin(np.asarray(row_upper, dtype=float), 1, n_rows)
-    mat = lp.a_matrix_
-    mat.format_ = highspy.MatrixFormat.kColwise
-    mat.num_col_, mat.num_row_ = n_cols, n_rows
-    mat.start_ = A.indptr.astype(np.int32)
-    mat.index_ = A.indices.astype(np.int32)
-    mat.value_ = A.data.astype(float)
-    lp.sense_ = highspy.ObjSense.kMaximize if maximize else highspy.ObjSense.kMinimize
-    if integrality is not None:
-        mask = np.asarray(integrality, dtype=bool)
-        lp.integrality_ = [highspy.HighsVarType.kInteger if b else highspy.HighsVarType.kContinuous for b in mask]
-    if h.passModel(lp) == highspy.HighsStatus.kError:
+    args = (int(n_cols), int(n_rows), int(A.nnz), int(highspy.MatrixFormat.kColwise),
+            int(highspy.ObjSense.kMaximize if maximize else highspy.ObjSense.kMinimize), 0.0,
+            np.ascontiguousarray(np.broadcast_to(np.asarray(cost, dtype=float), (n_cols,))),
+            vec(col_lower, n_cols, -1), vec(col_upper, n_cols, 1), vec(row_lower, n_rows, -1),
+            vec(row_upper, n_rows, 1), A.indptr.astype(np.int32), A.indices.astype(np.int32),
+            np.ascontiguousarray(A.data, dtype=np.float64))
+    mask = np.zeros(n_cols, dtype=bool) if integrality is None else np.asarray(integrality, dtype=bool)
+    args = args + (np.where(mask, int(highspy.HighsVarType.kInteger), int(highspy.HighsVarType.kContinuous))
+                   .astype(np.int32),)
+    if h.passModel(*args) == highspy.HighsStatus.kError:
         raise RuntimeError("HiGHS rejected the model (passModel failed)")
     return h
 
