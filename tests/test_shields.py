@@ -103,8 +103,8 @@ def test_budget_is_exact_risk_and_admissible_proposals_pass():
     assert sh2.budget == pytest.approx(inf["shield/slack"] + boole_risk(sub, x1, sh2.plan.U).total)
     # a proposal that is the first input of a plan the LP finds admissible passes unchanged
     u1 = sh.plan.first_input() * 0.999
-    code, plan = sh.plan_with_first(1, sh.x, u1, sh.plan)
-    if plan is not None and sh.risk(1, sh.x, sh.clip(plan)) <= sh.budget:
+    code, plan = sh.project(1, sh.x, u1, sh.budget, sh.plan)
+    if plan is not None and np.allclose(plan.first_input(), u1) and sh.risk(1, sh.x, sh.clip(plan)) <= sh.budget:
         _, inf = sh.filter(u1)
         assert not inf["shield/intervened"]
 

@@ -34,10 +34,10 @@ feedback plans (chance-affine), whose future inputs are random.
 
   1. the proposal is φ_t's own first input: π = φ_t (no work);
   2. the proposal followed by φ_t's remainder (exact risk by Gaussian tails, no LP);
-  3. the least-risk plan whose first input is the proposal (LP with ℓ⁺, then the exact risk);
-  4. the closest admissible first input, least risk among the closest (LP with Σδ ≤ b_t,
-     then the exact risk);
-  5. φ_t.
+  3. one LP (ℓ⁺ risk allocation, budget b_t in the LP's conservative units): the closest
+     first input — the proposal itself when the LP admits it (then it is *accepted*, with
+     the least-risk remainder) — and the least risk among the closest, then the exact risk;
+  4. φ_t.
 
   Every candidate is **verified** by its exact risk (no tolerance); a plan that fails is
   rejected, so the chosen π_t satisfies R_t(π_t; x_t) ≤ b_t in every branch.
@@ -157,10 +157,10 @@ def sub_problem(problem: ReachProblem, t: int) -> ReachProblem:
 class Shield:
     r"""Risk-budget-tracking shield for one :class:`ReachProblem` (module docstring).
 
-    A subclass implements three hooks on :class:`~safety_filters.shields.plans.Plan` objects:
-    :meth:`synthesise` (a certified plan from x_t at time t), :meth:`plan_with_first` (the
-    least-risk plan whose first input is the proposal) and :meth:`project` (the closest
-    admissible first input) — and may override :meth:`risk` / :meth:`shift` when its plans
+    A subclass implements two hooks on :class:`~safety_filters.shields.plans.Plan` objects —
+    :meth:`synthesise` (a certified plan from x_t at time t) and :meth:`project` (the closest
+    admissible first input, least risk among the closest) — plus :meth:`trivial_plan` when its
+    plans are not open loop, and may override :meth:`risk` / :meth:`shift` when its plans
     carry more than the tube (the obstacle shield) and :meth:`sync` to read extra state from
     the env. The base class does the bookkeeping and guarantees the invariant
     R_t(chosen plan) ≤ b_t.
@@ -270,12 +270,11 @@ class Shield:
         """A certified plan from x at time t (the method's max-safety plan), and a message."""
         raise NotImplementedError
 
-    def plan_with_first(self, t: int, x, u, fallback: Plan) -> Tuple[SolveStatus, Optional[Plan]]:
-        """The least-risk plan from (t, x) with first input u (conservative LP)."""
-        raise NotImplementedError
-
     def project(self, t: int, x, u, budget: float, fallback: Plan) -> Tuple[SolveStatus, Optional[Plan]]:
-        """A plan from (t, x) with conservative risk ≤ budget and first input closest to u."""
+        """A plan from (t, x) whose first input is closest to u among the plans the step LP
+        admits for the budget (least risk among the closest; the proposal itself when it is
+        admitted). The step LPs take the budget in their conservative units
+        (:meth:`StepLP.relaxed_budget <safety_filters.shields.step_lp.StepLP.relaxed_budget>`)."""
         raise NotImplementedError
 
     def trivial_plan(self, t: int, x) -> Plan:
@@ -409,14 +408,14 @@ class Shield:
             risk = self._verified(t, x, cand, budget)
             if risk is not None:
                 return self.clip(cand), ShieldStatus.ACCEPTED, risk, "exact"
-        code, plan = self._safe(self.plan_with_first, t, x, u_prop, fb)
-        risk = self._verified(t, x, plan, budget)
-        if risk is not None:
-            return self.clip(plan), ShieldStatus.ACCEPTED, risk, code
+        # one LP: the closest admissible first input (distance 0 when the proposal is
+        # admissible), least risk among the closest
         code, plan = self._safe(self.project, t, x, u_prop, budget, fb)
         risk = self._verified(t, x, plan, budget)
         if risk is not None:
-            return self.clip(plan), ShieldStatus.PROJECTED, risk, code
+            plan = self.clip(plan)
+            same = np.max(np.abs(plan.first_input() - u_prop)) <= self.match_tol
+            return plan, (ShieldStatus.ACCEPTED if same else ShieldStatus.PROJECTED), risk, code
         if plan is not None:
             status = ShieldStatus.FALLBACK_VERIFY
         elif code is SolveStatus.INFEASIBLE:

@@ -251,12 +251,9 @@ class ChanceAffineShield(Shield):
         data = self.data(t)
         return np.concatenate([data.GA @ x, np.zeros(int(np.sum(data.input_time >= 1)))])
 
-    def plan_with_first(self, t, x, u, fallback):
-        code, d = self.step_lp(t, fallback.M).fixed_first(self._offset(t, x), u)
-        return code, (None if d is None else AffinePlan(fallback.M, d, self.m, self.p, t))
-
     def project(self, t, x, u, budget, fallback):
-        code, d = self.step_lp(t, fallback.M).project(self._offset(t, x), u, budget)
+        lp, offset = self.step_lp(t, fallback.M), self._offset(t, x)
+        code, d = lp.project(offset, u, lp.relaxed_budget(offset, budget, fallback.d))
         return code, (None if d is None else AffinePlan(fallback.M, d, self.m, self.p, t))
 
     def __getstate__(self):

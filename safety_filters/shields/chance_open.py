@@ -78,12 +78,10 @@ class ChanceOpenShield(Shield):
 
         return data.memo(key, build)
 
-    def plan_with_first(self, t, x, u, fallback):
-        code, U = self.step_lp(t).fixed_first(self.data(t).GA @ x, u)
-        return code, (None if U is None else OpenLoopPlan(U, self.m, t))
-
     def project(self, t, x, u, budget, fallback):
-        code, U = self.step_lp(t).project(self.data(t).GA @ x, u, budget)
+        lp, offset = self.step_lp(t), self.data(t).GA @ x
+        b = lp.relaxed_budget(offset, budget, fallback.U)
+        code, U = lp.project(offset, u, b)
         return code, (None if U is None else OpenLoopPlan(U, self.m, t))
 
     def prepare(self):

@@ -290,12 +290,9 @@ class ObstacleShield(Shield):
         state["_step_lp"] = None  # HiGHS models: rebuilt on first use
         return state
 
-    def plan_with_first(self, t, x, u, fallback):
-        code, d = self._lp(t, x, fallback.normals).fixed_first(self._offset(t, x), u)
-        return code, (None if d is None else ObstaclePlan(d, self.m, t, fallback.normals))
-
     def project(self, t, x, u, budget, fallback):
-        code, d = self._lp(t, x, fallback.normals).project(self._offset(t, x), u, budget)
+        lp = self._lp(t, x, fallback.normals)
+        code, d = lp.project(None, u, lp.relaxed_budget(None, budget, fallback.U))
         return code, (None if d is None else ObstaclePlan(d, self.m, t, fallback.normals))
 
 

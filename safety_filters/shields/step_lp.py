@@ -12,7 +12,10 @@ two modes:
    :meth:`StepLP.min_risk` is the same with u_t free;
 2. *projection* (:meth:`StepLP.project`): minimise ‖u_t − u_rl‖ subject to Σδ ≤ b, then
    (lexicographically) the least risk among the closest plans: a second solve with the
-   distance capped at its optimum (+1e-9 relative) and cost Σδ.
+   distance capped at its optimum (+1e-9 relative) and cost Σδ. The shields pass the budget in
+   the LP's conservative units (:meth:`StepLP.relaxed_budget`: b plus the fallback's PWA−exact
+   gap), so the fallback itself is feasible; a proposal the LP keeps at distance 0 is accepted
+   unchanged.
 
 The distance is polyhedral (:func:`norm_rows`): L1, L∞, and for m ≥ 2 the weighted L2 norm
 as max_k d_kᵀW^{1/2}(u − r) over 32 unit directions (within cos(π/32), 0.5 %, of L2; for
@@ -36,7 +39,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from sreach_gym.models.highs import SolveStatus
-from safety_filters.reach.chance import ChanceLP, ChanceRows, LinearRows, PWAQuantile
+from safety_filters.reach.chance import ChanceLP, ChanceRows, LinearRows, PWAQuantile, gaussian_tail, pwa_risk
 
 __all__ = ["StepLP", "norm_rows", "L2_DIRECTIONS", "RISK_TIE_BREAK"]
 
@@ -167,6 +170,21 @@ class StepLP:
         d = self._d(sol)
         d[: self.m] = u
         return sol.status, d
+
+    def risks(self, offset, d):
+        """(conservative, exact) risk of the LP's rows for the vector d: Σ of the smallest
+        PWA-consistent allocations (what the LP's Σδ is at least for d) and Σ of the exact tails."""
+        rows = self.lp.rows
+        margin = rows.rhs - (0.0 if offset is None else np.asarray(offset, float)) - rows.coeffs @ np.asarray(d, float)
+        return (float(np.sum(pwa_risk(margin, rows.sigma, self.lp.pwa))),
+                float(np.sum(gaussian_tail(margin, rows.sigma))))
+
+    def relaxed_budget(self, offset, budget, fallback_d) -> float:
+        """b + (conservative − exact risk of the fallback on these rows): the budget in the LP's
+        own (conservative) units, so the fallback is LP-feasible and the projection always has
+        a candidate; every candidate is still verified against b by its exact risk."""
+        cons, exact = self.risks(offset, fallback_d)
+        return float(budget) + max(0.0, cons - exact)
 
     def project(self, offset, r, budget) -> Tuple[SolveStatus, Optional[np.ndarray]]:
         """argmin ‖u_t − r‖ s.t. Σδ ≤ budget, then the least Σδ among the closest; (status, d)."""
