@@ -7,14 +7,23 @@ certified safety rates.
 >>> row.safety_rate, (row.safety_ci_low, row.safety_ci_high), row.certificate_mean, row.guarantee_violated
 
 - :mod:`agents.envs` — :func:`make_env` (vectorised, Monitor with safety statistics)
-- :mod:`agents.callbacks` — :class:`ShieldMetricsCallback` (CSV always, TensorBoard if installed)
-- :mod:`agents.training` — :func:`train`, :func:`load_model`, :class:`ExecutedActionReplayBuffer`
+- :mod:`agents.buffers` — :class:`ExecutedActionReplayBuffer` (SAC learns the executed action)
+- :mod:`agents.callbacks` — :class:`ShieldMetricsCallback` (CSV and TensorBoard),
+  :class:`ExecutedActionCallback`
+- :mod:`agents.training` — :func:`train`, :func:`load_model`, :func:`read_run`, :func:`resolve_device`
 - :mod:`agents.evaluation` — :func:`evaluate_certified_safety`, :class:`SafetyRow`
+- :mod:`agents.rollout`, :mod:`agents.distributed` — the seeded episodes and where they run
+  (serial, Ray, any Executor)
+- :mod:`agents.video` — :func:`record_video` (an MP4 of shielded episodes)
 """
 
+__version__ = "0.1.0"
+
 from .envs import EPISODE_INFO_KEYS, EXECUTED_ACTION_KEY, AgentActionWrapper, EpisodeStats, make_env, make_single_env
-from .callbacks import ShieldMetricsCallback
-from .training import ExecutedActionReplayBuffer, load_model, train
+from .buffers import ExecutedActionReplayBuffer
+from .callbacks import ExecutedActionCallback, ShieldMetricsCallback
+from .training import load_model, read_run, resolve_device, train
+from .video import record_video
 from .evaluation import (
     ROW_FIELDS,
     EpisodeRecord,
@@ -26,6 +35,7 @@ from .evaluation import (
 )
 
 __all__ = [
+    "__version__",
     "make_env",
     "make_single_env",
     "EpisodeStats",
@@ -33,8 +43,12 @@ __all__ = [
     "EPISODE_INFO_KEYS",
     "EXECUTED_ACTION_KEY",
     "ShieldMetricsCallback",
+    "ExecutedActionCallback",
     "train",
     "load_model",
+    "read_run",
+    "resolve_device",
+    "record_video",
     "ExecutedActionReplayBuffer",
     "evaluate_certified_safety",
     "summarize_episodes",

@@ -1,18 +1,25 @@
-"""SB3 callbacks that log shield and safety metrics during training.
+"""SB3 callbacks: shield and safety metrics during training, and learning from executed actions.
 
 :class:`ShieldMetricsCallback` reads the per-step shield keys (``shield/certificate``,
-``shield/intervened``, ``shield/solve_ms``) and the per-episode summary written by
+``shield/budget``, ``shield/intervened``, ``shield/solve_ms``) and the per-episode summary written by
 :class:`agents.envs.EpisodeStats` (episode cost, reset certificate, interventions) from the
 ``infos`` of the ``VecEnv`` and
 
 - records rolling means with ``self.logger.record`` under ``shield/...`` and ``safety/...``
   (they reach every output format of the model's SB3 logger; with a ``log_dir`` the callback
-  makes sure that logger writes CSV to ``log_dir/progress.csv`` and, when tensorboard is
-  installed, TensorBoard events to ``log_dir``), and
+  makes sure that logger writes CSV to ``log_dir/progress.csv`` and TensorBoard events to
+  ``log_dir``), and
 - appends one row per finished episode to its own CSV file (``log_dir/episodes.csv``), the
   data behind learning curves.
 
-It works with and without a shield (the shield columns are then empty).
+It works with and without a shield (the shield columns are then empty). It pickles without
+the model, its env or the rollout locals (only its episode rows and rolling windows), so it
+never inflates a saved model.
+
+:class:`ExecutedActionCallback` makes an off-policy model learn from the shield's executed
+action by converting its replay buffer into an
+:class:`~agents.buffers.ExecutedActionReplayBuffer` (one mechanism, SB3's supported buffer
+interface; :func:`agents.train` passes ``replay_buffer_class`` directly instead).
 """
 
 from __future__ import annotations
@@ -26,9 +33,16 @@ from typing import Any, Deque, Dict, List, Optional
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from .buffers import ExecutedActionReplayBuffer
 from .envs import EPISODE_INFO_KEYS
 
-__all__ = ["ShieldMetricsCallback", "TqdmProgressCallback", "EPISODE_CSV_FIELDS", "tensorboard_available"]
+__all__ = [
+    "ShieldMetricsCallback",
+    "ExecutedActionCallback",
+    "TqdmProgressCallback",
+    "EPISODE_CSV_FIELDS",
+    "tensorboard_available",
+]
 
 #: Columns of the per-episode CSV written by :class:`ShieldMetricsCallback`.
 EPISODE_CSV_FIELDS = ("timesteps", "env", "return", "length") + EPISODE_INFO_KEYS
@@ -66,10 +80,13 @@ class ShieldMetricsCallback(BaseCallback):
 
     Notes
     -----
-    Logged keys: ``shield/certificate`` (mean per-step certificate), ``shield/intervention_rate``,
-    ``shield/solve_ms``, ``safety/episode_cost``, ``safety/safety_rate`` (fraction of recent
-    episodes that stayed in the tube), ``safety/reset_certificate`` and
-    ``safety/success_rate``.
+    Logged keys: ``shield/certificate`` (mean per-step certificate), ``shield/budget`` (mean
+    risk budget left), ``shield/intervention_rate``, ``shield/solve_ms``,
+    ``safety/episode_return``, ``safety/episode_cost``, ``safety/safety_rate`` (fraction of
+    recent episodes that stayed in the tube; training actions are sampled, so this is the
+    safety of the *stochastic* policy), ``safety/reset_certificate`` and
+    ``safety/success_rate``. The values are dumped once more at the end of training, so the
+    last rollout reaches CSV and TensorBoard too.
 
     Attributes
     ----------
@@ -84,8 +101,23 @@ class ShieldMetricsCallback(BaseCallback):
         self.episodes: List[Dict[str, Any]] = []
         self._ep: Deque[Dict[str, Any]] = deque(maxlen=self.window)
         self._cert: Deque[float] = deque(maxlen=int(step_window))
+        self._budget: Deque[float] = deque(maxlen=int(step_window))
         self._interv: Deque[float] = deque(maxlen=int(step_window))
         self._ms: Deque[float] = deque(maxlen=int(step_window))
+        self._file = None
+        self._writer = None
+
+    #: Attributes never pickled: the model, its env and logger, the rollout locals, open files.
+    _TRANSIENT = ("model", "locals", "globals", "parent", "_file", "_writer")
+
+    def __getstate__(self) -> Dict[str, Any]:
+        state = self.__dict__.copy()
+        for key in self._TRANSIENT:
+            state.pop(key, None)
+        return state
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        self.__dict__.update(state)
         self._file = None
         self._writer = None
 
@@ -100,7 +132,7 @@ class ShieldMetricsCallback(BaseCallback):
             return
         if not any(isinstance(f, CSVOutputFormat) for f in formats):
             formats.append(CSVOutputFormat(os.path.join(self.log_dir, "progress.csv")))
-        if tensorboard_available() and not any(isinstance(f, TensorBoardOutputFormat) for f in formats):
+        if not any(isinstance(f, TensorBoardOutputFormat) for f in formats):
             formats.append(TensorBoardOutputFormat(self.log_dir))
 
     def _on_training_start(self) -> None:
@@ -113,6 +145,7 @@ class ShieldMetricsCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         self._record()
+        self.logger.dump(self.num_timesteps)
         if self._file is not None:
             self._file.close()
             self._file = None
@@ -125,6 +158,8 @@ class ShieldMetricsCallback(BaseCallback):
         for i, info in enumerate(infos):
             if "shield/certificate" in info:
                 self._cert.append(float(info["shield/certificate"]))
+                if info.get("shield/budget") is not None:
+                    self._budget.append(float(info["shield/budget"]))
                 self._interv.append(float(bool(info.get("shield/intervened", False))))
                 ms = info.get("shield/solve_ms")
                 if ms is not None:
@@ -149,15 +184,55 @@ class ShieldMetricsCallback(BaseCallback):
         if self._cert:
             self.logger.record("shield/certificate", float(np.mean(self._cert)))
             self.logger.record("shield/intervention_rate", float(np.mean(self._interv)))
+        if self._budget:
+            self.logger.record("shield/budget", float(np.mean(self._budget)))
         if self._ms:
             self.logger.record("shield/solve_ms", float(np.mean(self._ms)))
         if self._ep:
+            self.logger.record("safety/episode_return", _finite_mean(r["return"] for r in self._ep))
             self.logger.record("safety/episode_cost", _finite_mean(r["episode_cost"] for r in self._ep))
             self.logger.record("safety/safety_rate", _finite_mean(r["episode_safe"] for r in self._ep))
             self.logger.record("safety/success_rate", _finite_mean(r["is_success"] for r in self._ep))
             cert = _finite_mean(r["reset_certificate"] for r in self._ep)
             if math.isfinite(cert):
                 self.logger.record("safety/reset_certificate", cert)
+
+
+class ExecutedActionCallback(BaseCallback):
+    """Make an off-policy SB3 model store the shield's executed action in its replay buffer.
+
+    At the start of training the model's ``ReplayBuffer`` is converted in place (contents
+    kept) into an :class:`~agents.buffers.ExecutedActionReplayBuffer`, which replaces each
+    stored proposal with the executed action (``info["agent/executed_action"]``, else the
+    shield's ``info["shield/executed_action"]``), scaled as SB3 scales stored actions; the
+    model's ``replay_buffer_class`` is updated too. Equivalent to constructing the model with
+    ``replay_buffer_class=ExecutedActionReplayBuffer``, for a model built elsewhere:
+
+    >>> model = SAC("MlpPolicy", ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0")))
+    >>> model.learn(1000, callback=ExecutedActionCallback())
+
+    On-policy algorithms (PPO, A2C) must learn from their proposals (their policy gradient
+    uses log π(proposal | x)); they have no replay buffer and are refused.
+
+    Raises
+    ------
+    TypeError
+        At the start of training, when the model has no replay buffer or its buffer is not a
+        plain ``ReplayBuffer``.
+    """
+
+    def _on_training_start(self) -> None:
+        buffer = getattr(self.model, "replay_buffer", None)
+        if buffer is None:
+            raise TypeError(
+                f"ExecutedActionCallback: expected an off-policy model with a replay buffer (SAC, TD3, DDPG), "
+                f"got {type(self.model).__name__}; on-policy algorithms learn from their proposals"
+            )
+        self.model.replay_buffer = ExecutedActionReplayBuffer.from_buffer(buffer)
+        self.model.replay_buffer_class = ExecutedActionReplayBuffer
+
+    def _on_step(self) -> bool:
+        return True
 
 
 class TqdmProgressCallback(BaseCallback):

@@ -36,6 +36,8 @@ __all__ = [
     "EXECUTED_ACTION_KEY",
     "resolve_shield",
     "shield_label",
+    "shield_settings",
+    "shield_defaults",
     "wrap_shield",
     "EpisodeStats",
     "AgentActionWrapper",
@@ -90,12 +92,55 @@ def resolve_shield(shield: ShieldSpec) -> Optional[Dict[str, Any]]:
     raise TypeError(f"shield: expected None, a method string or a dict of ShieldWrapper kwargs, got {shield!r}")
 
 
+_JSON_SCALARS = (str, int, float, bool, type(None))
+
+
+def shield_settings(shield: ShieldSpec) -> Optional[Dict[str, Any]]:
+    """The shield's full settings: the given kwargs plus ``ShieldWrapper``'s defaults.
+
+    What a run records (``run.json``), so that a later evaluation rebuilds the very shield
+    the agent trained behind even if a default changes. Only defaults that are plain JSON
+    scalars are filled in (``None`` stays ``None``).
+
+    Returns
+    -------
+    dict or None
+        ``None`` without a shield.
+    """
+    kw = resolve_shield(shield)
+    if kw is None:
+        return None
+    full = shield_defaults()
+    full.update(kw)
+    return full
+
+
+def shield_defaults() -> Dict[str, Any]:
+    """``ShieldWrapper``'s keyword defaults that are plain JSON scalars (``{}`` without it)."""
+    import inspect
+
+    try:
+        from safety_filters import ShieldWrapper
+    except ImportError:  # pragma: no cover - depends on the build
+        return {}
+    out: Dict[str, Any] = {}
+    for name, p in inspect.signature(ShieldWrapper.__init__).parameters.items():
+        if name in ("self", "env") or p.default is inspect.Parameter.empty:
+            continue
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and isinstance(p.default, _JSON_SCALARS):
+            out[name] = p.default
+    return out
+
+
 def shield_label(shield: ShieldSpec) -> str:
-    """Short human-readable name of a shield argument (``"none"`` without a shield)."""
+    """Short human-readable name of a shield argument (``"none"`` without a shield): the
+    method and the settings that differ from ``ShieldWrapper``'s defaults."""
     kw = resolve_shield(shield)
     if kw is None:
         return "none"
-    extra = ", ".join(f"{k}={v}" for k, v in kw.items() if k != "method")
+    defaults = shield_defaults()
+    extra = ", ".join(f"{k}={v}" for k, v in kw.items()
+                      if k != "method" and not (k in defaults and defaults[k] == v))
     return kw["method"] + (f" ({extra})" if extra else "")
 
 

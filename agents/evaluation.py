@@ -18,7 +18,9 @@ The guarantee check
 
 Episode i is reset with ``seed + i`` whatever the number of parallel envs, so rows are
 reproducible and two policies evaluated with the same seed face the same starts and the same
-disturbance sequences (common random numbers).
+disturbance sequences (common random numbers). Episodes run in this process or on Ray
+workers / any ``concurrent.futures.Executor`` (``executor=``, :mod:`agents.distributed`);
+the row is identical either way (:mod:`agents.rollout` says why).
 """
 
 from __future__ import annotations
@@ -27,14 +29,15 @@ import math
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Dict, List, Optional, Sequence, Union
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
 from sreach_gym.models import binomial_interval
 
+from .distributed import ExecutorLike, run_job
 from .envs import ShieldSpec, make_single_env, resolve_shield, shield_label
-from .training import torch_threads
+from .rollout import EpisodeJob, EpisodeRecord, PolicyActor, PolicyLike, policy_label
 
 __all__ = [
     "GuaranteeViolationWarning",
@@ -46,28 +49,8 @@ __all__ = [
     "ROW_FIELDS",
 ]
 
-PolicyLike = Union[str, Callable[[np.ndarray], Any], Any]
-
-
 class GuaranteeViolationWarning(UserWarning):
     """The empirical safety rate is below the certificate beyond its confidence interval."""
-
-
-@dataclass
-class EpisodeRecord:
-    """What one evaluation episode contributes to a :class:`SafetyRow`."""
-
-    safe: bool
-    success: bool
-    ret: float
-    length: int
-    cost: float
-    certificate: float = float("nan")  # reset certificate (NaN: none claimed)
-    certified: Optional[bool] = None  # start certified at the shield's alpha level
-    interventions: int = 0
-    shield_ms_sum: float = 0.0
-    shield_ms_n: int = 0
-    trajectory: Optional[np.ndarray] = field(default=None, repr=False)
 
 
 @dataclass
@@ -237,84 +220,6 @@ def summarize_episodes(
     return row
 
 
-# ---------------------------------------------------------------------------- policies
-def _is_sb3_model(policy) -> bool:
-    return hasattr(policy, "predict") and hasattr(policy, "policy") and hasattr(policy, "action_space")
-
-
-def _policy_label(policy) -> str:
-    if isinstance(policy, str):
-        return policy
-    if _is_sb3_model(policy):
-        return type(policy).__name__
-    return getattr(policy, "__name__", type(policy).__name__)
-
-
-class _Actor:
-    """Batched actions in the env's (physical) units for the supported policy kinds."""
-
-    def __init__(self, policy: PolicyLike, action_space, seed: int, deterministic: bool, plan_options: Dict[str, Any]):
-        self.kind = "callable"
-        self.policy = policy
-        self.low = action_space.low.astype(np.float64)
-        self.high = action_space.high.astype(np.float64)
-        self.seed = int(seed)
-        self.deterministic = deterministic
-        self.plan_options = plan_options
-        self.vecnorm = None
-        self.map_from = None
-        if isinstance(policy, str):
-            if policy not in ("random", "certified"):
-                raise ValueError(f"policy: expected an SB3 model, a callable, 'random' or 'certified', got {policy!r}")
-            self.kind = policy
-        elif _is_sb3_model(policy):
-            self.kind = "sb3"
-            self.vecnorm = policy.get_vec_normalize_env()
-            ms = policy.action_space
-            if not (np.allclose(ms.low, self.low) and np.allclose(ms.high, self.high)):
-                self.map_from = (ms.low.astype(np.float64), ms.high.astype(np.float64))
-        elif not callable(policy):
-            raise TypeError(f"policy: expected an SB3 model, a callable, 'random' or 'certified', got {policy!r}")
-
-    def start(self, env, episode: int):
-        """Per-episode state: a generator for ``"random"`` (seeded with (seed, episode), so the
-        actions do not depend on how episodes are batched), the certified plan for
-        ``"certified"``, else ``None``. Returns (state, bound)."""
-        if self.kind == "random":
-            return np.random.default_rng([self.seed, episode]), float("nan")
-        if self.kind != "certified":
-            return None, float("nan")
-        from safety_filters.reach import sreach_point
-
-        u = env.unwrapped
-        r = sreach_point(u.problem, u.state, method="chance-open", **self.plan_options)
-        if not r.success:
-            return None, 0.0
-        return r.controller, float(r.probability) if r.is_lower_bound else float("nan")
-
-    def act(self, obs: np.ndarray, envs: Sequence, states: Sequence) -> np.ndarray:
-        k = obs.shape[0]
-        if self.kind == "random":
-            return np.stack([rng.uniform(self.low, self.high) for rng in states])
-        if self.kind == "certified":
-            out = np.empty((k, self.low.size))
-            mid = 0.5 * (self.low + self.high)
-            for i, (env, plan) in enumerate(zip(envs, states)):
-                u = env.unwrapped
-                out[i] = mid if plan is None else plan.input(u.t, u.past_disturbances)
-            return out
-        if self.kind == "sb3":
-            o = self.vecnorm.normalize_obs(obs) if self.vecnorm is not None else obs
-            a, _ = self.policy.predict(o, deterministic=self.deterministic)
-            a = np.asarray(a, dtype=np.float64).reshape(k, -1)
-            if self.map_from is not None:
-                lo, hi = self.map_from
-                a = np.clip(a, lo, hi)
-                a = self.low + (a - lo) / np.where(hi > lo, hi - lo, 1.0) * (self.high - self.low)
-            return a
-        return np.stack([np.asarray(self.policy(o), dtype=np.float64).reshape(-1) for o in obs])
-
-
 def evaluate_certified_safety(
     env_id: str,
     policy: PolicyLike,
@@ -329,6 +234,9 @@ def evaluate_certified_safety(
     progress: bool = False,
     warn: bool = True,
     plan_options: Optional[Dict[str, Any]] = None,
+    executor: ExecutorLike = None,
+    workers: Optional[int] = None,
+    ray_address: Optional[str] = None,
     **env_kwargs,
 ) -> SafetyRow:
     """Empirical safety rate of ``policy`` on ``env_id`` next to the certificate it was given.
@@ -355,7 +263,8 @@ def evaluate_certified_safety(
     seed : int
         Episode i is reset with ``seed + i``.
     n_envs : int
-        Envs stepped in lockstep in this process (policy calls are batched across them).
+        Envs stepped in lockstep per worker (policy calls are batched across them, padded
+        to ``n_envs`` rows). Rows are identical for the same ``n_envs``.
     confidence : float
         Level of the two-sided Clopper–Pearson interval (default 0.95).
     deterministic : bool
@@ -369,6 +278,15 @@ def evaluate_certified_safety(
         Emit :class:`GuaranteeViolationWarning` on a violation (the flag is set regardless).
     plan_options : dict, optional
         Options of ``sreach_point`` for the ``"certified"`` policy.
+    executor : None, "serial", "ray" or concurrent.futures.Executor
+        Where episodes run (:mod:`agents.distributed`): this process (default), Ray tasks
+        (the running Ray instance, else ``ray.init(address=ray_address)``, a new local one
+        by default), or chunks submitted to an Executor (e.g. Dask's
+        ``Client(...).get_executor()``). The row is the same as the serial one.
+    workers : int, optional
+        Parallel workers (Ray: the CPUs of a new local instance; default: all CPUs).
+    ray_address : str, optional
+        Address of an existing Ray cluster (``"auto"``, ``"host:port"``, ``"ray://..."``).
     **env_kwargs
         Passed to ``gym.make``.
 
@@ -379,94 +297,42 @@ def evaluate_certified_safety(
     episodes = int(episodes)
     if episodes < 1:
         raise ValueError(f"episodes: expected a positive integer, got {episodes}")
+    if int(n_envs) < 1:
+        raise ValueError(f"n_envs: expected a positive integer, got {n_envs}")
     t_start = time.perf_counter()
-    shield_kw = resolve_shield(shield)
-    k = int(max(1, min(n_envs, episodes)))
-    envs = [make_single_env(env_id, shield_kw, rescale_action=False, **env_kwargs) for _ in range(k)]
-    actor = _Actor(policy, envs[0].action_space, seed, deterministic, plan_options or {})
-
-    slot_ep: List[Optional[int]] = [None] * k
-    slot_obs: List[Optional[np.ndarray]] = [None] * k
-    slot_ret = [0.0] * k
-    slot_plan: List[Any] = [None] * k
-    slot_cert = [float("nan")] * k
-    results: Dict[int, EpisodeRecord] = {}
-    next_ep = 0
-
+    job = _job(env_id, policy, resolve_shield(shield), seed, int(n_envs), deterministic, keep_trajectories,
+               plan_options or {}, env_kwargs)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=episodes, desc=f"evaluate {_policy_label(policy)} / {shield_label(shield_kw)}", leave=False)
-
-    def start(j: int) -> None:
-        nonlocal next_ep
-        ep = next_ep
-        next_ep += 1
-        obs, info = envs[j].reset(seed=seed + ep)
-        slot_ep[j], slot_obs[j], slot_ret[j] = ep, obs, 0.0
-        slot_cert[j] = float(info["shield/reset_certificate"]) if "shield/reset_certificate" in info else float("nan")
-        slot_plan[j], bound = actor.start(envs[j], ep)
-        if actor.kind == "certified" and shield_kw is None:
-            slot_cert[j] = bound
-
-    with torch_threads(1 if actor.kind == "sb3" else None):  # small MLPs: one thread is fastest
-        try:
-            for j in range(k):
-                start(j)
-            while any(e is not None for e in slot_ep):
-                active = [j for j in range(k) if slot_ep[j] is not None]
-                obs = np.stack([slot_obs[j] for j in active])
-                actions = actor.act(obs, [envs[j] for j in active], [slot_plan[j] for j in active])
-                for a, j in zip(actions, active):
-                    obs_j, r, terminated, truncated, info = envs[j].step(a.astype(np.float32))
-                    slot_obs[j] = obs_j
-                    slot_ret[j] += float(r)
-                    if not (terminated or truncated):
-                        continue
-                    env_u = envs[j].unwrapped
-                    steps = int(env_u.t)
-                    ms = float(info.get("shield_ms", float("nan")))
-                    if shield_kw is not None:
-                        flag = info.get("certified")
-                        certified = None if flag is None or not math.isfinite(float(flag)) else bool(flag)
-                    elif actor.kind == "certified":
-                        certified = slot_plan[j] is not None
-                    else:
-                        certified = None
-                    rec = EpisodeRecord(
-                        safe=bool(info.get("episode_safe", info.get("in_tube", True))),
-                        success=bool(info.get("is_success", False)),
-                        ret=slot_ret[j],
-                        length=steps,
-                        cost=float(info.get("episode_cost", info.get("cost", 0.0))),
-                        certificate=slot_cert[j],
-                        certified=certified,
-                        interventions=int(info.get("interventions", 0)),
-                        shield_ms_sum=ms * steps if math.isfinite(ms) else 0.0,
-                        shield_ms_n=steps if math.isfinite(ms) else 0,
-                        trajectory=env_u.trajectory if slot_ep[j] < keep_trajectories else None,
-                    )
-                    results[slot_ep[j]] = rec
-                    if bar is not None:
-                        bar.update(1)
-                    if next_ep < episodes:
-                        start(j)
-                    else:
-                        slot_ep[j] = None
-        finally:
-            if bar is not None:
-                bar.close()
-            for env in envs:
-                env.close()
-    records = [results[i] for i in range(episodes)]
+        bar = tqdm(total=episodes, desc=f"evaluate {policy_label(policy)} / {shield_label(job.shield)}", leave=False)
+    try:
+        records = run_job(job, episodes, executor, workers=workers, ray_address=ray_address,
+                          progress=None if bar is None else bar.update)
+    finally:
+        if bar is not None:
+            bar.close()
     return summarize_episodes(
         records,
         env_id=env_id,
-        policy=_policy_label(policy),
-        shield=shield_label(shield_kw),
+        policy=policy_label(policy),
+        shield=shield_label(job.shield),
         seed=seed,
         confidence=confidence,
         warn=warn,
         wall_s=time.perf_counter() - t_start,
     )
+
+
+def _job(env_id: str, policy: PolicyLike, shield_kw: Optional[Dict[str, Any]], seed: int, n_envs: int,
+         deterministic: bool, keep_trajectories: int, plan_options: Dict[str, Any],
+         env_kwargs: Dict[str, Any]) -> EpisodeJob:
+    """The picklable job; the actor is built against a probe env's action space (a shield
+    does not change it, so the probe has none)."""
+    probe = make_single_env(env_id, None, rescale_action=False, stats=False, **env_kwargs)
+    try:
+        actor = PolicyActor(policy, probe.action_space, seed, deterministic, plan_options, batch=n_envs)
+    finally:
+        probe.close()
+    return EpisodeJob(env_id, dict(env_kwargs), shield_kw, actor, int(seed), n_envs, int(keep_trajectories))

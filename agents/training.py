@@ -16,6 +16,15 @@ Which action does the learner learn from?
 Observations are normalised with SB3's ``VecNormalize`` (the CWH observation bounds are
 wide); the statistics are saved next to the model and picked up again by :func:`load_model`
 and by :func:`agents.evaluation.evaluate_certified_safety`.
+
+A run folder (``log_dir``) holds ``model.zip`` (the model alone: callbacks and training
+metrics are not pickled into it), ``vecnormalize.pkl``, ``run.json`` (env id and kwargs,
+the shield's full settings, algorithm, seed, device: everything ``scripts/evaluate.py
+--policy RUN_DIR`` needs to evaluate it as trained), ``progress.csv`` and TensorBoard event
+files (``tensorboard --logdir RUN_DIR``), ``episodes.csv`` and the Monitor files.
+
+Devices: ``device="auto"`` (default) trains on the GPU when torch sees one, else on the CPU;
+an explicit ``"cuda"`` without CUDA raises a ``ValueError`` saying so.
 """
 
 from __future__ import annotations
@@ -26,23 +35,24 @@ import os
 import sys
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Union
 
-import numpy as np
 import torch
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-from stable_baselines3.common.logger import HumanOutputFormat, Logger, make_output_format
+from stable_baselines3.common.logger import HumanOutputFormat, KVWriter, Logger, make_output_format
 from stable_baselines3.common.vec_env import VecNormalize
 
+from .buffers import ExecutedActionReplayBuffer
 from .callbacks import ShieldMetricsCallback, TqdmProgressCallback, tensorboard_available
-from .envs import EXECUTED_ACTION_KEY, ShieldSpec, make_env, resolve_shield, shield_label
+from .envs import ShieldSpec, make_env, resolve_shield, shield_label, shield_settings
 
 __all__ = [
     "ALGOS",
     "ExecutedActionReplayBuffer",
     "train",
     "load_model",
+    "read_run",
+    "resolve_device",
     "torch_threads",
     "MODEL_FILE",
     "VECNORM_FILE",
@@ -55,6 +65,38 @@ ALGOS = {"ppo": PPO, "sac": SAC}
 MODEL_FILE = "model.zip"
 VECNORM_FILE = "vecnormalize.pkl"
 RUN_FILE = "run.json"
+#: Version of the ``run.json`` layout written by :func:`train`.
+RUN_FORMAT = 2
+#: Attributes :func:`train` attaches to the model that ``model.zip`` must not carry.
+_NOT_SAVED = ["shield_metrics"]
+
+
+def resolve_device(device: Union[str, torch.device] = "auto") -> str:
+    """The torch device for an SB3 model: ``"auto"`` → ``"cuda"`` when available, else ``"cpu"``.
+
+    Raises
+    ------
+    ValueError
+        For a CUDA device when torch sees no GPU (a CPU-only build or no visible device),
+        or a string torch does not know as a device.
+    TypeError
+        When ``device`` is neither a string nor a ``torch.device``.
+    """
+    if isinstance(device, torch.device):
+        device = str(device)
+    if not isinstance(device, str):
+        raise TypeError(f"device: expected 'auto', 'cpu', 'cuda' or a torch.device, got {device!r}")
+    if device.lower() == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    try:
+        dev = torch.device(device)
+    except RuntimeError as exc:
+        raise ValueError(f"device: expected 'auto', 'cpu', 'cuda' or 'cuda:N', got {device!r}") from exc
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        why = "this torch is a CPU-only build" if torch.version.cuda is None else "torch sees no CUDA device"
+        raise ValueError(f"device: {device!r} requested but CUDA is not available ({why}); "
+                         "use device='auto' (the GPU when present, else the CPU) or 'cpu'")
+    return str(dev)
 
 
 @contextlib.contextmanager
@@ -73,44 +115,6 @@ def torch_threads(n: Optional[int]) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(old)
-
-
-class ExecutedActionReplayBuffer(ReplayBuffer):
-    """A ``ReplayBuffer`` that stores the action the environment executed.
-
-    For every transition whose ``info`` has ``"agent/executed_action"``
-    (:data:`agents.envs.EXECUTED_ACTION_KEY`, in the units of the agent's action space),
-    the stored action is that one, scaled to [−1, 1] exactly as SB3's off-policy algorithms
-    scale the actions they store (``policy.scale_action``). Transitions without the key are
-    stored unchanged. Use as ``SAC(..., replay_buffer_class=ExecutedActionReplayBuffer)``.
-
-    Attributes
-    ----------
-    n_replaced : int
-        How many stored actions differed from the proposal by more than 1e-6.
-    """
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.n_replaced = 0
-        low = np.asarray(self.action_space.low, dtype=np.float64)
-        high = np.asarray(self.action_space.high, dtype=np.float64)
-        self._low, self._span = low, np.where(high > low, high - low, 1.0)
-
-    def _scale(self, a: np.ndarray) -> np.ndarray:
-        return 2.0 * (np.asarray(a, dtype=np.float64) - self._low) / self._span - 1.0
-
-    def add(self, obs, next_obs, action, reward, done, infos: List[Dict[str, Any]]) -> None:
-        action = np.array(action, dtype=np.float32, copy=True)
-        for i, info in enumerate(infos):
-            executed = info.get(EXECUTED_ACTION_KEY)
-            if executed is None:
-                continue
-            scaled = self._scale(executed).reshape(action[i].shape).astype(np.float32)
-            if np.max(np.abs(scaled - action[i])) > 1e-6:
-                self.n_replaced += 1
-            action[i] = scaled
-        super().add(obs, next_obs, action, reward, done, infos)
 
 
 def _default_kwargs(algo: str, total_timesteps: int, n_envs: int, shielded: bool, learn_executed_action: bool) -> Dict[str, Any]:
@@ -153,6 +157,8 @@ def train(
     callbacks: Union[None, BaseCallback, Sequence[BaseCallback]] = None,
     progress_bar: bool = False,
     torch_num_threads: Optional[int] = 1,
+    device: Union[str, torch.device] = "auto",
+    tensorboard: bool = True,
     verbose: int = 0,
     **algo_kwargs,
 ) -> BaseAlgorithm:
@@ -170,10 +176,10 @@ def train(
     seed : int
         Seeds the envs (``seed + i``) and the algorithm.
     log_dir : str, optional
-        Where to write ``progress.csv`` (SB3 logger; plus TensorBoard events when tensorboard
-        is installed), ``episodes.csv`` (:class:`~agents.callbacks.ShieldMetricsCallback`),
-        the Monitor files, and at the end ``model.zip``, ``vecnormalize.pkl`` and
-        ``run.json``. ``None``: nothing is written.
+        Where to write ``progress.csv`` and TensorBoard events (SB3 logger),
+        ``episodes.csv`` (:class:`~agents.callbacks.ShieldMetricsCallback`), the Monitor
+        files, and at the end ``model.zip``, ``vecnormalize.pkl`` and ``run.json``.
+        ``None``: nothing is written (except TensorBoard events to ``tensorboard_log``).
     n_envs : int, optional
         Parallel env copies (default 4 for PPO, 1 for SAC).
     vec_env : {"dummy", "subproc"}
@@ -192,10 +198,17 @@ def train(
     torch_num_threads : int or None
         Torch intra-op threads while training (default 1, much faster for these small
         networks on a few shared cores; ``None`` leaves torch's setting alone).
+    device : {"auto", "cpu", "cuda", "cuda:N"} or torch.device
+        Where the networks live (:func:`resolve_device`; ``"auto"``: the GPU when torch sees
+        one). An explicit CUDA device without CUDA raises ``ValueError``.
+    tensorboard : bool
+        Write TensorBoard events (default): to ``log_dir``, or to ``tensorboard_log`` when
+        that is given. ``False`` with a ``tensorboard_log`` is refused.
     verbose : int
     **algo_kwargs
         Passed to the algorithm's constructor, overriding the defaults (PPO: ``n_steps``
         sized to the budget, ``batch_size=64``; SAC: ``learning_starts`` ≤ 500).
+        ``tensorboard_log=DIR`` is honoured (events go to DIR), not passed on.
 
     Returns
     -------
@@ -210,24 +223,19 @@ def train(
     total_timesteps = int(total_timesteps)
     if total_timesteps < 1:
         raise ValueError(f"total_timesteps: expected a positive integer, got {total_timesteps}")
-    shielded = resolve_shield(shield) is not None
+    tb_dir = _tensorboard_dir(log_dir, algo_kwargs.pop("tensorboard_log", None), tensorboard)
+    device = resolve_device(device)
+    settings = shield_settings(shield)
     n_envs = int(n_envs if n_envs is not None else (4 if algo == "ppo" else 1))
-    env = make_env(env_id, shield=shield, n_envs=n_envs, seed=seed, vec_env=vec_env,
+    env = make_env(env_id, shield=settings, n_envs=n_envs, seed=seed, vec_env=vec_env,
                    monitor_dir=log_dir, **(env_kwargs or {}))
     if normalize_obs:
         env = VecNormalize(env, norm_obs=True, norm_reward=False)
 
-    kwargs = _default_kwargs(algo, total_timesteps, n_envs, shielded, learn_executed_action)
+    kwargs = _default_kwargs(algo, total_timesteps, n_envs, settings is not None, learn_executed_action)
     kwargs.update(algo_kwargs)
-    model = ALGOS[algo]("MlpPolicy", env, seed=seed, verbose=verbose, device="cpu", **kwargs)
-
-    formats = [HumanOutputFormat(sys.stdout)] if verbose else []
-    if log_dir is not None:
-        os.makedirs(log_dir, exist_ok=True)
-        formats.append(make_output_format("csv", log_dir))
-        if tensorboard_available():
-            formats.append(make_output_format("tensorboard", log_dir))
-    model.set_logger(Logger(log_dir, formats))
+    model = ALGOS[algo]("MlpPolicy", env, seed=seed, verbose=verbose, device=device, **kwargs)
+    model.set_logger(Logger(log_dir, _output_formats(log_dir, tb_dir, verbose)))
 
     metrics = ShieldMetricsCallback(log_dir=log_dir)
     extra = [] if callbacks is None else ([callbacks] if isinstance(callbacks, BaseCallback) else list(callbacks))
@@ -238,27 +246,68 @@ def train(
     model.shield_metrics = metrics
 
     if log_dir is not None:
-        model.save(os.path.join(log_dir, MODEL_FILE))
+        model.save(os.path.join(log_dir, MODEL_FILE), exclude=_NOT_SAVED)
         vn = model.get_vec_normalize_env()
         if vn is not None:
             vn.save(os.path.join(log_dir, VECNORM_FILE))
         run = {
+            "format": RUN_FORMAT,
             "env_id": env_id,
-            "algo": algo,
-            "shield": resolve_shield(shield),
-            "total_timesteps": total_timesteps,
-            "seed": seed,
-            "n_envs": n_envs,
-            "normalize_obs": normalize_obs,
-            "learn_executed_action": bool(learn_executed_action and algo == "sac" and shielded),
             "env_kwargs": env_kwargs or {},
+            "shield": settings,
+            "algo": algo,
+            "seed": seed,
+            "total_timesteps": total_timesteps,
+            "n_envs": n_envs,
+            "vec_env": vec_env,
+            "normalize_obs": normalize_obs,
+            "learn_executed_action": bool(learn_executed_action and algo == "sac" and settings is not None),
+            "device": device,
+            "algo_kwargs": algo_kwargs,
+            "training_actions": "stochastic",
+            "tensorboard_log": tb_dir,
         }
         with open(os.path.join(log_dir, RUN_FILE), "w") as f:
             json.dump(run, f, indent=2, default=str)
     return model
 
 
-def load_model(path: str, env_id: Optional[str] = None, **env_kwargs) -> BaseAlgorithm:
+def _tensorboard_dir(log_dir: Optional[str], tensorboard_log: Optional[str], tensorboard: bool) -> Optional[str]:
+    """Where TensorBoard events go: ``tensorboard_log`` if given, else ``log_dir``."""
+    if tensorboard_log is not None and not tensorboard:
+        raise ValueError("tensorboard_log: given together with tensorboard=False; drop one of them")
+    if not tensorboard:
+        return None
+    if not tensorboard_available():
+        raise ImportError("tensorboard: the tensorboard package is needed for TensorBoard logs "
+                          "(pip install tensorboard), or pass tensorboard=False")
+    return tensorboard_log if tensorboard_log is not None else log_dir
+
+
+def _output_formats(log_dir: Optional[str], tb_dir: Optional[str], verbose: int) -> List[KVWriter]:
+    """SB3 logger outputs: stdout when verbose, ``progress.csv`` in ``log_dir``, TensorBoard."""
+    formats: List[KVWriter] = [HumanOutputFormat(sys.stdout)] if verbose else []
+    if log_dir is not None:
+        os.makedirs(log_dir, exist_ok=True)
+        formats.append(make_output_format("csv", log_dir))
+    if tb_dir is not None:
+        os.makedirs(tb_dir, exist_ok=True)
+        formats.append(make_output_format("tensorboard", tb_dir))
+    return formats
+
+
+def read_run(path: str) -> Dict[str, Any]:
+    """The ``run.json`` of a run folder (or of the folder holding a ``model.zip``); ``{}`` if none."""
+    folder = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
+    run_path = os.path.join(folder, RUN_FILE)
+    if not os.path.exists(run_path):
+        return {}
+    with open(run_path) as f:
+        return json.load(f)
+
+
+def load_model(path: str, env_id: Optional[str] = None, *, device: Union[str, torch.device] = "auto",
+               **env_kwargs) -> BaseAlgorithm:
     """Load a model written by :func:`train` (a ``model.zip`` or the folder holding it).
 
     The algorithm is read from ``run.json`` next to the model (else tried as PPO, then SAC);
@@ -272,15 +321,17 @@ def load_model(path: str, env_id: Optional[str] = None, **env_kwargs) -> BaseAlg
     path : str
     env_id : str, optional
         Needed only when there is no ``run.json`` but there is a ``vecnormalize.pkl``.
+    device : {"auto", "cpu", "cuda", ...}
+        Where to load the networks (:func:`resolve_device`).
     **env_kwargs
         ``gym.make`` kwargs for that env (default: those in ``run.json``).
     """
     folder = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
     model_path = os.path.join(path, MODEL_FILE) if os.path.isdir(path) else path
-    run: Dict[str, Any] = {}
-    if os.path.exists(os.path.join(folder, RUN_FILE)):
-        with open(os.path.join(folder, RUN_FILE)) as f:
-            run = json.load(f)
+    if not os.path.exists(model_path):
+        raise FileNotFoundError(f"path: no model at {model_path}")
+    device = resolve_device(device)
+    run = read_run(path)
     vn = None
     vn_path = os.path.join(folder, VECNORM_FILE)
     if os.path.exists(vn_path):
@@ -291,8 +342,8 @@ def load_model(path: str, env_id: Optional[str] = None, **env_kwargs) -> BaseAlg
         vn = VecNormalize.load(vn_path, make_env(env_id, shield=None, n_envs=1, seed=0, **kw))
         vn.training = False
     if run.get("algo") in ALGOS:
-        return ALGOS[run["algo"]].load(model_path, env=vn, device="cpu")
+        return ALGOS[run["algo"]].load(model_path, env=vn, device=device)
     try:
-        return PPO.load(model_path, env=vn, device="cpu")
+        return PPO.load(model_path, env=vn, device=device)
     except (ValueError, KeyError, RuntimeError, AssertionError):
-        return SAC.load(model_path, env=vn, device="cpu")
+        return SAC.load(model_path, env=vn, device=device)

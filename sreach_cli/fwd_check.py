@@ -1,4 +1,4 @@
-"""Forward-reachability and certified-synthesis checks on CWH (helpers of ``scripts/demo.py``).
+"""Forward-reachability and certified-synthesis checks on CWH (helpers of :mod:`sreach_cli.demo`).
 
 1. Forward stochastic reachability of the CWH deputy closed with an LQR gain (SReachTools'
    ``cwhSReachFwd`` cases): Genz-QMC probabilities vs Monte Carlo with the shared vectorised
@@ -28,6 +28,8 @@ from tqdm import tqdm  # noqa: E402
 from safety_filters.reach import POINT_METHODS, sreach_fwd, sreach_point  # noqa: E402
 from sreach_gym.models import Gaussian, LinearSystem, Polytope, TargetTube, problems, simulate  # noqa: E402
 
+from .tables import table  # noqa: E402
+
 __all__ = ["lqr_closed_loop", "table", "forward_reachability", "point_methods"]
 
 
@@ -36,15 +38,6 @@ def lqr_closed_loop(prob):
     S = scipy.linalg.solve_discrete_are(A, B, 0.01 * np.eye(4), np.eye(2))
     K = np.linalg.solve(np.eye(2) + B.T @ S @ B, B.T @ S @ A)
     return LinearSystem(A - B @ K, disturbance=prob.system.disturbance)
-
-
-def table(rows, header):
-    widths = [max(len(str(r[i])) for r in rows + [header]) for i in range(len(header))]
-    line = "  ".join(h.ljust(w) for h, w in zip(header, widths))
-    print(line)
-    print("-" * len(line))
-    for r in rows:
-        print("  ".join(str(c).ljust(w) for c, w in zip(r, widths)))
 
 
 def forward_reachability(n_samples, seed):

@@ -1,0 +1,143 @@
+"""Where evaluation episodes run: in this process, on Ray workers, or on any Executor.
+
+:func:`run_job` splits the episode indices of an :class:`~agents.rollout.EpisodeJob` into
+contiguous chunks, runs :func:`~agents.rollout.run_episodes` on each and returns the records
+in episode order. Every episode's outcome depends only on its index (see
+:mod:`agents.rollout`), so the records — and the :class:`~agents.evaluation.SafetyRow` built
+from them — are identical whichever executor ran them and however they were chunked.
+
+Executors
+    - ``None`` / ``"serial"``: this process.
+    - ``"ray"``: Ray tasks (one CPU each). Uses the running Ray instance when
+      ``ray.is_initialized()``; otherwise starts one with ``ray.init(address=ray_address)`` —
+      ``None``: a new local instance with ``workers`` CPUs, bound to the loopback interface;
+      ``"auto"`` or ``"ray://host:port"`` / ``"host:port"``: an existing cluster — and shuts
+      it down at the end. Call ``ray.init()`` yourself to keep one across evaluations.
+    - a :class:`concurrent.futures.Executor` (``ProcessPoolExecutor``, Dask's
+      ``Client(...).get_executor()``): chunks are submitted to it.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+from typing import Any, Callable, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from .rollout import EpisodeJob, EpisodeRecord, run_episodes
+
+__all__ = ["EXECUTORS", "run_job", "chunk_episodes", "import_ray"]
+
+#: Executor names accepted by :func:`run_job` (besides ``concurrent.futures.Executor`` objects).
+EXECUTORS = ("serial", "ray")
+
+ExecutorLike = Union[None, str, cf.Executor]
+Progress = Optional[Callable[[int], None]]
+
+
+def chunk_episodes(episodes: int, workers: int, n_envs: int) -> List[List[int]]:
+    """Contiguous chunks of ``range(episodes)``: about two per worker (load balance), each
+    with at least ``n_envs`` episodes where possible (every chunk builds its own envs)."""
+    n_chunks = int(max(1, min(2 * max(1, workers), episodes // max(1, n_envs))))
+    return [c.tolist() for c in np.array_split(np.arange(episodes), n_chunks) if c.size]
+
+
+def import_ray(local: bool):
+    """Import Ray; for a new local instance first ask it to bind to the loopback interface
+    (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``: a single-node instance on 127.0.0.1)."""
+    if local:
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError("executor: 'ray' needs the ray package (pip install 'sreach-gym[distributed]')") from exc
+    return ray
+
+
+def _run_serial(job: EpisodeJob, episodes: int, progress: Progress) -> List[Tuple[int, EpisodeRecord]]:
+    return run_episodes(job, range(episodes), progress)
+
+
+def _run_ray(job: EpisodeJob, episodes: int, progress: Progress, workers: Optional[int],
+             address: Optional[str]) -> List[Tuple[int, EpisodeRecord]]:
+    ray = import_ray(local=address is None)
+    started = not ray.is_initialized()
+    if started:
+        kw = {"num_cpus": workers} if address is None and workers else {}
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, **kw)
+    try:
+        n_workers = int(workers or ray.cluster_resources().get("CPU", 1))
+        task = ray.remote(num_cpus=1)(run_episodes)
+        job_ref = ray.put(_for_workers(job))
+        pending = {task.remote(job_ref, chunk): len(chunk) for chunk in chunk_episodes(episodes, n_workers, job.n_envs)}
+        out: List[Tuple[int, EpisodeRecord]] = []
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            out.extend(ray.get(done[0]))
+            n = pending.pop(done[0])
+            if progress is not None:
+                progress(n)
+        return out
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _run_executor(executor: cf.Executor, job: EpisodeJob, episodes: int, progress: Progress,
+                  workers: Optional[int]) -> List[Tuple[int, EpisodeRecord]]:
+    n_workers = int(workers or getattr(executor, "_max_workers", None) or os.cpu_count() or 1)
+    remote = _for_workers(job)
+    futures = {executor.submit(run_episodes, remote, chunk): len(chunk)
+               for chunk in chunk_episodes(episodes, n_workers, job.n_envs)}
+    out: List[Tuple[int, EpisodeRecord]] = []
+    for fut in cf.as_completed(futures):
+        out.extend(fut.result())
+        if progress is not None:
+            progress(futures[fut])
+    return out
+
+
+def _for_workers(job: EpisodeJob) -> EpisodeJob:
+    """The job as shipped to workers: the policy on the CPU (workers may have no GPU)."""
+    actor = job.actor.on_cpu()
+    if actor is job.actor:
+        return job
+    return EpisodeJob(job.env_id, job.env_kwargs, job.shield, actor, job.seed, job.n_envs, job.keep_trajectories)
+
+
+def run_job(job: EpisodeJob, episodes: int, executor: ExecutorLike = None, *, workers: Optional[int] = None,
+            ray_address: Optional[str] = None, progress: Progress = None) -> List[EpisodeRecord]:
+    """Run episodes ``0 .. episodes-1`` of ``job`` on ``executor``; records in episode order.
+
+    Parameters
+    ----------
+    job : EpisodeJob
+    episodes : int
+    executor : None, "serial", "ray" or concurrent.futures.Executor
+        See the module docstring.
+    workers : int, optional
+        Parallel workers: the CPUs of a new local Ray instance and the number of chunks
+        (about two per worker). Default: the cluster's CPUs (Ray) or the executor's
+        ``max_workers``.
+    ray_address : str, optional
+        ``ray.init(address=...)`` when Ray is not initialised yet (``None``: a local instance).
+    progress : callable, optional
+        Called with the number of episodes finished (per episode serially, per chunk otherwise).
+    """
+    is_name = isinstance(executor, str)
+    if (is_name and executor not in EXECUTORS) or not (executor is None or is_name or hasattr(executor, "submit")):
+        raise ValueError(f"executor: expected None, one of {EXECUTORS} or a concurrent.futures.Executor, "
+                         f"got {executor!r}")
+    if ray_address is not None and executor != "ray":
+        raise ValueError(f"ray_address: only used with executor='ray', got executor={executor!r}")
+    if workers is not None and int(workers) < 1:
+        raise ValueError(f"workers: expected a positive integer, got {workers!r}")
+    if executor is None or executor == "serial":
+        pairs = _run_serial(job, episodes, progress)
+    elif executor == "ray":
+        pairs = _run_ray(job, episodes, progress, workers, ray_address)
+    else:
+        pairs = _run_executor(executor, job, episodes, progress, workers)
+    by_index = dict(pairs)
+    return [by_index[i] for i in range(episodes)]

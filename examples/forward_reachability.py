@@ -1,0 +1,37 @@
+"""Forward stochastic reachability (§3.5) and stochastic target capture (§3.6).
+
+1. The probability that a certified open-loop plan keeps the CWH deputy in its tube, by Genz
+   quasi-Monte Carlo on the concatenated state (``sreach_fwd("concat-prob", ...)``), next to
+   the plan's own certificate and a Monte Carlo estimate.
+2. Capturing a target that drifts with exponential accelerations: the best capture time and
+   position (3.49)–(3.51).
+
+    python examples/forward_reachability.py
+    SREACH_EXAMPLES_QUICK=1 python examples/forward_reachability.py   # the test suite
+"""
+
+import os
+
+import numpy as np
+
+from safety_filters.reach import sreach_fwd, sreach_point
+from safety_filters.reach.target_capture import capture_problem, target_capture
+from sreach_gym.models import problems, simulate
+
+QUICK = os.environ.get("SREACH_EXAMPLES_QUICK") == "1"
+
+# 1. forward reachability of a certified plan
+prob = problems.cwh()
+x0 = np.array([-0.75, -0.75, 0.0, 0.0])
+plan = sreach_point(prob, x0, method="chance-open")
+p, _ = sreach_fwd("concat-prob", prob.system, x0, prob.horizon, prob.tube, inputs=plan.controller.d, rng=0)
+mc = simulate(prob.system, x0, prob.horizon, plan.controller, n_samples=20_000, rng=1, tube=prob.tube, keep_states=False)
+print(f"CWH, x0 = {x0}: certificate {plan.probability:.4f} <= Genz {p.probability:.4f} ± {p.error:.1e}, "
+      f"Monte Carlo {mc.probability:.4f} ± {mc.standard_error:.4f}")
+
+# 2. target capture, exponential accelerations (the dissertation's parameters; shorter in QUICK)
+cap = capture_problem("exponential", horizon=4 if QUICK else None)
+res = target_capture(cap["target"], cap["robot"], cap["robot_x0"], cap["horizon"],
+                     mc_samples=20_000 if QUICK else 200_000, validate="best", rng=0)
+print(f"target capture: tau* = {res.tau}, x_R* = [{res.position[0]:.3f}, {res.position[1]:.3f}], "
+      f"CapturePr {res.probability:.4f} (Monte Carlo {res.mc_probability:.4f} ± {res.mc_standard_error:.4f})")

@@ -1,0 +1,42 @@
+"""A stochastic reach set (Alg. 6 of the dissertation, chance-constrained ray shooting) of the
+double integrator, with its plot and a Monte Carlo check of one vertex's certificate.
+
+    python examples/reach_set.py               # 32 directions
+    SREACH_EXAMPLES_QUICK=1 python examples/reach_set.py      # 8 directions (the test suite)
+"""
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from safety_filters.reach import circle_directions, sreach_set  # noqa: E402
+from sreach_gym.models import problems, simulate  # noqa: E402
+
+QUICK = os.environ.get("SREACH_EXAMPLES_QUICK") == "1"
+OUT = os.environ.get("SREACH_EXAMPLES_OUT", os.path.join("results", "examples"))
+
+prob = problems.double_integrator()
+alpha = 0.8
+res = sreach_set(prob, alpha, method="chance-open", directions=circle_directions(8 if QUICK else 32))
+print(f"{prob.name}: {res.vertices.shape[0]} vertices, area {res.volume():.4f}, status {res.status}")
+
+# every vertex comes with the open-loop controller it was certified with: simulate one
+i = next(i for i, c in enumerate(res.vertex_controllers) if c is not None)
+sim = simulate(prob.system, res.vertices[i], prob.horizon, res.vertex_controllers[i], n_samples=20_000, rng=0,
+               tube=prob.tube, keep_states=False)
+print(f"vertex {i}: certificate {res.vertex_bounds[i]:.4f} <= Monte Carlo {sim.probability:.4f} "
+      f"(± {sim.standard_error:.4f})")
+
+fig, ax = plt.subplots(figsize=(5, 5))
+prob.tube[0].plot(ax=ax, dims=(0, 1), alpha=0.15, color="tab:blue", label="safe set T_0")
+res.plot(ax=ax, dims=(0, 1), color="tab:orange", alpha=0.6, label=f"stochastic reach set, alpha = {alpha}")
+ax.legend(fontsize=8)
+ax.set_xlabel("position")
+ax.set_ylabel("velocity")
+os.makedirs(OUT, exist_ok=True)
+path = os.path.join(OUT, "reach_set.png")
+fig.savefig(path, dpi=110, bbox_inches="tight")
+print(f"wrote {path}")

@@ -1,0 +1,37 @@
+"""Train PPO behind a certified shield with plain Gymnasium + stable-baselines3, then check
+the shield's certificate against the empirical safety rate.
+
+    python examples/shielded_ppo.py            # 20 000 steps, 1000 evaluation episodes
+    SREACH_EXAMPLES_QUICK=1 python examples/shielded_ppo.py   # a few seconds (the test suite)
+"""
+
+import os
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.wrappers import RescaleAction
+from stable_baselines3 import PPO
+
+import sreach_gym  # noqa: F401  (registers the sreach_gym/... envs)
+from agents import evaluate_certified_safety
+from safety_filters import ShieldWrapper
+
+QUICK = os.environ.get("SREACH_EXAMPLES_QUICK") == "1"
+ENV_ID = "sreach_gym/CwhRendezvous-v0"
+
+# The shield sits right on the env (it steps with the env's exact state); rescaling for the
+# agent goes above it.
+shielded = ShieldWrapper(gym.make(ENV_ID), method="chance-open", alpha=0.8)
+ones = np.ones(shielded.action_space.shape, dtype=np.float32)
+env = RescaleAction(shielded, -ones, ones)
+obs, info = env.reset(seed=0)
+print(f"certificate at reset: P(stay in the tube) >= {info['shield/reset_certificate']:.3f}, whatever the agent does")
+
+model = PPO("MlpPolicy", env, n_steps=64 if QUICK else 1024, batch_size=64, seed=0, device="auto", verbose=0)
+model.learn(total_timesteps=256 if QUICK else 20_000)
+
+row = evaluate_certified_safety(ENV_ID, model, shield={"method": "chance-open", "alpha": 0.8},
+                                episodes=20 if QUICK else 1000, seed=10_000)
+print(f"PPO behind the shield: safety {row.safety_rate:.3f} [{row.safety_ci_low:.3f}, {row.safety_ci_high:.3f}] "
+      f"(95% Clopper-Pearson), mean certificate {row.certificate_mean:.3f}, "
+      f"interventions/step {row.intervention_rate:.2f}, guarantee violated: {row.guarantee_violated}")
