@@ -1,10 +1,12 @@
 """Where evaluation episodes run: in this process, on Ray workers, or on any Executor.
 
-:func:`run_job` splits the episode indices of an :class:`~agents.rollout.EpisodeJob` into
-contiguous chunks, runs :func:`~agents.rollout.run_episodes` on each and returns the records
-in episode order. Every episode's outcome depends only on its index (see
-:mod:`agents.rollout`), so the records — and the :class:`~agents.evaluation.SafetyRow` built
-from them — are identical whichever executor ran them and however they were chunked.
+:func:`run_job` splits the streams of an :class:`~agents.rollout.EpisodeJob` (``n_envs`` of
+them, stream s running episodes s, s + n_envs, ...) into groups, runs
+:func:`~agents.rollout.run_streams` on each and returns the records in episode order. Every
+episode's outcome depends only on its index and its stream (see :mod:`agents.rollout`), so
+the records — and the :class:`~agents.evaluation.SafetyRow` built from them — are identical
+whichever executor ran them and however the streams were grouped. Parallelism is at most
+``n_envs`` tasks: raise ``n_envs`` for a larger cluster.
 
 Executors
     - ``None`` / ``"serial"``: this process.
@@ -20,14 +22,15 @@ Executors
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 import os
 from typing import Any, Callable, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from .rollout import EpisodeJob, EpisodeRecord, run_episodes
+from .rollout import EpisodeJob, EpisodeRecord, run_streams
 
-__all__ = ["EXECUTORS", "run_job", "chunk_episodes", "import_ray"]
+__all__ = ["EXECUTORS", "run_job", "group_streams", "import_ray"]
 
 #: Executor names accepted by :func:`run_job` (besides ``concurrent.futures.Executor`` objects).
 EXECUTORS = ("serial", "ray")
@@ -36,11 +39,11 @@ ExecutorLike = Union[None, str, cf.Executor]
 Progress = Optional[Callable[[int], None]]
 
 
-def chunk_episodes(episodes: int, workers: int, n_envs: int) -> List[List[int]]:
-    """Contiguous chunks of ``range(episodes)``: about two per worker (load balance), each
-    with at least ``n_envs`` episodes where possible (every chunk builds its own envs)."""
-    n_chunks = int(max(1, min(2 * max(1, workers), episodes // max(1, n_envs))))
-    return [c.tolist() for c in np.array_split(np.arange(episodes), n_chunks) if c.size]
+def group_streams(n_streams: int, workers: int) -> List[List[int]]:
+    """Contiguous groups of ``range(n_streams)``, about two per worker (load balance; a
+    stream builds one env wherever it runs, so more groups cost only batching)."""
+    n_groups = int(max(1, min(2 * max(1, workers), n_streams)))
+    return [g.tolist() for g in np.array_split(np.arange(n_streams), n_groups) if g.size]
 
 
 def import_ray(local: bool):
@@ -55,11 +58,15 @@ def import_ray(local: bool):
     return ray
 
 
-def _run_serial(job: EpisodeJob, episodes: int, progress: Progress) -> List[Tuple[int, EpisodeRecord]]:
-    return run_episodes(job, range(episodes), progress)
+def _run_serial(job: EpisodeJob, progress: Progress) -> List[Tuple[int, EpisodeRecord]]:
+    return run_streams(job, range(job.n_streams), progress)
 
 
-def _run_ray(job: EpisodeJob, episodes: int, progress: Progress, workers: Optional[int],
+def _n_episodes(job: EpisodeJob, streams: List[int]) -> int:
+    return sum(len(job.stream(s)) for s in streams)
+
+
+def _run_ray(job: EpisodeJob, progress: Progress, workers: Optional[int],
              address: Optional[str]) -> List[Tuple[int, EpisodeRecord]]:
     ray = import_ray(local=address is None)
     started = not ray.is_initialized()
@@ -68,9 +75,10 @@ def _run_ray(job: EpisodeJob, episodes: int, progress: Progress, workers: Option
         ray.init(address=address, include_dashboard=False, log_to_driver=False, **kw)
     try:
         n_workers = int(workers or ray.cluster_resources().get("CPU", 1))
-        task = ray.remote(num_cpus=1)(run_episodes)
+        task = ray.remote(num_cpus=1)(run_streams)
         job_ref = ray.put(_for_workers(job))
-        pending = {task.remote(job_ref, chunk): len(chunk) for chunk in chunk_episodes(episodes, n_workers, job.n_envs)}
+        pending = {task.remote(job_ref, group): _n_episodes(job, group)
+                   for group in group_streams(job.n_streams, n_workers)}
         out: List[Tuple[int, EpisodeRecord]] = []
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
@@ -84,12 +92,12 @@ def _run_ray(job: EpisodeJob, episodes: int, progress: Progress, workers: Option
             ray.shutdown()
 
 
-def _run_executor(executor: cf.Executor, job: EpisodeJob, episodes: int, progress: Progress,
+def _run_executor(executor: cf.Executor, job: EpisodeJob, progress: Progress,
                   workers: Optional[int]) -> List[Tuple[int, EpisodeRecord]]:
     n_workers = int(workers or getattr(executor, "_max_workers", None) or os.cpu_count() or 1)
     remote = _for_workers(job)
-    futures = {executor.submit(run_episodes, remote, chunk): len(chunk)
-               for chunk in chunk_episodes(episodes, n_workers, job.n_envs)}
+    futures = {executor.submit(run_streams, remote, group): _n_episodes(job, group)
+               for group in group_streams(job.n_streams, n_workers)}
     out: List[Tuple[int, EpisodeRecord]] = []
     for fut in cf.as_completed(futures):
         out.extend(fut.result())
@@ -103,27 +111,25 @@ def _for_workers(job: EpisodeJob) -> EpisodeJob:
     actor = job.actor.on_cpu()
     if actor is job.actor:
         return job
-    return EpisodeJob(job.env_id, job.env_kwargs, job.shield, actor, job.seed, job.n_envs, job.keep_trajectories)
+    return dataclasses.replace(job, actor=actor)
 
 
-def run_job(job: EpisodeJob, episodes: int, executor: ExecutorLike = None, *, workers: Optional[int] = None,
+def run_job(job: EpisodeJob, executor: ExecutorLike = None, *, workers: Optional[int] = None,
             ray_address: Optional[str] = None, progress: Progress = None) -> List[EpisodeRecord]:
-    """Run episodes ``0 .. episodes-1`` of ``job`` on ``executor``; records in episode order.
+    """Run the episodes of ``job`` on ``executor``; records in episode order.
 
     Parameters
     ----------
     job : EpisodeJob
-    episodes : int
     executor : None, "serial", "ray" or concurrent.futures.Executor
         See the module docstring.
     workers : int, optional
-        Parallel workers: the CPUs of a new local Ray instance and the number of chunks
-        (about two per worker). Default: the cluster's CPUs (Ray) or the executor's
-        ``max_workers``.
+        Parallel workers: the CPUs of a new local Ray instance, and about two stream groups
+        per worker. Default: the cluster's CPUs (Ray) or the executor's ``max_workers``.
     ray_address : str, optional
         ``ray.init(address=...)`` when Ray is not initialised yet (``None``: a local instance).
     progress : callable, optional
-        Called with the number of episodes finished (per episode serially, per chunk otherwise).
+        Called with the number of episodes finished (per episode serially, per group otherwise).
     """
     is_name = isinstance(executor, str)
     if (is_name and executor not in EXECUTORS) or not (executor is None or is_name or hasattr(executor, "submit")):
@@ -134,10 +140,10 @@ def run_job(job: EpisodeJob, episodes: int, executor: ExecutorLike = None, *, wo
     if workers is not None and int(workers) < 1:
         raise ValueError(f"workers: expected a positive integer, got {workers!r}")
     if executor is None or executor == "serial":
-        pairs = _run_serial(job, episodes, progress)
+        pairs = _run_serial(job, progress)
     elif executor == "ray":
-        pairs = _run_ray(job, episodes, progress, workers, ray_address)
+        pairs = _run_ray(job, progress, workers, ray_address)
     else:
-        pairs = _run_executor(executor, job, episodes, progress, workers)
+        pairs = _run_executor(executor, job, progress, workers)
     by_index = dict(pairs)
-    return [by_index[i] for i in range(episodes)]
+    return [by_index[i] for i in range(job.episodes)]

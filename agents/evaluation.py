@@ -263,8 +263,10 @@ def evaluate_certified_safety(
     seed : int
         Episode i is reset with ``seed + i``.
     n_envs : int
-        Envs stepped in lockstep per worker (policy calls are batched across them, padded
-        to ``n_envs`` rows). Rows are identical for the same ``n_envs``.
+        Episode streams, each on its own env (stream s runs episodes s, s + n_envs, ...),
+        stepped in lockstep (policy calls are batched across them, padded to ``n_envs``
+        rows); also the most parallel tasks an executor gets. The row is the same for the
+        same ``n_envs`` whatever the executor.
     confidence : float
         Level of the two-sided Clopper–Pearson interval (default 0.95).
     deterministic : bool
@@ -300,15 +302,15 @@ def evaluate_certified_safety(
     if int(n_envs) < 1:
         raise ValueError(f"n_envs: expected a positive integer, got {n_envs}")
     t_start = time.perf_counter()
-    job = _job(env_id, policy, resolve_shield(shield), seed, int(n_envs), deterministic, keep_trajectories,
-               plan_options or {}, env_kwargs)
+    job = _job(env_id, policy, resolve_shield(shield), seed, episodes, int(n_envs), deterministic,
+               keep_trajectories, plan_options or {}, env_kwargs)
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=episodes, desc=f"evaluate {policy_label(policy)} / {shield_label(job.shield)}", leave=False)
     try:
-        records = run_job(job, episodes, executor, workers=workers, ray_address=ray_address,
+        records = run_job(job, executor, workers=workers, ray_address=ray_address,
                           progress=None if bar is None else bar.update)
     finally:
         if bar is not None:
@@ -325,8 +327,8 @@ def evaluate_certified_safety(
     )
 
 
-def _job(env_id: str, policy: PolicyLike, shield_kw: Optional[Dict[str, Any]], seed: int, n_envs: int,
-         deterministic: bool, keep_trajectories: int, plan_options: Dict[str, Any],
+def _job(env_id: str, policy: PolicyLike, shield_kw: Optional[Dict[str, Any]], seed: int, episodes: int,
+         n_envs: int, deterministic: bool, keep_trajectories: int, plan_options: Dict[str, Any],
          env_kwargs: Dict[str, Any]) -> EpisodeJob:
     """The picklable job; the actor is built against a probe env's action space (a shield
     does not change it, so the probe has none)."""
@@ -335,4 +337,4 @@ def _job(env_id: str, policy: PolicyLike, shield_kw: Optional[Dict[str, Any]], s
         actor = PolicyActor(policy, probe.action_space, seed, deterministic, plan_options, batch=n_envs)
     finally:
         probe.close()
-    return EpisodeJob(env_id, dict(env_kwargs), shield_kw, actor, int(seed), n_envs, int(keep_trajectories))
+    return EpisodeJob(env_id, dict(env_kwargs), shield_kw, actor, int(seed), episodes, n_envs, int(keep_trajectories))

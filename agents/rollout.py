@@ -3,15 +3,21 @@
 
 An :class:`EpisodeJob` is picklable (env id and kwargs, shield kwargs, a
 :class:`PolicyActor`, seeds), so a worker process, a Ray task or a Dask worker runs
-:func:`run_episodes` on any subset of episode indices and returns the same
-:class:`EpisodeRecord` for episode i as the serial run:
+:func:`run_episodes` on any subset of *streams* and returns the same :class:`EpisodeRecord`
+for episode i as the serial run:
 
+- the episodes are dealt to ``S = n_envs`` streams, stream s running episodes
+  s, s + S, s + 2S, ... in that order on one env of its own. The shields and the certified
+  controller re-solve warm-started LPs whose models are cached per env (per
+  ``env.unwrapped.problem``), so an episode's numbers may depend on the episodes its env ran
+  before (an LP with several optimal vertices); with a fixed stream they do not depend on
+  which worker runs the stream or what else ran there;
 - episode i is reset with ``seed + i``; the ``"random"`` policy draws from a generator seeded
   with ``(seed, i)``; the ``"certified"`` policy plans from episode i's own x0;
 - an SB3 policy is always called on a batch of exactly ``n_envs`` rows (inactive rows are
   zero padding). A torch MLP's output for one row depends on the batch *shape* (the BLAS
   kernel chosen) but not on the other rows' contents or the row's position, so padding to a
-  fixed shape makes each episode's actions independent of which episodes share its batch.
+  fixed shape makes each episode's actions independent of which streams share its batch.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import numpy as np
 
 from .envs import make_single_env
 
-__all__ = ["EpisodeRecord", "PolicyActor", "EpisodeJob", "run_episodes", "policy_label", "is_sb3_model"]
+__all__ = ["EpisodeRecord", "PolicyActor", "EpisodeJob", "run_streams", "policy_label", "is_sb3_model"]
 
 PolicyLike = Union[str, Callable[[np.ndarray], Any], Any]
 
@@ -176,8 +182,11 @@ class EpisodeJob:
     actor : PolicyActor
     seed : int
         Episode i is reset with ``seed + i``.
+    episodes : int
+        Episodes ``0 .. episodes-1``.
     n_envs : int
-        Envs stepped in lockstep (and the batch of every SB3 policy call).
+        Number of streams (see the module docstring; at most ``episodes`` are used), envs
+        stepped in lockstep, and the batch of every SB3 policy call.
     keep_trajectories : int
         Episodes with index below this keep their state trajectory.
     """
@@ -187,8 +196,17 @@ class EpisodeJob:
     shield: Optional[Dict[str, Any]]
     actor: PolicyActor
     seed: int
+    episodes: int
     n_envs: int
     keep_trajectories: int = 0
+
+    @property
+    def n_streams(self) -> int:
+        return max(1, min(self.n_envs, self.episodes))
+
+    def stream(self, s: int) -> range:
+        """The episode indices of stream ``s``, in the order they run."""
+        return range(s, self.episodes, self.n_streams)
 
 
 def _certified_flag(job: EpisodeJob, info: Dict[str, Any], plan) -> Optional[bool]:
@@ -201,13 +219,13 @@ def _certified_flag(job: EpisodeJob, info: Dict[str, Any], plan) -> Optional[boo
 
 
 class _Lockstep:
-    """``n_envs`` envs stepped together over a queue of episode indices."""
+    """One env per stream, stepped together; each env runs its stream's episodes in order."""
 
-    def __init__(self, job: EpisodeJob, episodes: Sequence[int], on_done: Optional[Callable[[int], None]]):
+    def __init__(self, job: EpisodeJob, streams: Sequence[int], on_done: Optional[Callable[[int], None]]):
         self.job = job
-        self.queue = list(episodes)[::-1]
+        self.queues = [list(job.stream(s))[::-1] for s in streams]
         self.on_done = on_done
-        k = max(1, min(job.n_envs, len(self.queue)))
+        k = len(self.queues)
         self.envs = [make_single_env(job.env_id, job.shield, rescale_action=False, **job.env_kwargs) for _ in range(k)]
         self.ep: List[Optional[int]] = [None] * k
         self.obs: List[Optional[np.ndarray]] = [None] * k
@@ -217,11 +235,11 @@ class _Lockstep:
         self.records: List[Tuple[int, EpisodeRecord]] = []
 
     def start(self, j: int) -> None:
-        """Reset env j for the next queued episode (or mark the slot idle)."""
-        if not self.queue:
+        """Reset env j for its stream's next episode (or mark it idle)."""
+        if not self.queues[j]:
             self.ep[j] = None
             return
-        ep = self.queue.pop()
+        ep = self.queues[j].pop()
         env = self.envs[j]
         self.obs[j], info = env.reset(seed=self.job.seed + ep)
         self.ep[j], self.ret[j] = ep, 0.0
@@ -277,9 +295,9 @@ class _Lockstep:
         return self.records
 
 
-def run_episodes(job: EpisodeJob, episodes: Sequence[int],
-                 on_done: Optional[Callable[[int], None]] = None) -> List[Tuple[int, EpisodeRecord]]:
-    """Run the given episode indices of ``job``; returns ``[(index, record), ...]``.
+def run_streams(job: EpisodeJob, streams: Sequence[int],
+                on_done: Optional[Callable[[int], None]] = None) -> List[Tuple[int, EpisodeRecord]]:
+    """Run every episode of the given streams of ``job``; returns ``[(index, record), ...]``.
 
     ``on_done(1)`` is called after each finished episode (a progress bar's ``update``). Torch
     runs on one thread for SB3 policies (small MLPs: one thread is fastest).
@@ -287,4 +305,4 @@ def run_episodes(job: EpisodeJob, episodes: Sequence[int],
     from .training import torch_threads
 
     with torch_threads(1 if job.actor.kind == "sb3" else None):
-        return _Lockstep(job, episodes, on_done).run()
+        return _Lockstep(job, streams, on_done).run()

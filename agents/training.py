@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import pickle
 import sys
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Union
 
@@ -306,6 +307,20 @@ def read_run(path: str) -> Dict[str, Any]:
         return json.load(f)
 
 
+def _load_vecnormalize(path: str, venv, env_id: str) -> VecNormalize:
+    """``VecNormalize.load`` (frozen statistics) with a clear error when ``venv`` does not fit."""
+    with open(path, "rb") as f:
+        vn = pickle.load(f)
+    want, got = vn.observation_space.shape, venv.observation_space.shape
+    if want != got:
+        venv.close()
+        raise ValueError(f"env_id: the model expects observations of shape {want}, but {env_id} gives {got}; "
+                         "load it with the env it was trained on")
+    vn.set_venv(venv)
+    vn.training = False
+    return vn
+
+
 def load_model(path: str, env_id: Optional[str] = None, *, device: Union[str, torch.device] = "auto",
                **env_kwargs) -> BaseAlgorithm:
     """Load a model written by :func:`train` (a ``model.zip`` or the folder holding it).
@@ -324,7 +339,8 @@ def load_model(path: str, env_id: Optional[str] = None, *, device: Union[str, to
     device : {"auto", "cpu", "cuda", ...}
         Where to load the networks (:func:`resolve_device`).
     **env_kwargs
-        ``gym.make`` kwargs for that env (default: those in ``run.json``).
+        ``gym.make`` kwargs for that env (default: those in ``run.json`` when ``env_id`` is the
+        run's env).
     """
     folder = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
     model_path = os.path.join(path, MODEL_FILE) if os.path.isdir(path) else path
@@ -338,9 +354,9 @@ def load_model(path: str, env_id: Optional[str] = None, *, device: Union[str, to
         env_id = env_id or run.get("env_id")
         if env_id is None:
             raise ValueError(f"env_id: needed to restore {vn_path} (no {RUN_FILE} next to the model)")
-        kw = env_kwargs or run.get("env_kwargs", {})
-        vn = VecNormalize.load(vn_path, make_env(env_id, shield=None, n_envs=1, seed=0, **kw))
-        vn.training = False
+        # the run's env kwargs go with the run's env only
+        kw = env_kwargs or (run.get("env_kwargs", {}) if env_id == run.get("env_id") else {})
+        vn = _load_vecnormalize(vn_path, make_env(env_id, shield=None, n_envs=1, seed=0, **kw), env_id)
     if run.get("algo") in ALGOS:
         return ALGOS[run["algo"]].load(model_path, env=vn, device=device)
     try:

@@ -4,7 +4,8 @@ the certificate the shield claimed (agents.evaluate_certified_safety).
 --policy: random (uniform on the action box), certified (the chance-open certified controller
 alone, re-planned from each episode's x0) or a run folder / model.zip written by sreach-train.
 For a run folder, the env id, env kwargs and shield settings come from its run.json unless
---env / --env-kwargs / --shield (and --alpha, --reset-budget) override them; the command says
+--env / --env-kwargs / --shield (and --alpha, --reset-budget) override them (the run's env
+kwargs only go with the run's env); the command says
 which it used and appends the row to RUN_DIR/evaluations.jsonl (sreach-plot RUN_DIR draws it).
 Without a run: env sreach_gym/CwhRendezvous-v0, shield chance-open, seed 0 (the defaults of
 every command).
@@ -104,7 +105,8 @@ def resolve_setup(ap: argparse.ArgumentParser, args: argparse.Namespace) -> Dict
         return default
 
     env_id = pick("env_id", args.env, run.get("env_id"), DEFAULT_ENV)
-    env_kwargs = pick("env_kwargs", args.env_kwargs, run.get("env_kwargs"), {})
+    same_env = env_id == run.get("env_id")  # the run's kwargs belong to the run's env only
+    env_kwargs = pick("env_kwargs", args.env_kwargs, run.get("env_kwargs") if same_env else None, {})
     if args.shield is not None:
         shield = shield_from_args(args.shield, args.alpha, args.reset_budget)
         sources["shield"] = "command line"
@@ -131,9 +133,9 @@ def load_policy(ap: argparse.ArgumentParser, args: argparse.Namespace, setup: Di
 
     try:
         model = load_model(args.policy, env_id=setup["env_id"], device=args.device, **setup["env_kwargs"])
-    except ValueError as exc:
-        ap.error(f"--policy / --device: {exc}")
-    env = gym.make(setup["env_id"], **setup["env_kwargs"])
+        env = gym.make(setup["env_id"], **setup["env_kwargs"])
+    except (TypeError, ValueError) as exc:
+        ap.error(f"--policy {args.policy}: {str(exc).replace('env_id: ', '')}")
     got, want = env.observation_space.shape, model.observation_space.shape
     env.close()
     if got != want:
