@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -59,8 +60,10 @@ def record_video(
     env = wrap_shield(gym.make(env_id, render_mode="rgb_array", **env_kwargs), resolve_shield(shield))
     actor = PolicyActor(policy, env.action_space, seed, deterministic, {}, batch=1)
     # one file for all episodes: a video_length beyond the run keeps recording across resets
-    env = RecordVideo(env, video_folder, episode_trigger=lambda e: e == 0, video_length=10**9,
-                      name_prefix=name_prefix, disable_logger=True)
+    with warnings.catch_warnings():  # a folder holding other files (plots) is expected here
+        warnings.filterwarnings("ignore", message=".*Overwriting existing videos")
+        env = RecordVideo(env, video_folder, episode_trigger=lambda e: e == 0, video_length=10**9,
+                          name_prefix=name_prefix, disable_logger=True)
     try:
         for ep in range(episodes):
             obs, _ = env.reset(seed=seed + ep)

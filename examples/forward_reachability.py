@@ -26,8 +26,9 @@ x0 = np.array([-0.75, -0.75, 0.0, 0.0])
 plan = sreach_point(prob, x0, method="chance-open")
 p, _ = sreach_fwd("concat-prob", prob.system, x0, prob.horizon, prob.tube, inputs=plan.controller.d, rng=0)
 mc = simulate(prob.system, x0, prob.horizon, plan.controller, n_samples=20_000, rng=1, tube=prob.tube, keep_states=False)
-print(f"CWH, x0 = {x0}: certificate {plan.probability:.4f} <= Genz {p.probability:.4f} ± {p.error:.1e}, "
-      f"Monte Carlo {mc.probability:.4f} ± {mc.standard_error:.4f}")
+sound = plan.probability <= p.probability + p.error and plan.probability <= mc.probability + 3 * mc.standard_error
+print(f"CWH, x0 = {x0}: certificate {plan.probability:.4f}, Genz {p.probability:.4f} ± {p.error:.1e}, "
+      f"Monte Carlo {mc.probability:.4f} ± {mc.standard_error:.4f}: {'ok' if sound else 'CERTIFICATE ABOVE'}")
 
 # 2. target capture, exponential accelerations (the dissertation's parameters; shorter in QUICK)
 cap = capture_problem("exponential", horizon=4 if QUICK else None)
@@ -35,3 +36,4 @@ res = target_capture(cap["target"], cap["robot"], cap["robot_x0"], cap["horizon"
                      mc_samples=20_000 if QUICK else 200_000, validate="best", rng=0)
 print(f"target capture: tau* = {res.tau}, x_R* = [{res.position[0]:.3f}, {res.position[1]:.3f}], "
       f"CapturePr {res.probability:.4f} (Monte Carlo {res.mc_probability:.4f} ± {res.mc_standard_error:.4f})")
+raise SystemExit(0 if sound else 1)

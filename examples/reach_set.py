@@ -27,8 +27,9 @@ print(f"{prob.name}: {res.vertices.shape[0]} vertices, area {res.volume():.4f}, 
 i = next(i for i, c in enumerate(res.vertex_controllers) if c is not None)
 sim = simulate(prob.system, res.vertices[i], prob.horizon, res.vertex_controllers[i], n_samples=20_000, rng=0,
                tube=prob.tube, keep_states=False)
-print(f"vertex {i}: certificate {res.vertex_bounds[i]:.4f} <= Monte Carlo {sim.probability:.4f} "
-      f"(± {sim.standard_error:.4f})")
+sound = res.vertex_bounds[i] <= sim.probability + 3 * sim.standard_error  # a lower bound, up to 3 s.e.
+print(f"vertex {i}: certificate {res.vertex_bounds[i]:.4f}, Monte Carlo {sim.probability:.4f} "
+      f"(± {sim.standard_error:.4f}): {'ok' if sound else 'CERTIFICATE ABOVE MONTE CARLO'}")
 
 fig, ax = plt.subplots(figsize=(5, 5))
 prob.tube[0].plot(ax=ax, dims=(0, 1), alpha=0.15, color="tab:blue", label="safe set T_0")
@@ -40,3 +41,4 @@ os.makedirs(OUT, exist_ok=True)
 path = os.path.join(OUT, "reach_set.png")
 fig.savefig(path, dpi=110, bbox_inches="tight")
 print(f"wrote {path}")
+raise SystemExit(0 if sound else 1)

@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
 import subprocess
 import sys
 import warnings
+import zipfile
 
 import numpy as np
 import pytest
@@ -20,12 +22,15 @@ from agents import (
     EXECUTED_ACTION_KEY,
     ROW_FIELDS,
     EpisodeRecord,
+    ExecutedActionCallback,
     ExecutedActionReplayBuffer,
     GuaranteeViolationWarning,
     evaluate_certified_safety,
     guarantee_check,
     load_model,
     make_env,
+    record_video,
+    resolve_device,
     summarize_episodes,
     train,
 )
@@ -88,6 +93,15 @@ def test_train_tiny_unshielded(algo, tmp_path):
     assert eps and all(e["episode_safe"] in (0.0, 1.0) for e in eps)
     header = (tmp_path / "progress.csv").read_text().splitlines()[0]
     assert "safety/safety_rate" in header
+    assert any(f.startswith("events.out.tfevents") for f in os.listdir(tmp_path))  # TensorBoard by default
+    with zipfile.ZipFile(tmp_path / "model.zip") as z:  # the model alone, no callback inside
+        data = z.read("data")
+        assert "shield_metrics" not in json.loads(data) and len(data) < 100_000
+    if algo == "ppo":  # 64x64 MLPs (SAC's default 256x256 actor and critics alone weigh 3 MB)
+        assert (tmp_path / "model.zip").stat().st_size < 500_000
+    blob = pickle.dumps(model.shield_metrics)  # the callback pickles without the model, env or locals
+    back = pickle.loads(blob)
+    assert len(blob) < 100_000 and [e["return"] for e in back.episodes] == [e["return"] for e in eps]
     loaded = load_model(str(tmp_path))
     assert type(loaded) is type(model) and loaded.get_vec_normalize_env() is not None
     row = evaluate_certified_safety(ENV, loaded, episodes=20, seed=1)
@@ -113,6 +127,66 @@ def test_train_tiny_shielded(algo, tmp_path):
         assert model.replay_buffer.n_replaced > 0  # the shield intervened, and the buffer saw it
         assert json.loads((tmp_path / "run.json").read_text())["learn_executed_action"] is True
     model.get_env().close()
+
+
+def test_device_auto_and_a_clear_cuda_error(tmp_path):
+    import torch
+
+    assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert resolve_device("cpu") == "cpu" and resolve_device(torch.device("cpu")) == "cpu"
+    with pytest.raises(TypeError, match="device: expected"):
+        resolve_device(3)
+    with pytest.raises(ValueError, match="device: expected 'auto', 'cpu', 'cuda'"):
+        resolve_device("tpu")
+    if torch.cuda.is_available():
+        assert resolve_device("cuda") == "cuda"
+    else:
+        with pytest.raises(ValueError, match="'cuda' requested but CUDA is not available"):
+            resolve_device("cuda")
+        with pytest.raises(ValueError, match="CUDA is not available"):
+            train(ENV, total_timesteps=16, device="cuda", log_dir=str(tmp_path))
+        assert not os.listdir(tmp_path)  # refused before anything was built or written
+
+
+def test_tensorboard_log_is_honoured(tmp_path):
+    tb = tmp_path / "tb"
+    model = train(ENV, total_timesteps=64, n_steps=16, batch_size=64, tensorboard_log=str(tb))
+    assert any(f.startswith("events.out.tfevents") for f in os.listdir(tb))
+    model.get_env().close()
+    with pytest.raises(ValueError, match="tensorboard_log: given together with tensorboard=False"):
+        train(ENV, total_timesteps=16, tensorboard=False, tensorboard_log=str(tb))
+
+
+@needs_shield
+def test_executed_action_callback_converts_the_replay_buffer():
+    import gymnasium as gym
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv([lambda: safety_filters.ShieldWrapper(gym.make(ENV))])  # no agent wrapper: env units
+    model = SAC("MlpPolicy", venv, learning_starts=1000, seed=0, device="cpu")
+    model.learn(total_timesteps=4, callback=ExecutedActionCallback())
+    assert isinstance(model.replay_buffer, ExecutedActionReplayBuffer)
+    assert model.replay_buffer_class is ExecutedActionReplayBuffer
+    applied = venv.envs[0].unwrapped.applied_inputs
+    stored = model.replay_buffer.actions[:4, 0]
+    assert np.allclose(stored, model.policy.scale_action(applied), atol=1e-6)
+    with pytest.raises(TypeError, match="ExecutedActionCallback: expected an off-policy model"):
+        PPO("MlpPolicy", venv, n_steps=8, batch_size=8, device="cpu").learn(8, callback=ExecutedActionCallback())
+    venv.close()
+
+
+@needs_shield
+def test_record_video_of_a_shielded_episode(tmp_path):
+    from moviepy import VideoFileClip
+
+    path = record_video(ENV, "random", shield="chance-open", video_folder=str(tmp_path), episodes=1, seed=0)
+    assert os.path.basename(path) == "shielded-episode-0.mp4" and os.path.getsize(path) > 1000
+    clip = VideoFileClip(path)
+    try:  # one CWH episode: the reset frame and 5 steps at the env's 4 frames per second
+        assert clip.duration == pytest.approx(6 / 4, abs=0.3) and tuple(clip.size) == (480, 480)
+    finally:
+        clip.close()
 
 
 # ------------------------------------------------------------------------------- evaluation
