@@ -53,6 +53,7 @@ __all__ = [
     "train",
     "load_model",
     "read_run",
+    "save_run",
     "resolve_device",
     "torch_threads",
     "MODEL_FILE",
@@ -247,30 +248,23 @@ def train(
     model.shield_metrics = metrics
 
     if log_dir is not None:
-        model.save(os.path.join(log_dir, MODEL_FILE), exclude=_NOT_SAVED)
-        vn = model.get_vec_normalize_env()
-        if vn is not None:
-            vn.save(os.path.join(log_dir, VECNORM_FILE))
-        run = {
-            "format": RUN_FORMAT,
-            "env_id": env_id,
-            "env_kwargs": env_kwargs or {},
-            "shield": settings,
-            "algo": algo,
-            "seed": seed,
-            "total_timesteps": total_timesteps,
-            "n_envs": n_envs,
-            "vec_env": vec_env,
-            "normalize_obs": normalize_obs,
-            "learn_executed_action": bool(learn_executed_action and algo == "sac" and settings is not None),
-            "device": device,
-            "algo_kwargs": algo_kwargs,
-            "training_actions": "stochastic",
-            "tensorboard_log": tb_dir,
-        }
-        with open(os.path.join(log_dir, RUN_FILE), "w") as f:
-            json.dump(run, f, indent=2, default=str)
+        save_run(model, log_dir, dict(
+            env_id=env_id, env_kwargs=env_kwargs or {}, shield=settings, algo=algo, seed=seed,
+            total_timesteps=total_timesteps, n_envs=n_envs, vec_env=vec_env, normalize_obs=normalize_obs,
+            learn_executed_action=bool(learn_executed_action and algo == "sac" and settings is not None),
+            device=device, algo_kwargs=algo_kwargs, training_actions="stochastic", tensorboard_log=tb_dir))
     return model
+
+
+def save_run(model: BaseAlgorithm, log_dir: str, run: Dict[str, Any]) -> None:
+    """Write ``model.zip`` (the model alone), ``vecnormalize.pkl`` and ``run.json`` to ``log_dir``."""
+    os.makedirs(log_dir, exist_ok=True)
+    model.save(os.path.join(log_dir, MODEL_FILE), exclude=_NOT_SAVED)
+    vn = model.get_vec_normalize_env()
+    if vn is not None:
+        vn.save(os.path.join(log_dir, VECNORM_FILE))
+    with open(os.path.join(log_dir, RUN_FILE), "w") as f:
+        json.dump(dict({"format": RUN_FORMAT}, **run), f, indent=2, default=str)
 
 
 def _tensorboard_dir(log_dir: Optional[str], tensorboard_log: Optional[str], tensorboard: bool) -> Optional[str]:

@@ -1,0 +1,43 @@
+"""Packaging facts: licence file, typed packages, one version everywhere, console commands."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata as md
+import os
+
+import pytest
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+PACKAGES = ("sreach_gym", "safety_filters", "agents", "sreach_cli")
+COMMANDS = ("sreach-demo", "sreach-train", "sreach-evaluate", "sreach-plot", "sreach-verify", "sreach-benchmark")
+
+
+def test_license_is_bsd3_as_declared():
+    text = open(os.path.join(ROOT, "LICENSE")).read()
+    assert text.startswith("BSD 3-Clause License")
+    meta = md.metadata("sreach-gym")
+    assert meta["License-Expression"] == "BSD-3-Clause"
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_every_package_is_typed(package):
+    assert os.path.isfile(os.path.join(ROOT, package, "py.typed"))
+
+
+@pytest.mark.parametrize("package", ("sreach_gym", "agents", "sreach_cli"))
+def test_package_versions_match_the_distribution(package):
+    assert importlib.import_module(package).__version__ == md.version("sreach-gym")
+
+
+def test_changelog_names_the_version():
+    text = open(os.path.join(ROOT, "CHANGELOG.md")).read()
+    assert f"## [{md.version('sreach-gym')}]" in text
+
+
+def test_console_commands_are_declared():
+    scripts = {ep.name: ep.value for ep in md.entry_points(group="console_scripts") if ep.name.startswith("sreach-")}
+    assert set(COMMANDS) <= set(scripts)
+    for name in COMMANDS:
+        module, func = scripts[name].split(":")
+        assert callable(getattr(importlib.import_module(module), func))
