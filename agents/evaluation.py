@@ -283,8 +283,9 @@ def evaluate_certified_safety(
     executor : None, "serial", "ray" or concurrent.futures.Executor
         Where episodes run (:mod:`agents.distributed`): this process (default), Ray tasks
         (the running Ray instance, else ``ray.init(address=ray_address)``, a new local one
-        by default), or chunks submitted to an Executor (e.g. Dask's
-        ``Client(...).get_executor()``). The row is the same as the serial one.
+        by default), or groups of streams submitted to an Executor (e.g. Dask's
+        ``Client(...).get_executor()``). The row is the serial one (the timing fields
+        ``wall_s`` and ``shield_ms_per_step`` aside).
     workers : int, optional
         Parallel workers (Ray: the CPUs of a new local instance; default: all CPUs).
     ray_address : str, optional
