@@ -9,6 +9,7 @@ import os
 
 import gymnasium as gym
 import numpy as np
+import torch
 from gymnasium.wrappers import RescaleAction
 from stable_baselines3 import PPO
 
@@ -18,6 +19,7 @@ from safety_filters import ShieldWrapper
 
 QUICK = os.environ.get("SREACH_EXAMPLES_QUICK") == "1"
 ENV_ID = "sreach_gym/CwhRendezvous-v0"
+torch.set_num_threads(1)  # small MLPs: one thread is fastest (agents.train does the same)
 
 # The shield sits right on the env (it steps with the env's exact state); rescaling for the
 # agent goes above it.
