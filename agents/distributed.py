@@ -24,7 +24,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import dataclasses
 import os
-from typing import Any, Callable, List, Optional, Sequence, Tuple, Union
+from typing import Callable, List, Optional, Tuple, Union
 
 import numpy as np
 

@@ -45,7 +45,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from .buffers import ExecutedActionReplayBuffer
 from .callbacks import ShieldMetricsCallback, TqdmProgressCallback, tensorboard_available
-from .envs import ShieldSpec, make_env, resolve_shield, shield_label, shield_settings
+from .envs import ShieldSpec, make_env, shield_label, shield_settings
 
 __all__ = [
     "ALGOS",
