@@ -11,13 +11,16 @@ serially and on a local Ray instance with ``--workers`` CPUs; medians over ``--r
 and the speedup serial / Ray. Ray's start-up (``ray.init``) and the first task on each worker
 (importing torch, SB3 and the reachability stack there) are timed separately and not in the
 medians: a long-lived cluster pays them once. Every Ray row is checked to equal the serial row
-(timing fields aside); a mismatch exits 1. Timings are indicative on a shared 2-core machine:
-with 2 workers on 2 cores the driver and the workers share the cores.
+(timing fields aside); a mismatch exits 1. Timings are indicative on a shared 2-core machine,
+so the script first measures the parallelism the machine offers right now (a pure-Python loop
+in 1 process vs ``--workers`` processes, no Ray): the Ray speedup is bounded by it, and their
+ratio is Ray's parallel efficiency.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import statistics
 import sys
@@ -30,6 +33,26 @@ from agents import evaluate_certified_safety  # noqa: E402
 ENV = "sreach_gym/CwhRendezvous-v0"
 CASES = [("random + chance-open shield", "random", "chance-open"), ("certified controller", "certified", None)]
 TIMING = ("wall_s", "shield_ms_per_step")
+
+
+def _burn(n: int) -> int:
+    s = 0
+    for i in range(n):
+        s += i * i
+    return s
+
+
+def available_parallelism(workers: int, n: int = 5_000_000) -> float:
+    """Speedup of ``workers`` processes over one on the same total pure-Python work (now)."""
+    t0 = time.perf_counter()
+    _burn(workers * n)
+    one = time.perf_counter() - t0
+    with mp.get_context("fork").Pool(workers) as pool:
+        pool.map(_burn, [1000] * workers)  # workers started
+        t0 = time.perf_counter()
+        pool.map(_burn, [n] * workers)
+        many = time.perf_counter() - t0
+    return one / many
 
 
 def _key(row):
@@ -48,6 +71,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import ray
 
+    par = available_parallelism(args.workers)
+    print(f"parallelism available now: {par:.2f}x with {args.workers} processes (pure-Python loop; "
+          f"load average {os.getloadavg()[0]:.1f})")
     t0 = time.perf_counter()
     ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
     t_init = time.perf_counter() - t0
@@ -60,7 +86,7 @@ def main(argv=None) -> int:
         print(f"Ray start-up: ray.init {t_init:.1f} s, first tasks (worker imports) {t_warm:.1f} s (not in the medians)")
         print(f"\n{args.episodes} episodes of {ENV}, n_envs = {args.n_envs}, median of {args.repeats}; "
               f"Ray with {args.workers} workers on {os.cpu_count()} CPUs")
-        print(f"{'case':32s} {'serial s':>9s} {'ray s':>9s} {'speedup':>8s}  identical")
+        print(f"{'case':32s} {'serial s':>9s} {'ray s':>9s} {'speedup':>8s} {'efficiency':>10s}  identical")
         for label, policy, shield in CASES:
             kw = dict(shield=shield, episodes=args.episodes, seed=0, n_envs=args.n_envs, warn=False)
             ts, tr, same = [], [], True
@@ -74,7 +100,7 @@ def main(argv=None) -> int:
                 same &= _key(serial) == _key(remote)
             ok &= same
             ms, mr = statistics.median(ts), statistics.median(tr)
-            print(f"{label:32s} {ms:9.2f} {mr:9.2f} {ms / mr:7.2f}x  {'yes' if same else 'NO'}")
+            print(f"{label:32s} {ms:9.2f} {mr:9.2f} {ms / mr:7.2f}x {ms / mr / par:10.2f}  {'yes' if same else 'NO'}")
     finally:
         ray.shutdown()
     if not ok:
