@@ -29,25 +29,19 @@ import numpy as np
 
 from sreach_gym.models import AffineController
 from sreach_gym.models.highs import SolveStatus, check_time_limit
-from sreach_gym.models.validation import as_vector
+from sreach_gym.models.validation import as_vector, check_probability
 
-from .chance import ChanceOpenLP, as_data, boole_risk
+from .chance import ChanceOpenLP, as_data, boole_risk, open_loop_risk_lower_bound
 from .result import PointResult, Status, outside_initial_set
 
-__all__ = ["solve", "ChanceOpenModel", "get_model", "clear_cache", "check_pwa_accuracy"]
+__all__ = ["solve", "ChanceOpenModel", "get_model", "clear_cache", "check_pwa_accuracy", "reference_state"]
 
 METHOD = "chance-open"
 
 
 def check_pwa_accuracy(value, name: str = "pwa_accuracy") -> float:
     """η of Alg. 5 as a float in (0, 1)."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name}: expected a positive number, got {value!r}") from exc
-    if not (np.isfinite(v) and 0 < v < 1):
-        raise ValueError(f"{name}: expected a number in (0, 1), got {value!r}")
-    return v
+    return check_probability(value, name)
 
 
 class ChanceOpenModel:
@@ -62,12 +56,16 @@ class ChanceOpenModel:
         Seconds spent assembling the LP and passing it to HiGHS.
     """
 
-    def __init__(self, problem, pwa_accuracy: float, form: str = "lambda"):
+    def __init__(self, problem, pwa_accuracy: float, form: str = "lambda", time_limit: Optional[float] = None):
         t0 = time.perf_counter()
         self.builder = ChanceOpenLP(problem, pwa_accuracy, form=form)
-        self.lp = self.builder.model()
-        self.build_time = time.perf_counter() - t0
+        self.lp = self.builder.model(time_limit=time_limit)
         self._rows = np.arange(self.builder.rows_tube.start, self.builder.rows_tube.stop)
+        # every solve starts from the optimal basis at a reference state (the Chebyshev centre
+        # of T_0): results do not depend on which x0 were solved before (reproducibility)
+        self.lp.set_row_bounds(self._rows, -np.inf, self.builder.tube_row_upper(reference_state(problem)))
+        self.lp.set_reference()
+        self.build_time = time.perf_counter() - t0
 
     @property
     def n_solves(self) -> int:
@@ -80,12 +78,25 @@ class ChanceOpenModel:
             return self.lp.solve(time_limit)
 
 
-def get_model(problem, pwa_accuracy: float = 1e-3, form: str = "lambda"):
-    """(model, cache_hit): the :class:`ChanceOpenModel` kept with ``problem.compile()``."""
+def reference_state(problem) -> np.ndarray:
+    """A fixed state of T_0 (its Chebyshev centre; the origin if that fails)."""
+    data = as_data(problem)
+    try:
+        c = data.problem.tube[0].chebyshev_center()[0]
+        if c is not None and np.all(np.isfinite(c)):
+            return np.asarray(c, dtype=float)
+    except Exception:  # pragma: no cover - unbounded or degenerate T_0
+        pass
+    return np.zeros(data.n)
+
+
+def get_model(problem, pwa_accuracy: float = 1e-3, form: str = "lambda", time_limit: Optional[float] = None):
+    """(model, cache_hit): the :class:`ChanceOpenModel` kept with ``problem.compile()``
+    (``time_limit`` bounds its reference solve when it is built)."""
     data = as_data(problem)
     key = ("chance-open-model", float(pwa_accuracy), form)
     hit = data.has(key)
-    return data.memo(key, lambda: ChanceOpenModel(data, pwa_accuracy, form)), hit
+    return data.memo(key, lambda: ChanceOpenModel(data, pwa_accuracy, form, time_limit)), hit
 
 
 def clear_cache(problem) -> None:
@@ -133,8 +144,18 @@ def solve(problem, x0, *, pwa_accuracy: float = 1e-3, time_limit: Optional[float
     if out is not None:
         return out
     extra = {}
+    lower = open_loop_risk_lower_bound(data, x0)
+    if lower > 1.0:  # every open-loop U has a Boole risk sum > 1: certificate 0, no LP needed
+        mid = 0.5 * (data.input_lower + data.input_upper)
+        U = np.where(np.isfinite(mid), mid, 0.0)
+        ctrl = AffineController.open_loop(U, data.m, data.p) if data.m else AffineController(None, np.zeros(0), 0, data.p)
+        return PointResult.solved(
+            METHOD, problem, x0, 0.0, ctrl, t0, is_lower_bound=True,
+            extra={"risk_lower_bound": lower, "boole_exact": boole_risk(data, x0, U).certificate},
+            message=f"the Boole bound is trivial for every open-loop input: the risks of the tube rows sum "
+                    f"to at least {lower:.3g} > 1 (paired faces / best margins), so (5.15) is not solved")
     try:
-        model, hit = get_model(data, pwa_accuracy)
+        model, hit = get_model(data, pwa_accuracy, time_limit=time_limit)
         extra.update(cache_hit=hit, build_time=0.0 if hit else model.build_time,
                      n_pwa_pieces=model.builder.pwa.n_pieces, delta_lb=model.builder.pwa.delta_lb)
         sol = model.solve(x0, time_limit)
