@@ -158,6 +158,7 @@ def test_evaluate_refuses_an_env_the_model_does_not_fit(run_dir, capsys):
     assert "the model expects observations of shape" in capsys.readouterr().err
 
 
+@pytest.mark.filterwarnings("ignore:ShieldWrapper.*the start is not certified")  # P2 starts: expected
 def test_plot_command_draws_learning_curves_and_safety(run_dir, tmp_path):
     assert evaluate_cli.main(["--policy", str(run_dir), "--episodes", "10", "--stochastic", "--no-progress",
                               "--plot", str(tmp_path / "row.png")]) == 0
