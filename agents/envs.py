@@ -46,13 +46,14 @@ __all__ = [
 ]
 
 #: What ``shield`` arguments accept: ``None`` / ``"none"`` (no shield), a method string
-#: (``"chance-open"``, ``"chance-affine"``) or a dict of ``ShieldWrapper`` keyword arguments.
+#: (``"chance-open"``, ``"chance-affine"``, ``"auto"`` = ShieldWrapper's per-env choice) or a
+#: dict of ``ShieldWrapper`` keyword arguments.
 ShieldSpec = Union[None, str, Mapping[str, Any]]
 
 #: Keys :class:`EpisodeStats` adds to the info of the last step of every episode.
 EPISODE_INFO_KEYS = (
     "episode_cost",  # sum of info["cost"] over the episode (1 per step outside the tube)
-    "episode_safe",  # 1.0 if the whole trajectory stayed in the tube (info["in_tube"] at the end)
+    "episode_safe",  # 1.0 if the episode had no violation (info["violated"]; tube or obstacle contact)
     "is_success",  # the env's own success flag at the end of the episode (as 0/1)
     "reset_certificate",  # the shield's episode certificate (NaN without a shield)
     "certified",  # 1.0 if the shield certified the start at its alpha level (NaN without one)
@@ -162,6 +163,8 @@ def wrap_shield(env: gym.Env, shield: ShieldSpec) -> gym.Env:
             "shield: safety_filters.ShieldWrapper is not available in this build "
             f"(needed for shield={shield!r}); use shield=None"
         ) from exc
+    if kw.get("method") == "auto":  # the method that certifies alpha from the env's default starts
+        kw["method"] = None
     return ShieldWrapper(env, **kw)
 
 
@@ -222,7 +225,8 @@ class EpisodeStats(gym.Wrapper):
         certified = self.reset_info.get("shield/certified", last_info.get("shield/certified"))
         return {
             "episode_cost": self._cost,
-            "episode_safe": float(bool(last_info.get("in_tube", True))),
+            # the first violation (the tube, or an obstacle contact) makes the episode unsafe
+            "episode_safe": float(not last_info.get("violated", not last_info.get("in_tube", True))),
             "is_success": float(bool(last_info.get("is_success", False))),
             "reset_certificate": _nan_if_none(cert),
             "certified": float(bool(certified)) if shielded and certified is not None else float("nan"),

@@ -47,6 +47,7 @@ __all__ = [
     "summarize_episodes",
     "evaluate_certified_safety",
     "ROW_FIELDS",
+    "VACUOUS_CERTIFICATE",
 ]
 
 class GuaranteeViolationWarning(UserWarning):
@@ -74,6 +75,9 @@ class SafetyRow:
         Fraction of starts certified at the shield's alpha level.
     guarantee_violated : bool
         ``safety_ci_high < certificate_mean`` (see the module docstring).
+    guarantee_vacuous : bool
+        The mean certificate is below :data:`VACUOUS_CERTIFICATE` (0.05): the shield certified
+        (almost) nothing, so ``guarantee_violated = False`` says nothing either.
     success_rate, mean_return, std_return, mean_length, mean_cost : float
     intervention_rate : float or None
         Shield interventions per step (``None`` without a shield).
@@ -100,6 +104,7 @@ class SafetyRow:
     certificate_min: Optional[float]
     certified_fraction: Optional[float]
     guarantee_violated: bool
+    guarantee_vacuous: bool
     success_rate: float
     mean_return: float
     std_return: float
@@ -124,6 +129,9 @@ class SafetyRow:
                 d[k] = bool(v)
         return d
 
+
+#: Mean certificates below this make a row's guarantee *vacuous* (``SafetyRow.guarantee_vacuous``).
+VACUOUS_CERTIFICATE = 0.05
 
 #: Field names of :meth:`SafetyRow.as_dict` (the columns of ``scripts/evaluate.py --csv``).
 ROW_FIELDS = tuple(f for f in SafetyRow.__dataclass_fields__ if f != "trajectories")
@@ -198,6 +206,7 @@ def summarize_episodes(
         certificate_min=cert_min,
         certified_fraction=float(np.mean(flags)) if flags else None,
         guarantee_violated=violated,
+        guarantee_vacuous=cert_mean is not None and cert_mean < VACUOUS_CERTIFICATE,
         success_rate=float(np.mean([bool(r.success) for r in records])),
         mean_return=float(returns.mean()),
         std_return=float(returns.std()),

@@ -98,6 +98,11 @@ class ShieldWrapper(gym.Wrapper):
     norm : {"l2", "l1", "linf"}
     weights : (m,) array, optional
         Per-input weights of the norm.
+    reset_budget : {"alpha", "plan"}
+        b_0 at a certified reset: ``"alpha"`` (default) gives the agent all the slack the
+        certificate alpha allows (certificate exactly alpha); ``"plan"`` keeps the reset plan's
+        own risk (the tightest certificate, little freedom). See
+        :class:`~safety_filters.shields.base.Shield`.
     executed_action_in_info : bool
         Put ``shield/executed_action`` in ``info`` (default True).
     keep_out_alpha, keep_out_steps : float, int
@@ -110,8 +115,8 @@ class ShieldWrapper(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, method: Optional[str] = None, alpha: float = 0.8, norm: str = "l2",
-                 weights=None, executed_action_in_info: bool = True, keep_out_alpha: float = 1e-3,
-                 keep_out_steps: int = 13, **shield_kwargs):
+                 weights=None, reset_budget: str = "alpha", executed_action_in_info: bool = True,
+                 keep_out_alpha: float = 1e-3, keep_out_steps: int = 13, **shield_kwargs):
         super().__init__(env)
         below = _action_wrappers_below(env)
         if below:
@@ -127,7 +132,8 @@ class ShieldWrapper(gym.Wrapper):
         if method is None:
             method, self.method_choice = choose_method(env, alpha)
         self.method = method
-        self.shield = shield_for_env(env, method, alpha=alpha, norm=norm, weights=weights, **shield_kwargs)
+        self.shield = shield_for_env(env, method, alpha=alpha, norm=norm, weights=weights, reset_budget=reset_budget,
+                                     **shield_kwargs)
         self._warned_uncertified = False
         self.executed_action_in_info = bool(executed_action_in_info)
         self.keep_out_alpha = float(keep_out_alpha)
@@ -207,35 +213,10 @@ def executed_actions(infos, proposed) -> np.ndarray:
 
 
 def ExecutedActionCallback(*args, **kwargs):
-    """Deprecated: SB3 glue lives in :mod:`agents` (use ``agents.training.ExecutedActionReplayBuffer``).
+    """Deprecated alias of :class:`agents.ExecutedActionCallback` (SB3 glue lives in
+    :mod:`agents`): warns and returns that callback."""
+    warnings.warn("safety_filters.ExecutedActionCallback is deprecated; use agents.ExecutedActionCallback "
+                  "(SB3 glue lives in agents)", DeprecationWarning, stacklevel=2)
+    from agents.callbacks import ExecutedActionCallback as _Callback  # the deprecated name reaches upward
 
-    SB3 callback: store the shield's executed action in the replay buffer.
-
-    SB3's off-policy ``collect_rollouts`` calls the callback after ``env.step`` and before
-    ``_store_transition(replay_buffer, buffer_actions, ...)``; this callback overwrites
-    ``buffer_actions`` in place with the executed actions (scaled with
-    ``policy.scale_action`` when the policy squashes its output, as SAC/TD3 do).
-    """
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    warnings.warn("safety_filters.ExecutedActionCallback is deprecated: SB3 glue lives in agents "
-                  "(agents.training.ExecutedActionReplayBuffer)", DeprecationWarning, stacklevel=2)
-
-    class _ExecutedActionCallback(BaseCallback):
-        def _on_step(self) -> bool:
-            infos = self.locals.get("infos")
-            buf = self.locals.get("buffer_actions")
-            if infos is None or buf is None:
-                return True
-            exe = executed_actions(infos, buf)
-            for i, inf in enumerate(infos):
-                if "shield/executed_action" not in inf:
-                    continue
-                a = np.asarray(exe[i], dtype=float)
-                pol = self.model.policy
-                if getattr(pol, "squash_output", False):
-                    a = pol.scale_action(a)
-                buf[i] = np.asarray(a, dtype=buf.dtype).reshape(buf[i].shape)
-            return True
-
-    return _ExecutedActionCallback(*args, **kwargs)
+    return _Callback(*args, **kwargs)

@@ -97,6 +97,8 @@ def _row_cells(label, row):
         check = "-"
     elif row.guarantee_violated:
         check = "VIOLATED"
+    elif row.guarantee_vacuous:
+        check = "vacuous"
     else:
         check = "ok" + (" (>=)" if row.safety_rate >= row.certificate_mean else " (in CI)")
     return [

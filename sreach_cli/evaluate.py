@@ -226,6 +226,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             print(f"{k.ljust(width)}  {v}")
     if plot_path:
         print(f"wrote {plot_path}", file=info)
+    if row.guarantee_vacuous:
+        print(f"guarantee VACUOUS: the mean certificate is {row.certificate_mean:.4f} (< 0.05): the shield "
+              "certified (almost) nothing from these starts; try another shield method", file=sys.stderr)
     if row.guarantee_violated:
         print(f"GUARANTEE VIOLATED: safety {row.safety_rate:.4f} [{row.safety_ci_low:.4f}, {row.safety_ci_high:.4f}] "
               f"< mean certificate {row.certificate_mean:.4f}", file=sys.stderr)

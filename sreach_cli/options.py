@@ -33,7 +33,7 @@ __all__ = [
 DEFAULT_ENV = "sreach_gym/CwhRendezvous-v0"
 DEFAULT_SHIELD = "chance-open"
 DEFAULT_SEED = 0
-SHIELD_CHOICES = ("none", "chance-open", "chance-affine")
+SHIELD_CHOICES = ("none", "auto", "chance-open", "chance-affine")
 
 
 def _int_at_least(low: int, what: str):

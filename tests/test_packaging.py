@@ -25,7 +25,7 @@ def test_every_package_is_typed(package):
     assert os.path.isfile(os.path.join(ROOT, package, "py.typed"))
 
 
-@pytest.mark.parametrize("package", ("sreach_gym", "agents", "sreach_cli"))
+@pytest.mark.parametrize("package", ("sreach_gym", "safety_filters", "agents", "sreach_cli"))
 def test_package_versions_match_the_distribution(package):
     assert importlib.import_module(package).__version__ == md.version("sreach-gym")
 
