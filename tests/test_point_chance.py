@@ -375,3 +375,27 @@ def test_risk_lower_bound_is_below_every_plan_and_skips_hopeless_lps():
     r = sreach_point(long, np.zeros(2), "chance-open")
     assert r.status == Status.OPTIMAL and r.probability == 0.0 and r.extra["risk_lower_bound"] > 1
     assert r.validate(2000, rng=0).probability <= 0.05  # the trivial bound is right: almost surely unsafe
+
+
+def test_user_callable_method(cwh):
+    """[L] 4: method= may be a callable (as scipy.optimize.minimize allows); rng/verbose are
+    passed when its signature takes them; its options follow the same convention."""
+    from safety_filters.reach import PointResult
+    from sreach_gym.models import AffineController
+
+    seen = {}
+
+    def centre_input(problem, x0, *, rng=None, verbose=False, scale=1.0):
+        seen.update(rng=rng, verbose=verbose, scale=scale)
+        d = problem.compile()
+        U = scale * 0.5 * (d.input_lower + d.input_upper)
+        sim = AffineController.open_loop(U, d.m, d.p)
+        return PointResult.solved("centre-input", problem, x0, 0.0, sim, is_lower_bound=True)
+
+    r = sreach_point(cwh, CWH_X0, method=centre_input, rng=3, scale=0.5)
+    assert r.method == "centre-input" and r.is_lower_bound and seen == {"rng": 3, "verbose": False, "scale": 0.5}
+    assert r.solve_time > 0
+    with pytest.raises(TypeError, match=r"unknown option\(s\) \['speed'\]; valid options: \['rng', 'scale', 'verbose'\]"):
+        sreach_point(cwh, CWH_X0, method=centre_input, speed=2)
+    with pytest.raises(TypeError, match="returned dict"):
+        sreach_point(cwh, CWH_X0, method=lambda problem, x0: {})

@@ -351,3 +351,24 @@ def test_fixed_gain_once_per_problem_and_saved_with_a_fingerprint(tmp_path):
     wrong = gym.make("sreach_gym/DubinsTube-v0", horizon=8, max_episode_steps=8, noise_scale=2.0).unwrapped.problem
     with pytest.raises(ValueError, match="another problem"):
         ChanceAffineShield(wrong, 0.8, gain_file=path)
+
+
+def test_certify_action_one_shot_does_not_touch_the_episode():
+    """[K] 3: safe-control-gym style certify_action(state, action) -> (executed input, info)."""
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), method="chance-open")
+    env.reset(seed=0)
+    env.step(np.zeros(2))
+    sh = env.shield
+    before = (sh.t, sh.x.copy(), sh.plan, sh.budget)
+    u, info = sh.certify_action(np.array([-0.75, -0.75, 0.0, 0.0]), np.array([0.1, -0.1]))
+    assert np.all(u >= sh.u_lo) and np.all(u <= sh.u_hi)
+    assert 0.0 <= info["shield/certificate"] <= 1.0
+    assert info["shield/certificate"] == pytest.approx(1.0 - info["shield/plan_risk"])
+    assert info["shield/plan_risk"] <= info["shield/step_budget"]
+    after = (sh.t, sh.x, sh.plan, sh.budget)
+    assert before[0] == after[0] and np.array_equal(before[1], after[1]) and before[2] is after[2]
+    assert before[3] == after[3]
+    env.step(np.zeros(2))  # the episode goes on
+    # the plan's own input at a certified state is executed unchanged
+    u2, info2 = sh.certify_action(np.array([-0.75, -0.75, 0.0, 0.0]), np.zeros(2), t=0)
+    assert info2["shield/certified"]
