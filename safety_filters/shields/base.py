@@ -296,6 +296,12 @@ class Shield:
     def clip(self, plan: Plan) -> Plan:
         return plan.clip(self.u_lo, self.u_hi)
 
+    def refine(self, t: int, x, plan: Plan) -> Plan:
+        """A candidate's free choices that do not change its inputs, made to lower its exact
+        risk before it is verified (none by default; the obstacle shield re-linearises its
+        avoidance rows about the candidate)."""
+        return plan
+
     # ------------------------------------------------------------------ API
     def reset(self, x0, t: int = 0) -> Dict[str, Any]:
         """Certify a plan from x0 (at time ``t``, 0 for an episode); returns the reset ``info``."""
@@ -404,16 +410,17 @@ class Shield:
             if np.max(np.abs(u_prop - fb.first_input())) <= self.match_tol:
                 return fb, ShieldStatus.FOLLOWS_PLAN, fb_risk, ""
             # the proposal followed by the fallback's remainder: exact risk, no LP
-            cand = fb.with_first(u_prop)
+            cand = self.refine(t, x, self.clip(fb.with_first(u_prop)))
             risk = self._verified(t, x, cand, budget)
             if risk is not None:
-                return self.clip(cand), ShieldStatus.ACCEPTED, risk, "exact"
+                return cand, ShieldStatus.ACCEPTED, risk, "exact"
         # one LP: the closest admissible first input (distance 0 when the proposal is
         # admissible), least risk among the closest
         code, plan = self._safe(self.project, t, x, u_prop, budget, fb)
+        if plan is not None:
+            plan = self.refine(t, x, self.clip(plan))
         risk = self._verified(t, x, plan, budget)
         if risk is not None:
-            plan = self.clip(plan)
             same = np.max(np.abs(plan.first_input() - u_prop)) <= self.match_tol
             return plan, (ShieldStatus.ACCEPTED if same else ShieldStatus.PROJECTED), risk, code
         if plan is not None:

@@ -271,19 +271,28 @@ class ObstacleShield(Shield):
                     best, best_r = plan, r
         return best, f"successive convexification: exact risk {best_r:.6g}"
 
+    def _best_normals(self, t, x, U, normals):
+        """Per row, the normal (the given one or one re-linearised about U) with the smaller
+        violation probability: both rows contain the touching event, so either is a valid row."""
+        n_new = self._normals_about(t, x, U)
+        m_old, s_old = self._rows(t, x, U, normals)
+        m_new, s_new = self._rows(t, x, U, n_new)
+        p_old = gaussian_tail(m_old.ravel(), s_old.ravel()).reshape(m_old.shape)
+        p_new = gaussian_tail(m_new.ravel(), s_new.ravel()).reshape(m_new.shape)
+        return np.where((p_new < p_old)[..., None], n_new, normals)
+
+    def refine(self, t, x, plan):
+        """The candidate's avoidance rows re-linearised about its own trajectory, row by row
+        where that lowers the row's probability (the inputs are unchanged)."""
+        return ObstaclePlan(plan.U, self.m, t, self._best_normals(t, x, plan.U, plan.normals))
+
     def shift(self, t, plan, x, u, x_next):
         """Re-linearise each remaining row about the remainder; keep per row the normal (old
         or new) with the smaller conditional violation probability (module docstring)."""
         if plan.steps <= 1:
             return None
-        U1, n_old = np.array(plan.U[self.m:]), plan.normals[1:]
-        t1 = t + 1
-        n_new = self._normals_about(t1, x_next, U1)
-        m_old, s_old = self._rows(t1, x_next, U1, n_old)
-        m_new, s_new = self._rows(t1, x_next, U1, n_new)
-        p_old = gaussian_tail(m_old.ravel(), s_old.ravel()).reshape(m_old.shape)
-        p_new = gaussian_tail(m_new.ravel(), s_new.ravel()).reshape(m_new.shape)
-        return ObstaclePlan(U1, self.m, t1, np.where((p_new < p_old)[..., None], n_new, n_old))
+        U1 = np.array(plan.U[self.m:])
+        return ObstaclePlan(U1, self.m, t + 1, self._best_normals(t + 1, x_next, U1, plan.normals[1:]))
 
     def __getstate__(self):
         state = self.__dict__.copy()
