@@ -111,12 +111,17 @@ def default_shields(n_starts):
               f"{np.median(steps):8.2f}   (wrapper built in {time.perf_counter() - t0:.1f} s)", flush=True)
 
 
-def dubins_soundness(episodes):
+DUBINS_POLICIES = {"facet-push": adversarial_policy, "bang-bang": bang_bang_policy,
+                   "follow-then-push": follow_then_push_policy}
+
+
+def dubins_soundness(episodes, only=None):
     print(f"\n3. DubinsTube-v0 (N = 50), default shield, {episodes} episodes per policy")
     print(f"{'policy':18s} {'viol':>7s} {'95% CP':>17s} {'cert. risk':>10s} {'overridden':>10s} {'ms med':>7s} ok")
     env = ShieldWrapper(gym.make("sreach_gym/DubinsTube-v0"))
-    for name, pol in (("facet-push", adversarial_policy), ("bang-bang", bang_bang_policy),
-                      ("follow-then-push", follow_then_push_policy)):
+    for name, pol in DUBINS_POLICIES.items():
+        if only and name not in only:
+            continue
         r = run(env, pol, episodes, 23, f"Dubins {name}")
         ok = r["lo"] <= r["risk"] + 1e-12
         print(f"{name:18s} {r['viol'] / episodes:7.4f} [{r['lo']:.4f}, {r['hi']:.4f}] {r['risk']:10.4f} "
@@ -128,11 +133,17 @@ def main():
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--dubins-episodes", type=int, default=1000)
     ap.add_argument("--starts", type=int, default=20)
+    ap.add_argument("--only", nargs="*", choices=["authority", "default", *DUBINS_POLICIES],
+                    help="run only these tables / Dubins policies (to split the work over processes)")
     args = ap.parse_args()
-    authority(args.episodes)
-    default_shields(args.starts)
-    if args.dubins_episodes > 0:
-        dubins_soundness(args.dubins_episodes)
+    only = set(args.only or [])
+    if not only or "authority" in only:
+        authority(args.episodes)
+    if not only or "default" in only:
+        default_shields(args.starts)
+    pols = only & set(DUBINS_POLICIES)
+    if args.dubins_episodes > 0 and (not only or pols):
+        dubins_soundness(args.dubins_episodes, pols or None)
 
 
 if __name__ == "__main__":

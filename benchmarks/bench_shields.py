@@ -33,8 +33,11 @@ import sreach_gym  # noqa: F401
 from safety_filters import ShieldWrapper
 from sreach_gym.models import binomial_interval
 
-from agents.policies import STRESS_POLICIES as POLICIES
+from agents.policies import ADVERSARIAL_POLICIES, STRESS_POLICIES
 from agents.policies import random_policy
+
+#: every reference agent: random, constant, facet-push, follow-then-push, corner-hopping, bang-bang
+POLICIES = {**{k: v for k, v in STRESS_POLICIES.items() if k != "adversarial"}, **ADVERSARIAL_POLICIES}
 
 
 def run(env, policy, episodes, seed, record=None):
@@ -61,7 +64,7 @@ def run(env, policy, episodes, seed, record=None):
                 record.append((t_before, x_before, np.clip(info["shield/proposed_action"], lo, hi),
                                info["shield/step_budget"]))
             done = term or trunc
-        viol += int(not info["in_tube"])
+        viol += int(info.get("violated", not info["in_tube"]))
     return dict(viol=viol, episodes=episodes, cert=float(np.mean(certs)), ms=np.array(ms), steps=steps,
                 interventions=n_int, out_of_U=bad, steps_per_s=steps / max(t_env, 1e-12))
 
@@ -149,12 +152,13 @@ def timing_obstacles(episodes):
 
 
 def obstacle_soundness(episodes, reset_budget):
-    """Model-exact MC (the certificate's model) and the pymunk env (contacts) side by side."""
+    """The default scene (model = env: the certificate is about it), the contact-rich scene
+    (``contacts=True``: outside the model) and the linear-model MC, side by side."""
     from safety_filters.shields.obstacles import ObstacleShield, simulate_model_exact
 
-    print(f"\nObstacles (N = 60, reset_budget={reset_budget!r}): linear-model MC vs the pymunk env")
-    print(f"{'world':12s} {'policy':11s} {'episodes':>8s} {'viol':>7s} {'95% CP':>17s} {'cert. risk':>10s} "
-          f"{'contact eps':>11s} {'viol|contact':>12s} {'viol|none':>9s} ok")
+    print(f"\nObstacles (N = 60, reset_budget={reset_budget!r}): violation = leaving the tube or touching an obstacle")
+    print(f"{'world':16s} {'policy':11s} {'episodes':>8s} {'viol':>7s} {'95% CP':>17s} {'cert. risk':>10s} "
+          f"{'contact eps':>11s} {'interv.':>8s} {'ep s':>6s} ok")
     base = gym.make("sreach_gym/StochasticObstacles-v0").unwrapped
     base.reset(seed=0)
     for pname, pol in OBSTACLE_POLICIES.items():
@@ -163,30 +167,35 @@ def obstacle_soundness(episodes, reset_budget):
                                              np.random.default_rng(3), episodes=episodes)
         lo, hi = binomial_interval(viol, episodes)
         ok = lo <= 1 - cert + 1e-12
-        print(f"{'linear model':12s} {pname:11s} {episodes:8d} {viol / episodes:7.4f} [{lo:.4f}, {hi:.4f}] "
-              f"{1 - cert:10.4f} {'-':>11s} {'-':>12s} {'-':>9s} {'PASS' if ok else 'FAIL'}", flush=True)
-        env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0"), reset_budget=reset_budget)
-        b = env.unwrapped
-        rng = np.random.default_rng(4)
-        viol = n_c = v_c = 0
-        certs = []
-        for ep in range(episodes):
-            _, info = env.reset(seed=1000 + ep)
-            certs.append(info["shield/reset_certificate"])
-            done, had = False, False
-            while not done:
-                _, _, term, trunc, info = env.step(pol(b.state, b.obstacle_states, b.t, rng))
-                had = had or bool(np.any(info["obstacle_contact"]))
-                done = term or trunc
-            bad = bool(info["collision"] or not info["in_tube"])
-            viol += bad
-            n_c += had
-            v_c += bad and had
-        lo, hi = binomial_interval(viol, episodes)
-        cert = float(np.mean(certs))
-        print(f"{'pymunk env':12s} {pname:11s} {episodes:8d} {viol / episodes:7.4f} [{lo:.4f}, {hi:.4f}] "
-              f"{1 - cert:10.4f} {n_c:11d} {v_c:12d} {viol - v_c:9d} "
-              f"{'(outside the model)' if lo > 1 - cert else 'within'}", flush=True)
+        print(f"{'linear model':16s} {pname:11s} {episodes:8d} {viol / episodes:7.4f} [{lo:.4f}, {hi:.4f}] "
+              f"{1 - cert:10.4f} {'-':>11s} {'-':>8s} {'-':>6s} {'PASS' if ok else 'FAIL'}", flush=True)
+        for world, kw in (("pymunk default", {}), ("pymunk contacts", {"contacts": True})):
+            env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0", **kw), reset_budget=reset_budget)
+            b = env.unwrapped
+            rng = np.random.default_rng(4)
+            viol = n_c = steps = ints = 0
+            certs, secs = [], []
+            for ep in range(episodes):
+                t0 = time.perf_counter()
+                _, info = env.reset(seed=1000 + ep)
+                certs.append(info["shield/reset_certificate"])
+                done, had = False, False
+                while not done:
+                    _, _, term, trunc, info = env.step(pol(b.state, b.obstacle_states, b.t, rng))
+                    had = had or bool(np.any(info["obstacle_contact"]))
+                    steps += 1
+                    ints += int(info["shield/intervened"])
+                    done = term or trunc
+                secs.append(time.perf_counter() - t0)
+                viol += int(info["violated"])
+                n_c += had
+            lo, hi = binomial_interval(viol, episodes)
+            cert = float(np.mean(certs))
+            verdict = ("PASS" if lo <= 1 - cert + 1e-12 else "FAIL") if not kw else \
+                ("(outside the model)" if lo > 1 - cert else "within")
+            print(f"{world:16s} {pname:11s} {episodes:8d} {viol / episodes:7.4f} [{lo:.4f}, {hi:.4f}] "
+                  f"{1 - cert:10.4f} {n_c:11d} {ints / max(steps, 1):8.3f} {np.median(secs):6.2f} {verdict}",
+                  flush=True)
 
 
 def main():
@@ -198,7 +207,7 @@ def main():
     ap.add_argument("--timing-only", action="store_true")
     ap.add_argument("--soundness-only", action="store_true")
     ap.add_argument("--skip-affine-soundness", action="store_true")
-    ap.add_argument("--reset-budget", default="plan", choices=["plan", "alpha"])
+    ap.add_argument("--reset-budget", default="both", choices=["plan", "alpha", "both"])
     ap.add_argument("--obstacle-episodes", type=int, default=300)
     args = ap.parse_args()
 
@@ -226,28 +235,30 @@ def main():
         ("sreach_gym/CwhRendezvous-v0", {}, "chance-open", args.episodes),
         ("sreach_gym/Anesthesia-v0", {}, "chance-open", args.episodes),
         ("sreach_gym/ChainOfIntegrators-v0", {"dim": 2}, "chance-open", args.episodes),
-        ("sreach_gym/DubinsTube-v0", {}, "chance-open", args.dubins_episodes),
+        ("sreach_gym/DubinsTube-v0", {"horizon": 8, "max_episode_steps": 8}, "chance-open", args.dubins_episodes),
     ]
     if not args.skip_affine_soundness:
         cases += [
             ("sreach_gym/ChainOfIntegrators-v0", {"dim": 2}, "chance-affine", args.affine_episodes),
             ("sreach_gym/CwhRendezvous-v0", {}, "chance-affine", args.affine_episodes),
         ]
-    print(f"\nSoundness (reset_budget={args.reset_budget!r}): violation rate vs certified risk 1 - mean reset certificate")
-    print(f"{'env':22s} {'method':14s} {'policy':12s} {'episodes':>8s} {'viol':>7s} {'95% CP':>17s} "
-          f"{'cert. risk':>10s} {'interv.':>8s} {'ms med':>7s} {'outU':>4s} ok")
-    for env_id, kw, method, E in cases:
-        for pname, pol in POLICIES.items():
-            if E <= 0:
-                continue
-            env = ShieldWrapper(gym.make(env_id, **kw), method=method, reset_budget=args.reset_budget)
-            res = run(env, pol, E, seed=17)
-            lo, hi = binomial_interval(res["viol"], E)
-            risk = 1.0 - res["cert"]
-            ok = lo <= risk + 1e-12 and res["out_of_U"] == 0
-            print(f"{env_id.split('/')[1]:22s} {method:14s} {pname:12s} {E:8d} {res['viol'] / E:7.4f} "
-                  f"[{lo:.4f}, {hi:.4f}] {risk:10.4f} {res['interventions'] / res['steps']:8.3f} "
-                  f"{np.median(res['ms']):7.2f} {res['out_of_U']:4d} {'PASS' if ok else 'FAIL'}", flush=True)
+    budgets = ("alpha", "plan") if args.reset_budget == "both" else (args.reset_budget,)
+    for budget in budgets:
+        print(f"\nSoundness (reset_budget={budget!r}): violation rate vs certified risk 1 - mean reset certificate")
+        print(f"{'env':22s} {'method':14s} {'policy':16s} {'episodes':>8s} {'viol':>7s} {'95% CP':>17s} "
+              f"{'cert. risk':>10s} {'interv.':>8s} {'ms med':>7s} {'outU':>4s} ok")
+        for env_id, kw, method, E in cases:
+            for pname, pol in POLICIES.items():
+                if E <= 0:
+                    continue
+                env = ShieldWrapper(gym.make(env_id, **kw), method=method, reset_budget=budget)
+                res = run(env, pol, E, seed=17)
+                lo, hi = binomial_interval(res["viol"], E)
+                risk = 1.0 - res["cert"]
+                ok = lo <= risk + 1e-12 and res["out_of_U"] == 0
+                print(f"{env_id.split('/')[1]:22s} {method:14s} {pname:16s} {E:8d} {res['viol'] / E:7.4f} "
+                      f"[{lo:.4f}, {hi:.4f}] {risk:10.4f} {res['interventions'] / res['steps']:8.3f} "
+                      f"{np.median(res['ms']):7.2f} {res['out_of_U']:4d} {'PASS' if ok else 'FAIL'}", flush=True)
 
 
 if __name__ == "__main__":
