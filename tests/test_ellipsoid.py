@@ -76,9 +76,11 @@ def test_validation(center, shape, match):
         Ellipsoid(center, shape)
 
 
-def test_validation_names_smallest_eigenvalue():
-    with pytest.raises(ValueError, match=r"shape.*smallest eigenvalue -1\.0"):
+def test_validation_names_the_indefinite_part():
+    with pytest.raises(ValueError, match=r"shape: expected a positive semidefinite.*shape\[1,1\] = -1 "):
         Ellipsoid([0.0, 0.0], np.diag([1.0, -1.0]))
+    with pytest.raises(ValueError, match=r"shape: expected a positive semidefinite.*eigenvalue -1"):
+        Ellipsoid([0.0, 0.0], [[1.0, 2.0], [2.0, 1.0]])
     Ellipsoid([0.0, 0.0], np.diag([1.0, -1e-14]))  # round-off is clipped
     with pytest.raises(TypeError, match="center"):
         Ellipsoid(["a"], [[1.0]])

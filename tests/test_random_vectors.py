@@ -102,9 +102,12 @@ class TestGaussianValidation:
         assert np.array_equal(g.cov, g.cov.T)
         assert abs(g.cov[0, 1] - (0.5 + 0.5e-13)) < 1e-15
 
-    def test_indefinite_names_smallest_eigenvalue(self):
-        with pytest.raises(ValueError, match=r"cov: .*smallest eigenvalue is -1\b"):
+    def test_indefinite_names_the_offending_entry_or_eigenvalue(self):
+        with pytest.raises(ValueError, match=r"cov: expected a positive semidefinite.*cov\[0,0\] = -1 "):
             Gaussian([0, 0], [[-1.0, 0.0], [0.0, 0.0]])
+        # indefinite at the scale of the coordinates involved (correlation 1.1)
+        with pytest.raises(ValueError, match=r"cov: expected a positive semidefinite.*eigenvalue -0\.1"):
+            Gaussian([0, 0], [[1.0, 1.1], [1.1, 1.0]])
 
     def test_tiny_negative_eigenvalue_is_zeroed(self):
         v = np.array([1.0, 2.0]) / np.sqrt(5)
@@ -115,10 +118,20 @@ class TestGaussianValidation:
         assert np.linalg.eigvalsh(g.cov).min() >= -1e-15
         np.testing.assert_allclose(g.cov, 3.0 * np.outer(v, v), atol=1e-14)
 
-    def test_tiny_positive_eigenvalue_is_zeroed(self):
+    def test_tiny_variance_next_to_a_large_one_is_kept(self):
+        # issue 12 item 1: a cut-off relative to the largest eigenvalue made the second
+        # coordinate deterministic; each coordinate keeps its own variance
         g = Gaussian([0, 0], np.diag([1.0, 1e-14]))
+        assert g.rank == 2
+        assert g.cov[1, 1] == 1e-14
+        np.testing.assert_allclose(np.sum(g.sqrt_cov**2, axis=1), [1.0, 1e-14], rtol=1e-12)
+
+    def test_tiny_correlation_direction_is_zeroed(self):
+        # a direction whose variance is below 1e-12 of the coordinates it combines is round-off
+        v = np.array([1.0, 1.0]) / np.sqrt(2)
+        w = np.array([-1.0, 1.0]) / np.sqrt(2)
+        g = Gaussian([0, 0], 1e-6 * (np.outer(v, v) + 1e-14 * np.outer(w, w)))
         assert g.rank == 1
-        assert g.cov[1, 1] == 0.0
 
     @pytest.mark.parametrize(
         "mean, cov, name",

@@ -11,7 +11,7 @@ from typing import Optional
 
 import numpy as np
 
-from .validation import as_matrix, as_points, as_vector, check_positive_int
+from .validation import as_matrix, as_points, as_real_array, as_vector, check_positive_int
 
 __all__ = ["AffineController"]
 
@@ -32,7 +32,8 @@ class AffineController:
     def __init__(self, M, d, input_dim: int, disturbance_dim: int, *, causality_tol: float = 1e-9):
         self.input_dim = check_positive_int(input_dim, "input_dim", minimum=0)
         self.disturbance_dim = check_positive_int(disturbance_dim, "disturbance_dim", minimum=0)
-        d = as_vector(d, "d") if np.size(d) else np.zeros(0)
+        d = as_real_array(d, "d", "vector")
+        d = as_vector(d, "d") if d.size else np.zeros(0)
         m, p = self.input_dim, self.disturbance_dim
         if m == 0:
             N = 0 if d.size == 0 else None
@@ -79,7 +80,7 @@ class AffineController:
         if t > 0 and not self.is_open_loop:
             if disturbances_so_far is None:
                 raise ValueError(f"disturbances_so_far: required for a feedback controller at t={t}")
-            w = np.asarray(disturbances_so_far, dtype=float).reshape(-1)
+            w = as_vector(as_real_array(disturbances_so_far, "disturbances_so_far").reshape(-1), "disturbances_so_far")
             if w.size != p * t:
                 raise ValueError(
                     f"disturbances_so_far: expected {t} disturbances of dimension {p} "
@@ -115,7 +116,7 @@ class AffineController:
         if not self.is_open_loop:
             if observed is None:
                 raise ValueError("observed: the disturbances seen so far are needed to shift a feedback plan")
-            w = np.asarray(observed, dtype=float).reshape(-1)
+            w = as_vector(as_real_array(observed, "observed").reshape(-1), "observed")
             if w.size != p * steps:
                 raise ValueError(f"observed: expected {p * steps} numbers, got {w.size}")
             d += self.M[m * steps :, : p * steps] @ w

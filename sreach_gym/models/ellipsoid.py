@@ -9,13 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .validation import as_matrix, as_points, as_vector, check_probability
+from .validation import as_matrix, as_points, as_vector, check_finite, check_probability, psd_factor, row_norms
 
 __all__ = ["Ellipsoid"]
-
-_SYM_TOL = 1e-10
-_PSD_TOL = 1e-12
-_RANK_TOL = 1e-12
 
 
 class Ellipsoid:
@@ -28,15 +24,21 @@ class Ellipsoid:
     center : array_like, shape (n,)
         Centre :math:`c`.
     shape : array_like, shape (n, n)
-        Symmetric positive semidefinite shape matrix :math:`Q` (symmetric within ``1e-10``
-        relative to its largest entry, eigenvalues ``>= -1e-12`` times ``max(1, max |Q_ij|)``;
-        it is symmetrised, and eigenvalues below ``1e-12`` times the largest are treated as 0,
-        i.e. as a flat direction). A scalar is accepted for ``n == 1``.
+        Symmetric positive semidefinite shape matrix :math:`Q`, validated and factored by
+        :func:`~sreach_gym.models.validation.psd_factor` at each coordinate's own scale:
+        :math:`Q = D R D` with :math:`D = \operatorname{diag}(Q)^{1/2}`; symmetric within
+        ``1e-10 sqrt(Q_ii Q_jj)`` (then symmetrised), the correlation matrix :math:`R` PSD
+        within ``1e-12``, and directions whose eigenvalue of :math:`R` is at most ``1e-12``
+        are flat. An axis of half-length 1e-3 next to one of 1e4 is kept (a cut-off
+        relative to the largest eigenvalue would flatten it, and a Pontryagin difference
+        by the flattened set would be too large). A scalar is accepted for ``n == 1``.
 
     Notes
     -----
-    :attr:`sqrt_shape` is the symmetric PSD square root computed by eigendecomposition,
-    :math:`Q^{1/2} = V \Lambda^{1/2} V^T` (not the elementwise square root).
+    :attr:`sqrt_shape` is the symmetric PSD square root :math:`Q^{1/2} = U \Sigma U^T`
+    (not the elementwise square root), from the SVD of the equilibrated factor
+    :math:`S = D V_+ \Lambda_+^{1/2}` (:math:`S S^T = Q`); support values, membership and
+    the volume use :math:`S` directly.
 
     Examples
     --------
@@ -50,30 +52,32 @@ class Ellipsoid:
     def __init__(self, center, shape):
         c = as_vector(center, "center")
         n = c.shape[0]
+        if n == 0:
+            raise ValueError("center: expected a non-empty vector (an ellipsoid in R^n, n >= 1)")
         Q = as_matrix(shape, "shape", shape=(n, n))
-        scale = max(1.0, float(np.max(np.abs(Q))))
-        asym = float(np.max(np.abs(Q - Q.T))) if n > 1 else 0.0
-        if asym > _SYM_TOL * scale:
-            raise ValueError(
-                f"shape: expected a symmetric matrix, got max |Q - Q^T| = {asym:.3e}"
-            )
-        Q = 0.5 * (Q + Q.T)
-        w, V = np.linalg.eigh(Q)
-        if w[0] < -_PSD_TOL * scale:
-            raise ValueError(
-                f"shape: expected a positive semidefinite matrix, got smallest eigenvalue {w[0]:.6e}"
-            )
-        # eigenvalues below 1e-12 * lambda_max are round-off of a singular shape: treat as 0
-        # (consistently in sqrt_shape, contains and volume)
-        w = np.where(w > _RANK_TOL * max(float(w[-1]), 0.0), w, 0.0)
-        sqrtQ = (V * np.sqrt(w)) @ V.T
+        Q, S, _ = psd_factor(Q, "shape")
+        # S = D Vt Λ^(1/2) with orthonormal columns Vt on the non-deterministic coordinates
+        sd = row_norms(S)
+        live = sd > 0
+        St = S[live] / sd[live, None]
+        lam = np.sum(St * St, axis=0)  # eigenvalues of the correlation matrix (kept ones)
+        Vt = St / np.sqrt(lam)[None, :] if lam.size else St
+        U, sig, _ = np.linalg.svd(S, full_matrices=True)
+        w = np.zeros(n)
+        w[: sig.size] = sig * sig
+        order = np.argsort(w, kind="stable")
+        w, V = w[order], U[:, order]
+        r = S.shape[1]
+        sqrtQ = (U[:, :r] * sig[:r]) @ U[:, :r].T
         sqrtQ = 0.5 * (sqrtQ + sqrtQ.T)
-        for arr in (c, Q, sqrtQ, w, V):
+        for arr in (c, Q, S, sqrtQ, w, V, sd, Vt, lam):
             arr.setflags(write=False)
         self._c = c
         self._Q = Q
+        self._S = S
         self._sqrt = sqrtQ
         self._eig = (w, V)
+        self._equil = (sd, live, Vt, lam)
         self._dim = n
 
     # ----------------------------------------------------------------------------------------
@@ -99,13 +103,18 @@ class Ellipsoid:
 
     @property
     def eigenvalues(self) -> np.ndarray:
-        """Eigenvalues of ``Q`` in increasing order (those below ``1e-12`` times the largest
-        are set to 0)."""
+        """Eigenvalues of ``Q`` in increasing order (the flat directions of the rank rule
+        in the class docstring are 0)."""
         return self._eig[0]
 
+    @property
+    def rank(self) -> int:
+        """Number of non-flat directions (columns of the equilibrated factor)."""
+        return int(self._S.shape[1])
+
     def is_degenerate(self) -> bool:
-        """Whether ``Q`` is singular (an eigenvalue below ``1e-12`` times the largest)."""
-        return bool(self._eig[0][0] == 0.0)
+        """Whether ``Q`` is singular (a flat direction, see the class docstring)."""
+        return self.rank < self._dim
 
     # ----------------------------------------------------------------------------------------
     @classmethod
@@ -145,26 +154,29 @@ class Ellipsoid:
         float or ndarray, shape (k,)
         """
         L, single = as_points(directions, "directions", self._dim)
-        vals = L @ self._c + np.linalg.norm(L @ self._sqrt, axis=1)
+        vals = L @ self._c + row_norms(L @ self._S)
         return float(vals[0]) if single else vals
 
     def support_points(self, directions):
         r"""Support values and maximisers :math:`c + Q \ell / \|Q^{1/2} \ell\|` (``c`` when
         :math:`Q^{1/2}\ell = 0`)."""
         L, single = as_points(directions, "directions", self._dim)
-        S = L @ self._sqrt
-        nrm = np.linalg.norm(S, axis=1)
+        S = L @ self._S
+        nrm = row_norms(S)
         vals = L @ self._c + nrm
         safe = np.where(nrm > 0, nrm, 1.0)
-        pts = self._c + np.where(nrm[:, None] > 0, (S @ self._sqrt) / safe[:, None], 0.0)
+        pts = self._c + np.where(nrm[:, None] > 0, (S / safe[:, None]) @ self._S.T, 0.0)
         return (float(vals[0]), pts[0]) if single else (vals, pts)
 
     def contains(self, x, tol: float = 1e-9):
         r"""Membership, batched.
 
-        A point is inside when :math:`(x - c)^T Q^{+} (x - c) \le 1 + \mathrm{tol}` and its
-        component outside :math:`\mathrm{range}(Q)` has norm :math:`\le \mathrm{tol} \cdot
-        \max(1, \|x - c\|)` (so a singular Q gives a flat ellipsoid).
+        A point is inside when :math:`(x - c)^T Q^{+} (x - c) \le 1 + \mathrm{tol}` and it
+        lies on the flat directions of a singular Q: with :math:`y = D^{-1}(x - c)` (the
+        coordinates scaled by their own :math:`\sqrt{Q_{ii}}`), the part of :math:`y` outside
+        the range of the correlation matrix has norm :math:`\le \mathrm{tol} \cdot
+        \max(1, \|y\|)`, and deterministic coordinates (:math:`Q_{ii} = 0`) have
+        :math:`|x_i - c_i| \le \mathrm{tol} \cdot \max(1, \|x - c\|)`.
 
         Parameters
         ----------
@@ -177,12 +189,15 @@ class Ellipsoid:
         """
         X, single = as_points(x, "x", self._dim)
         D = X - self._c
-        w, V = self._eig
-        Y = D @ V  # coordinates in the eigenbasis
-        pos = w > 0
-        q = np.sum(Y[:, pos] ** 2 / w[pos], axis=1)
-        off = np.linalg.norm(Y[:, ~pos], axis=1) if np.any(~pos) else np.zeros(X.shape[0])
-        out = (q <= 1.0 + tol) & (off <= tol * np.maximum(1.0, np.linalg.norm(D, axis=1)))
+        sd, live, Vt, lam = self._equil
+        Y = D[:, live] / sd[live]
+        C = Y @ Vt  # coordinates on the correlation eigenvectors
+        q = np.sum(C * C / lam, axis=1)
+        off = row_norms(Y - C @ Vt.T) if Y.shape[1] else np.zeros(X.shape[0])
+        out = (q <= 1.0 + tol) & (off <= tol * np.maximum(1.0, row_norms(Y) if Y.shape[1] else 0.0))
+        if not np.all(live):
+            scale = np.maximum(1.0, row_norms(D))
+            out &= np.all(np.abs(D[:, ~live]) <= tol * scale[:, None], axis=1)
         return bool(out[0]) if single else out
 
     def __contains__(self, x) -> bool:
@@ -257,10 +272,11 @@ class Ellipsoid:
         from scipy.special import gammaln
 
         n = self._dim
-        w = self._eig[0]
-        if np.any(w <= 0):
+        if self.is_degenerate():
             return 0.0
-        return float(np.exp(0.5 * n * np.log(np.pi) - gammaln(0.5 * n + 1) + 0.5 * np.sum(np.log(w))))
+        sd, _, _, lam = self._equil
+        log_sqrt_det = float(np.sum(np.log(sd)) + 0.5 * np.sum(np.log(lam)))  # det Q = det(D)^2 det R
+        return float(np.exp(0.5 * n * np.log(np.pi) - gammaln(0.5 * n + 1) + log_sqrt_det))
 
     def bounding_box(self):
         r"""``(lower, upper)`` with :math:`c_i \mp \sqrt{Q_{ii}}`."""

@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from .validation import as_matrix, as_points, as_vector, check_positive_int
+from .validation import as_matrix, as_points, as_real_array, as_vector, check_positive_int, row_norms
 
 __all__ = ["Polytope"]
 
@@ -75,10 +75,33 @@ class _LP:
 
 
 def _to_float_array(x, name: str, what: str) -> np.ndarray:
-    try:
-        return np.array(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name}: expected a numeric {what}, got {type(x).__name__}") from exc
+    """An owned float copy of ``x`` (complex, ragged, non-numeric input refused)."""
+    return np.array(as_real_array(x, name, what), dtype=float)
+
+
+#: Rows whose largest coefficient lies outside [2^-16, 2^16] are rescaled by a power of two.
+_ROW_SCALE_RANGE = (2.0**-16, 2.0**16)
+
+
+def _rescale_rows(A: np.ndarray, b: np.ndarray):
+    """Scale badly scaled rows of ``A x <= b`` by exact powers of two (the set is unchanged).
+
+    A row whose largest |coefficient| is outside :data:`_ROW_SCALE_RANGE` (e.g. 1e-100 x <= 1e-100)
+    is multiplied by ``2**k`` so that it becomes 1 <= max |a_ij| < 2; powers of two are exact in
+    floating point, so the inequality is the same one. Every consumer of ``A, b`` (HiGHS LPs,
+    chance constraints, tubes, membership with an absolute ``tol``) then sees rows of unit
+    scale instead of coefficients HiGHS drops (< 1e-9) or rejects (> 1e15).
+    """
+    big = np.max(np.abs(A), axis=1) if A.shape[1] else np.zeros(A.shape[0])
+    bad = (big > 0) & ((big < _ROW_SCALE_RANGE[0]) | (big > _ROW_SCALE_RANGE[1]))
+    if not np.any(bad):
+        return A, b
+    k = 1 - np.frexp(big[bad])[1]  # big * 2**k in [1, 2)
+    A, b = A.copy(), b.copy()
+    A[bad] = np.ldexp(A[bad], k[:, None])
+    with np.errstate(over="ignore"):
+        b[bad] = np.ldexp(b[bad], k)  # may overflow: x <= 1e400 is void, x <= -1e400 empty
+    return A, b
 
 
 def _dedupe_rows(X: np.ndarray, tol: float) -> np.ndarray:
@@ -177,6 +200,7 @@ class Polytope:
             )
         if np.any(np.isnan(b_arr)):
             raise ValueError("b: expected numbers or +inf, got NaN")
+        A_arr, b_arr = _rescale_rows(A_arr, b_arr)
         keep = b_arr < np.inf
         A_arr, b_arr = A_arr[keep], b_arr[keep]
         if np.any(b_arr == -np.inf):
@@ -424,7 +448,7 @@ class Polytope:
     def _normalized_rows(self):
         """Rows scaled to unit norm; zero rows dropped (their feasibility is checked apart)."""
         if "normrows" not in self._cache:
-            nrm = np.linalg.norm(self._A, axis=1)
+            nrm = row_norms(self._A)
             nz = nrm > 0
             trivially_empty = bool(np.any(self._b[~nz] < 0))
             An = self._A[nz] / nrm[nz, None]

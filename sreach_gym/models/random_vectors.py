@@ -46,7 +46,11 @@ Improvements over SReachTools
   exact characteristic function instead of becoming opaque sample generators.
 * Singular Gaussian covariances are factored by an eigen-decomposition (never by an
   element-wise square root, reference §4 bug 2), so sampling stays in the range of
-  :math:`\Sigma`.
+  :math:`\Sigma`. The decomposition is of the correlation matrix (the covariance
+  equilibrated by its diagonal, :func:`~sreach_gym.models.validation.psd_factor`), so a
+  coordinate whose variance is tiny next to another's keeps it: ``diag(1e8, 1e-5)`` is
+  factored exactly, where a cut-off relative to the largest eigenvalue would make the second
+  coordinate deterministic and certify constraints on it that do not hold.
 """
 
 from __future__ import annotations
@@ -58,7 +62,18 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .validation import as_generator, as_matrix, as_points, as_vector, check_positive_int
+from .validation import (
+    EIGENVALUE_TOL,
+    SYMMETRY_TOL,
+    as_generator,
+    as_matrix,
+    as_points,
+    as_real_array,
+    as_vector,
+    check_finite,
+    check_positive_int,
+    psd_factor,
+)
 
 __all__ = [
     "RandomVector",
@@ -73,15 +88,6 @@ __all__ = [
     "SYMMETRY_TOL",
     "EIGENVALUE_TOL",
 ]
-
-#: Largest absolute asymmetry ``max |cov - cov.T|`` a Gaussian covariance may have (it is then
-#: symmetrised); larger asymmetry is an error (matches SReachTools).
-SYMMETRY_TOL = 1e-10
-
-#: Relative eigenvalue tolerance: with ``scale = max(1, ||cov||_2)``, eigenvalues below
-#: ``-EIGENVALUE_TOL * scale`` are an error and eigenvalues with ``|lambda| <= EIGENVALUE_TOL *
-#: scale`` are set to zero.
-EIGENVALUE_TOL = 1e-12
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -116,22 +122,16 @@ def _block_diag(blocks: Sequence[np.ndarray]) -> np.ndarray:
     return out
 
 
-def _compress_factor(L: np.ndarray) -> Tuple[np.ndarray, bool]:
-    r"""Return an orthogonal-column factor ``C`` with ``C C^T = L L^T`` (tiny directions dropped).
-
-    Uses the thin SVD :math:`L = U S V^\top`, so :math:`L L^\top = U S^2 U^\top` and
-    ``C = U[:, keep] * S[keep]``. The second output tells whether a non-zero direction was
-    dropped (then the covariance should be rebuilt from ``C``).
-    """
+def _compress_factor(L: np.ndarray, name: str = "cov") -> Tuple[np.ndarray, bool]:
+    r"""Return a full-column-rank factor ``C`` with ``C C^T = L L^T`` (negligible directions
+    dropped, relative to each coordinate's own variance: :func:`psd_factor` with
+    ``factor=True``). The second output tells whether a non-zero direction was dropped (then
+    the covariance should be rebuilt from ``C``)."""
     d = L.shape[0]
     if L.shape[1] == 0 or d == 0:
         return np.zeros((d, 0)), False
-    U, s, _ = np.linalg.svd(L, full_matrices=False)
-    lam = s * s
-    scale = max(1.0, float(lam.max()))
-    keep = lam > EIGENVALUE_TOL * scale
-    dropped = bool(np.any(~keep & (lam > 0)))
-    return U[:, keep] * s[keep], dropped
+    _, C, dropped = psd_factor(L, name, factor=True)
+    return C, dropped
 
 
 def _selection(indices, dim: int) -> np.ndarray:
@@ -480,22 +480,33 @@ class Gaussian(RandomVector):
         Covariance :math:`\Sigma` (a scalar for ``d = 1``). It is validated as follows:
 
         * it must be square, finite and match ``mean``;
-        * ``max |cov - cov.T|`` must be at most :data:`SYMMETRY_TOL` ``= 1e-10`` (absolute),
-          else ``ValueError`` stating the asymmetry; the matrix is then symmetrised;
-        * with ``scale = max(1, ||cov||_2)``, the smallest eigenvalue must be at least
-          ``-EIGENVALUE_TOL * scale`` (``1e-12`` relative), else ``ValueError`` naming it;
-        * eigenvalues with ``|lambda| <= 1e-12 * scale`` are set to zero and the covariance
-          is rebuilt from the eigen-decomposition. (So a Gaussian whose covariance is smaller
-          than ``1e-12`` in every direction is treated as deterministic: rescale units first.)
+        * it is equilibrated by its diagonal, :math:`\Sigma = D R D` with
+          :math:`D = \operatorname{diag}(\Sigma)^{1/2}` and :math:`R` the correlation matrix,
+          and every test is made at each coordinate's own scale
+          (:func:`~sreach_gym.models.validation.psd_factor`):
+          ``|cov_ij - cov_ji| <= SYMMETRY_TOL * sqrt(cov_ii cov_jj)`` (``1e-10``; the matrix
+          is then symmetrised), the smallest eigenvalue of :math:`R` must be at least
+          ``-EIGENVALUE_TOL`` (``-1e-12``) times ``max(1, λ_max(R))``, else ``ValueError``;
+        * eigenvalues of :math:`R` at most ``1e-12`` are set to zero (and the covariance is
+          rebuilt). A coordinate with a positive variance is therefore never made
+          deterministic, however small its variance next to the others' (``diag(1e8, 1e-5)``
+          keeps both); only directions whose variance is below ``1e-12`` times the variances
+          of the coordinates they combine are dropped;
+        * a covariance (or a result of the algebra below) that overflows float64 raises
+          ``ValueError``.
 
     Attributes
     ----------
     sqrt_cov : numpy.ndarray, shape ``(d, r)``
-        Factor :math:`C` with :math:`C C^\top = \Sigma`, made of scaled eigenvectors (its
-        columns are mutually orthogonal); ``r = rank``. Samples are :math:`\mu + C z`,
-        :math:`z \sim \mathcal{N}(0, I_r)`, so they stay in :math:`\mu + \operatorname{range}\Sigma`.
+        Factor :math:`S` with :math:`S S^\top = \Sigma` and full column rank
+        ``r = rank``: :math:`S = D V_+ \Lambda_+^{1/2}` from the eigen-decomposition
+        :math:`R = V \Lambda V^\top` of the correlation matrix. Its columns are orthogonal
+        for the weight :math:`D^{-2}` (:math:`S^\top D^{-2} S` is diagonal), so they are
+        orthogonal when all coordinates have the same variance. Samples are
+        :math:`\mu + S z`, :math:`z \sim \mathcal{N}(0, I_r)`, so they stay in
+        :math:`\mu + \operatorname{range}\Sigma`.
     rank : int
-        Numerical rank :math:`r` of :math:`\Sigma` (after zeroing tiny eigenvalues).
+        Numerical rank :math:`r` of :math:`\Sigma` (after zeroing negligible eigenvalues).
     is_degenerate : bool
         ``rank < dim``: no density on :math:`\mathbb{R}^d` (``pdf`` then raises).
 
@@ -522,8 +533,9 @@ class Gaussian(RandomVector):
     def __init__(self, mean, cov):
         mean = _vector(mean, "mean")
         d = mean.shape[0]
-        if np.ndim(cov) == 1 and np.size(cov) == 1:
-            cov = np.reshape(cov, (1, 1))
+        cov = as_real_array(cov, "cov", "matrix")
+        if cov.ndim == 1 and cov.size == 1:
+            cov = cov.reshape(1, 1)
         cov = as_matrix(cov, "cov")
         if cov.shape[0] != cov.shape[1]:
             raise ValueError(f"cov: expected a square matrix, got shape {cov.shape}")
@@ -531,64 +543,46 @@ class Gaussian(RandomVector):
             raise ValueError(
                 f"cov: expected shape ({d}, {d}) to match mean of length {d}, got {cov.shape}"
             )
-        asym = float(np.max(np.abs(cov - cov.T))) if d else 0.0
-        if asym > SYMMETRY_TOL:
-            raise ValueError(
-                f"cov: expected a symmetric matrix, but max |cov - cov.T| = {asym:.3g} exceeds "
-                f"the tolerance {SYMMETRY_TOL:g}"
-            )
-        cov = 0.5 * (cov + cov.T)
-        w, V = np.linalg.eigh(cov) if d else (np.zeros(0), np.zeros((0, 0)))
-        scale = max(1.0, float(np.max(np.abs(w)))) if d else 1.0
-        tol = EIGENVALUE_TOL * scale
-        if d and w[0] < -tol:
-            raise ValueError(
-                f"cov: expected a positive semidefinite matrix, but its smallest eigenvalue is "
-                f"{w[0]:.6g} (below -{tol:.3g}, i.e. -1e-12 * max(1, ||cov||))"
-            )
-        tiny = np.abs(w) <= tol
-        keep = ~tiny
-        factor = V[:, keep] * np.sqrt(w[keep])
-        if np.any(tiny & (w != 0)):
-            cov = factor @ factor.T
-            cov = 0.5 * (cov + cov.T)
+        cov, factor, _ = psd_factor(cov, "cov")
         self._set(mean, cov, factor)
 
     # ---- internal constructors ------------------------------------------------------------
     def _set(self, mean: np.ndarray, cov: np.ndarray, factor: np.ndarray) -> None:
+        check_finite(mean, "mean", "the mean")
         self._mean = _readonly(mean)
         self._cov = _readonly(cov)
         self._sqrt_cov = _readonly(factor)
 
     @classmethod
-    def _from_factor(cls, mean, factor, cov=None, compress=True) -> "Gaussian":
-        """Build from an exact factor ``L`` (``cov = L L^T``) without re-validating."""
+    def _from_factor(cls, mean, factor, cov=None, compress=True, name="cov") -> "Gaussian":
+        """Build from an exact factor ``L`` (``cov = L L^T``) without re-validating
+        (``name``: the argument blamed when the result overflows float64)."""
         factor = np.asarray(factor, dtype=float)
+        check_finite(factor, name, "the covariance")
+        check_finite(np.asarray(mean, dtype=float), name, "the mean")
         if compress:
-            factor, dropped = _compress_factor(factor)
+            factor, dropped = _compress_factor(factor, name)
             if dropped:
                 cov = None
         if cov is None:
-            cov = factor @ factor.T
-        cov = 0.5 * (cov + cov.T)
+            with np.errstate(over="ignore"):
+                cov = factor @ factor.T
+        cov = 0.5 * cov + 0.5 * cov.T
+        check_finite(cov, name, "the covariance")
         obj = cls.__new__(cls)
         obj._set(np.asarray(mean, dtype=float), cov, factor)
         return obj
 
     @classmethod
     def _from_moments(cls, mean, cov) -> "Gaussian":
-        """Build from a covariance known to be PSD up to round-off (asymmetry not checked)."""
+        """Build from a covariance known to be PSD up to round-off (repaired, not checked)."""
         cov = np.asarray(cov, dtype=float)
-        cov = 0.5 * (cov + cov.T)
+        check_finite(cov, "cov", "the covariance")
         d = cov.shape[0]
         if d == 0:
             return cls._from_factor(mean, np.zeros((0, 0)), cov, compress=False)
-        w, V = np.linalg.eigh(cov)
-        scale = max(1.0, float(np.max(np.abs(w))))
-        keep = w > EIGENVALUE_TOL * scale
-        factor = V[:, keep] * np.sqrt(w[keep])
-        rebuild = np.any(~keep & (w != 0))
-        return cls._from_factor(mean, factor, None if rebuild else cov, compress=False)
+        cov, factor, _ = psd_factor(cov, "cov", strict=False)
+        return cls._from_factor(mean, factor, cov, compress=False)
 
     @classmethod
     def standard(cls, dim) -> "Gaussian":
@@ -647,11 +641,26 @@ class Gaussian(RandomVector):
         return self._mean + z @ self._sqrt_cov.T
 
     def _cf(self, t):
-        quad = np.sum((t @ self._sqrt_cov) ** 2, axis=1)
+        with np.errstate(over="ignore"):
+            quad = np.sum((t @ self._sqrt_cov) ** 2, axis=1)
         return np.exp(1j * (t @ self._mean) - 0.5 * quad)
+
+    def _whitening(self):
+        """``(sd, U, s)`` with Σ = D U s² Uᵀ D, D = diag(sd): the SVD of the equilibrated
+        factor D⁻¹ S (well conditioned whatever the coordinates' scales), cached."""
+        cache = self.__dict__.get("_white")
+        if cache is None:
+            sd = np.sqrt(np.diag(self._cov))
+            U, s, _ = np.linalg.svd(self._sqrt_cov / sd[:, None], full_matrices=False)
+            cache = (sd, U, s)
+            self.__dict__["_white"] = cache
+        return cache
 
     def logpdf(self, x):
         r"""Log density :math:`-\tfrac12\big(d\log 2\pi + \log\det\Sigma + (x-\mu)^\top\Sigma^{-1}(x-\mu)\big)`.
+
+        Evaluated on the equilibrated covariance (``Σ = D R D``), so that coordinates of very
+        different scales keep their accuracy.
 
         Raises
         ------
@@ -664,22 +673,25 @@ class Gaussian(RandomVector):
                 "so the Gaussian has no density on R^dim"
             )
         pts, single = as_points(x, "x", self.dim)
-        C = self._sqrt_cov  # orthogonal columns: C = Q diag(s)
-        s2 = np.sum(C * C, axis=0)
-        z = (pts - self._mean) @ C / s2  # = diag(1/s) Q^T (x - mu)
+        sd, U, s = self._whitening()
+        z = ((pts - self._mean) / sd) @ U / s  # s^-1 U^T D^-1 (x - mu)
         maha = np.sum(z * z, axis=1)
-        logdet = float(np.sum(np.log(s2)))
+        logdet = 2.0 * float(np.sum(np.log(sd)) + np.sum(np.log(s)))
         val = -0.5 * (self.dim * _LOG_2PI + logdet + maha)
         return float(val[0]) if single else val
 
     # ---- algebra ---------------------------------------------------------------------------
     def _affine(self, F, c):
-        mean = F @ self._mean + c
-        cov = F @ self._cov @ F.T
-        return Gaussian._from_factor(mean, F @ self._sqrt_cov, cov)
+        with np.errstate(over="ignore", invalid="ignore"):
+            mean = F @ self._mean + c
+            factor = F @ self._sqrt_cov
+            cov = F @ self._cov @ F.T
+        return Gaussian._from_factor(mean, factor, cov, name="F")
 
     def _shift(self, c):
-        return Gaussian._from_factor(self._mean + c, self._sqrt_cov, self._cov, compress=False)
+        with np.errstate(over="ignore"):
+            mean = self._mean + c
+        return Gaussian._from_factor(mean, self._sqrt_cov, self._cov, compress=False, name="shift")
 
     def _marginal(self, idx):
         return Gaussian._from_factor(
@@ -695,10 +707,10 @@ class Gaussian(RandomVector):
 
     def _add_independent(self, other):
         if isinstance(other, Gaussian):
+            with np.errstate(over="ignore"):
+                mean, cov = self._mean + other._mean, self._cov + other._cov
             return Gaussian._from_factor(
-                self._mean + other._mean,
-                np.hstack([self._sqrt_cov, other._sqrt_cov]),
-                self._cov + other._cov,
+                mean, np.hstack([self._sqrt_cov, other._sqrt_cov]), cov, name="other"
             )
         return IndependentSum([self, other])
 
@@ -737,6 +749,15 @@ class _IndependentComponents(RandomVector):
     def _param_values(self):
         return {name: getattr(self, "_" + name) for name in self._params}
 
+    def _check_moments(self) -> None:
+        """Mean and variance must be finite float64 numbers (e.g. a rate of 1e-200 has a
+        variance that overflows): ``ValueError`` naming the parameters."""
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            ok = np.all(np.isfinite(self.mean)) and np.all(np.isfinite(self._variance()))
+        if not ok:
+            names = " / ".join(self._params)
+            raise ValueError(f"{names}: the mean or variance overflows float64; rescale the model")
+
     @property
     def dim(self) -> int:
         return int(getattr(self, "_" + self._params[0]).shape[0])
@@ -765,8 +786,13 @@ class _IndependentComponents(RandomVector):
         if F.shape == (d, d) and not np.any(F - np.diag(np.diag(F))):
             a = np.diag(F).copy()
             if np.all(a != 0):
-                out = self._scale_shift(a, c)
+                with np.errstate(over="ignore", invalid="ignore"):
+                    out = self._scale_shift(a, c)
                 if out is not None:
+                    try:
+                        out._check_moments()
+                    except ValueError:
+                        raise ValueError("F: the law of F x + c overflows float64; rescale the model") from None
                     return out
         return AffineRandomVector(self, F, c)
 
@@ -822,6 +848,7 @@ class Exponential(_IndependentComponents):
         rate = _positive(rate, "rate")
         self._rate = _readonly(rate)
         self._loc = _readonly(loc)
+        self._check_moments()
 
     @classmethod
     def from_mean(cls, mean, loc=None) -> "Exponential":
@@ -925,6 +952,7 @@ class Uniform(_IndependentComponents):
             )
         self._lower = _readonly(lower)
         self._upper = _readonly(upper)
+        self._check_moments()
 
     @property
     def lower(self) -> np.ndarray:
@@ -991,6 +1019,7 @@ class Laplace(_IndependentComponents):
         scale = _positive(scale, "scale")
         self._loc = _readonly(loc)
         self._scale = _readonly(scale)
+        self._check_moments()
 
     @property
     def loc(self) -> np.ndarray:
@@ -1059,8 +1088,17 @@ class AffineRandomVector(RandomVector):
         F = as_matrix(F, "F", shape=(None, base.dim))
         c = np.zeros(F.shape[0]) if c is None else as_vector(c, "c", dim=F.shape[0])
         if isinstance(base, AffineRandomVector):
-            F, c = F @ base._F, F @ base._c + c
+            with np.errstate(over="ignore", invalid="ignore"):
+                F, c = F @ base._F, F @ base._c + c
+            check_finite(F, "F", "the composed map")
+            check_finite(c, "c", "the composed offset")
             base = base._base
+        # moments of F y + c stay finite: |F| std(y) bounds every standard deviation
+        with np.errstate(over="ignore", invalid="ignore"):
+            spread = np.abs(F) @ base.std
+            centre = np.abs(F) @ np.abs(base.mean) + np.abs(c)
+        check_finite(spread * spread, "F", "the covariance of F x + c")
+        check_finite(centre, "F", "the mean of F x + c")
         self._base = base
         self._F = _readonly(F)
         self._c = _readonly(c)
@@ -1275,6 +1313,11 @@ class IndependentSum(RandomVector):
                 g = g._add_independent(h)
             gauss = [g]
         self._terms = tuple(others + gauss)
+        with np.errstate(over="ignore", invalid="ignore"):
+            spread = np.sum([t.std for t in self._terms], axis=0)
+            centre = np.sum([np.abs(t.mean) for t in self._terms], axis=0)
+        check_finite(spread * spread, "terms", "the covariance of the sum")
+        check_finite(centre, "terms", "the mean of the sum")
         self.is_log_concave = all(t.is_log_concave for t in self._terms)
         self.is_gaussian = all(t.is_gaussian for t in self._terms)
 

@@ -18,7 +18,7 @@ from typing import Optional
 import numpy as np
 from scipy import stats
 
-from .validation import as_generator, as_points, as_vector, check_positive_int
+from .validation import as_generator, as_points, as_real_array, as_vector, check_positive_int
 from .controller import AffineController
 
 __all__ = ["SimulationResult", "simulate", "binomial_interval"]
@@ -146,7 +146,7 @@ def simulate(
         P_in, q_in = system.input_set.A, system.input_set.b
     random_x0 = hasattr(x0, "sample") and hasattr(x0, "mean")
     if not random_x0:
-        x0_arr = np.asarray(x0, dtype=float)
+        x0_arr = as_real_array(x0, "x0")
         if x0_arr.ndim == 2:
             if x0_arr.shape[0] != n_samples:
                 raise ValueError(f"x0: expected {n_samples} rows (n_samples), got {x0_arr.shape[0]}")

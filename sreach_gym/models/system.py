@@ -21,7 +21,7 @@ from typing import Optional, Sequence, Tuple, Union
 import numpy as np
 import scipy.linalg
 
-from .validation import as_matrix, as_points, check_positive_int
+from .validation import as_matrix, as_points, as_real_array, check_finite, check_positive_int
 
 __all__ = ["LinearSystem", "c2d"]
 
@@ -76,10 +76,12 @@ def _matrix_sequence(spec, name: str, rows: Optional[int], cols: Optional[int]):
             f"{name}: callables are not accepted; pass a list with one matrix per time step"
         )
     try:
-        arr = np.asarray(spec, dtype=float)
-        ragged = False
-    except (ValueError, TypeError):
+        arr = np.asarray(spec)
+        ragged = arr.dtype == object and arr.ndim == 1
+    except ValueError:  # matrices of different shapes: checked one by one below
         arr, ragged = None, True
+    if not ragged:
+        arr = as_real_array(arr, name, "matrix")
     if ragged or arr.ndim == 3:
         mats = [as_matrix(M, f"{name}[{k}]", shape=(rows, cols)) for k, M in enumerate(spec)]
         if len(mats) == 0:
@@ -235,14 +237,14 @@ class LinearSystem:
     # ----------------------------------------------------------------- dynamics
     def step(self, x, u=None, w=None, k: int = 0) -> np.ndarray:
         """x_{k+1} = A_k x + B_k u + F_k w, batched over rows of ``x`` (and ``u``, ``w``)."""
-        x = np.asarray(x, dtype=float)
+        x = as_real_array(x, "x")
         out = x @ self.state_matrix(k).T
         if self.input_dim:
             if u is None:
                 raise ValueError("u: required for a controlled system")
-            out = out + np.asarray(u, dtype=float) @ self.input_matrix(k).T
+            out = out + as_real_array(u, "u") @ self.input_matrix(k).T
         if self.disturbance_dim and w is not None:
-            out = out + np.asarray(w, dtype=float) @ self.disturbance_matrix(k).T
+            out = out + as_real_array(w, "w") @ self.disturbance_matrix(k).T
         return out
 
     def transition(self, i: int, j: int) -> np.ndarray:
@@ -270,19 +272,23 @@ class LinearSystem:
         H = np.zeros((n * N, m * N))
         E = np.zeros((n * N, p * N))
         prev_A = np.eye(n)
-        for t in range(N):
-            At = self.state_matrix(t)
-            r = slice(n * t, n * (t + 1))
-            Abar[r] = At @ prev_A
-            prev_A = Abar[r]
-            if t > 0:
-                rp = slice(n * (t - 1), n * t)
-                # block row t = A_t · block row t-1 (columns s < t)   (3.3b)-(3.3c)
-                H[r, : m * t] = At @ H[rp, : m * t]
-                E[r, : p * t] = At @ E[rp, : p * t]
-            H[r, m * t : m * (t + 1)] = self.input_matrix(t)
-            E[r, p * t : p * (t + 1)] = self.disturbance_matrix(t)
-        for M in (Abar, H, E):
+        with np.errstate(over="ignore", invalid="ignore"):
+            for t in range(N):
+                At = self.state_matrix(t)
+                r = slice(n * t, n * (t + 1))
+                Abar[r] = At @ prev_A
+                prev_A = Abar[r]
+                if t > 0:
+                    rp = slice(n * (t - 1), n * t)
+                    # block row t = A_t · block row t-1 (columns s < t)   (3.3b)-(3.3c)
+                    H[r, : m * t] = At @ H[rp, : m * t]
+                    E[r, : p * t] = At @ E[rp, : p * t]
+                H[r, m * t : m * (t + 1)] = self.input_matrix(t)
+                E[r, p * t : p * (t + 1)] = self.disturbance_matrix(t)
+        for M, name, what in ((Abar, "A", "the lifted state matrix (products A_t ... A_0)"),
+                              (H, "B", "the lifted input matrix H"),
+                              (E, "F", "the lifted disturbance matrix E")):
+            check_finite(M, name, f"{what} for horizon {N}")
             M.setflags(write=False)
         self._lift_cache[N] = (Abar, H, E)
         return Abar, H, E

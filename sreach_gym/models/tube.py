@@ -15,13 +15,17 @@ from typing import List, Sequence, Tuple
 
 import numpy as np
 
-from .validation import as_points, check_positive_int
+from .validation import as_points, as_real_array, check_positive_int
 
 __all__ = ["TargetTube"]
 
 
+def _looks_like_polytope(P) -> bool:
+    return hasattr(P, "A") and hasattr(P, "b") and hasattr(P, "dim") and hasattr(P, "contains")
+
+
 def _check_polytope(P, name: str):
-    if not (hasattr(P, "A") and hasattr(P, "b") and hasattr(P, "dim") and hasattr(P, "contains")):
+    if not _looks_like_polytope(P):
         raise TypeError(f"{name}: expected a Polytope, got {type(P).__name__}")
     return P
 
@@ -39,7 +43,12 @@ class TargetTube:
     """
 
     def __init__(self, sets: Sequence):
-        sets = list(sets)
+        if _looks_like_polytope(sets) or isinstance(sets, (str, bytes)):
+            raise TypeError(f"sets: expected a sequence of Polytopes T_0..T_N, got {type(sets).__name__}")
+        try:
+            sets = list(sets)
+        except TypeError as exc:
+            raise TypeError(f"sets: expected a sequence of Polytopes T_0..T_N, got {type(sets).__name__}") from exc
         if len(sets) < 2:
             raise ValueError(
                 f"sets: a target tube needs at least two sets T_0, T_1 (horizon >= 1), got {len(sets)}"
@@ -141,7 +150,7 @@ class TargetTube:
         or (N, n) / (k, N, n) without x_0 — checked against T_1..T_N.
         Returns a bool, or a (k,) bool array.
         """
-        X = np.asarray(trajectories, dtype=float)
+        X = as_real_array(trajectories, "trajectories")
         single = X.ndim == 2
         if single:
             X = X[None]
