@@ -137,3 +137,124 @@ def test_case4_complex_input_is_a_type_error_naming_the_argument(build, name):
 def test_case4_moments_that_overflow_raise(build, name):
     with pytest.raises(ValueError, match=rf"^{name}: "):
         build()
+
+
+# ----------------------------------------------------------------------------------------
+# case 6: crashes → clear errors (char-fn grids, wrong argument types, ragged/empty input,
+# badly scaled polytopes)
+# ----------------------------------------------------------------------------------------
+def _box3():
+    return Polytope.box([-1.0] * 3, [1.0] * 3)
+
+
+def test_case6_char_fn_on_a_3d_box_with_a_deterministic_coordinate():
+    from safety_filters.reach import sreach_fwd
+
+    # x3 never moves: main tried to allocate a 74 TiB grid (std floored at 1e-12)
+    sys_ = LinearSystem(np.eye(3), disturbance=Gaussian(np.zeros(2), np.eye(2)),
+                        F=np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]))
+    p, _ = sreach_fwd("state-prob", sys_, np.zeros(3), 2, _box3(), method="char-fn")
+    exact = (2 * stats.norm.cdf(1 / np.sqrt(2)) - 1) ** 2
+    assert abs(p.probability - exact) <= max(p.error, 1e-6) + 1e-6
+
+
+def test_case6_char_fn_on_a_3d_box_with_badly_scaled_coordinates():
+    from safety_filters.reach import sreach_fwd
+
+    # std 1, 1e-2, 1e-4 against unit boxes: main allocated a 30 GiB grid (MemoryError)
+    sys_ = LinearSystem(np.eye(3), disturbance=Gaussian(np.zeros(3), np.diag([1.0, 1e-4, 1e-8])))
+    p, _ = sreach_fwd("state-prob", sys_, np.zeros(3), 2, _box3(), method="char-fn")
+    assert abs(p.probability - (2 * stats.norm.cdf(1 / np.sqrt(2)) - 1)) <= p.error + 1e-6
+
+
+def test_case6_char_fn_grid_too_large_is_refused_before_allocating():
+    from safety_filters.reach.charfun import box_probability_from_cf
+
+    g = Gaussian(np.zeros(3), np.diag([1.0, 1e-6, 1e-6]))
+    # not log-concave-marginalisable (log_concave=False): the grid would need ~1e13 points
+    with pytest.raises(ValueError, match=r"max_points: .*would need .* GiB.*method='monte-carlo'"):
+        box_probability_from_cf(g.characteristic_function, -np.ones(3), np.ones(3), g.mean, g.std)
+
+
+def test_case6_reach_problem_passed_as_system_is_a_type_error():
+    from safety_filters.reach import sreach_fwd
+
+    prob = _badly_scaled_problem()
+    with pytest.raises(TypeError, match=r"^system: expected a LinearSystem, got ReachProblem.*problem\.system"):
+        sreach_fwd("state-stoch", prob, np.zeros(2), 2)
+
+
+@pytest.mark.parametrize(
+    "build, exc, name",
+    [
+        (lambda: Gaussian([0, 0], [[1, 0], [0]]), ValueError, "cov"),
+        (lambda: Gaussian([0, [0, 1]], np.eye(2)), ValueError, "mean"),
+        (lambda: Polytope([[1, 0], [1]], [1, 1]), ValueError, "A"),
+        (lambda: Polytope.box([0, [1]], [1, 2]), ValueError, "lower"),
+        (lambda: AffineController(None, [[1], [2, 3]], 1, 1), ValueError, "d"),
+        (lambda: Ellipsoid([], []), ValueError, "center"),
+        (lambda: Ellipsoid(np.zeros(0), np.zeros((0, 0))), ValueError, "center"),
+        (lambda: TargetTube(Polytope.box([0], [1])), TypeError, "sets"),
+        (lambda: TargetTube(3), TypeError, "sets"),
+        (lambda: Gaussian("01", np.eye(2)), TypeError, "mean"),
+        (lambda: Polytope([[None]], [1.0]), TypeError, "A"),
+    ],
+)
+def test_case6_ragged_empty_and_non_numeric_input_named(build, exc, name):
+    with pytest.raises(exc, match=rf"^{name}: "):
+        build()
+
+
+@pytest.mark.parametrize("scale", [1e-100, 1e-170, 1e20, 1e250])
+def test_case6_badly_scaled_polytope_rows(scale):
+    from safety_filters.reach import sreach_point
+
+    A = scale * np.vstack([np.eye(2), -np.eye(2)])
+    P = Polytope(A, scale * np.ones(4))  # the box [-1, 1]^2 at any scale
+    assert P.equals(Polytope.box([-1, -1], [1, 1]))
+    np.testing.assert_allclose(P.support([[1.0, 0.0], [0.0, -1.0]]), [1.0, 1.0])
+    assert P.is_bounded() and P.volume() == pytest.approx(4.0)
+    system = LinearSystem(np.eye(2), np.eye(2), input_set=Polytope.box([-1, -1], [1, 1]),
+                          disturbance=Gaussian(np.zeros(2), 0.01 * np.eye(2)))
+    r = sreach_point(ReachProblem(system, TargetTube.viability(P, 3)), np.zeros(2), "chance-open")
+    # same tube as the unit box: P{|w| stays small} ≈ 1 (main: 0.0 or a HiGHS passModel error)
+    assert r.probability > 0.99
+
+
+# ----------------------------------------------------------------------------------------
+# case 7 (sreach_fwd part): options validated before any shortcut
+# ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "kwargs, exc, name",
+    [
+        (dict(accuracy=np.nan), ValueError, "accuracy"),
+        (dict(failure_probability=np.nan), ValueError, "failure_probability"),
+        (dict(method="bogus"), ValueError, "method"),
+        (dict(inputs=[np.nan, 0.0]), ValueError, "inputs"),
+        (dict(rng="seed"), TypeError, "rng"),
+    ],
+)
+@pytest.mark.parametrize("mode", ["state-prob", "concat-prob", "state-stoch"])
+def test_case7_fwd_options_checked_at_k0(kwargs, exc, name, mode):
+    from safety_filters.reach import sreach_fwd
+
+    system = LinearSystem(np.eye(2), np.eye(2), input_set=Polytope.box([-1, -1], [1, 1]),
+                          disturbance=Gaussian(np.zeros(2), np.eye(2)))
+    target = {"state-prob": Polytope.box([-1, -1], [1, 1]),
+              "concat-prob": TargetTube.viability(Polytope.box([-1, -1], [1, 1]), 1),
+              "state-stoch": None}[mode]
+    with pytest.raises(exc, match=rf"^{name}: "):
+        sreach_fwd(mode, system, np.zeros(2), 0, target, **kwargs)
+    # x_0 outside T_0 is a shortcut too
+    if mode == "concat-prob":
+        with pytest.raises(exc, match=rf"^{name}: "):
+            sreach_fwd(mode, system, np.full(2, 5.0), 1, target, **kwargs)
+
+
+@pytest.mark.parametrize("k", [np.nan, -1, 1.5, "2", True])
+def test_case7_fwd_time_checked(k):
+    from safety_filters.reach import sreach_fwd
+
+    system = LinearSystem(np.eye(1), disturbance=Gaussian([0.0], [[1.0]]))
+    with pytest.raises((TypeError, ValueError), match=r"^k: expected an integer time"):
+        sreach_fwd("state-stoch", system, [0.0], k)

@@ -35,6 +35,7 @@ the window, so the periodic copies of any box miss the mass.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,6 +66,12 @@ def _box_transform(t: np.ndarray, a: float, b: float) -> np.ndarray:
     return out
 
 
+def _tail_level(sigmas: float) -> float:
+    """Mass of a log-concave law beyond ``sigmas`` standard deviations on one coordinate
+    (at most 2 e^{1 - t}, Lovász–Vempala)."""
+    return float(min(1.0, 2.0 * math.exp(1.0 - sigmas)))
+
+
 def box_probability_from_cf(
     cf,
     lower,
@@ -75,6 +82,7 @@ def box_probability_from_cf(
     accuracy: float = 1e-3,
     tail_sigmas: float = 12.0,
     max_points: int = 4_000_000,
+    log_concave: bool = False,
 ) -> CharacteristicFunctionProbability:
     """P{lower ≤ x ≤ upper} from the characteristic function ``cf`` of x ∈ R^n.
 
@@ -89,6 +97,17 @@ def box_probability_from_cf(
         Mean and standard deviation of x (used to place the grid).
     accuracy : float
         Target difference between successive refinements.
+    max_points : int
+        Largest grid (frequencies, all bounded coordinates together). The size of every grid
+        is computed before it is allocated; when even the first one does not fit, a
+        ``ValueError`` states the size and memory it would need.
+    log_concave : bool
+        The law is log-concave. Then a coordinate whose window ``mean ± t std`` lies inside
+        its interval is marginalised (its mass outside is at most 2 e^{1 - t}, added to the
+        error, with t chosen so that this is below accuracy / 10) and one whose window misses
+        its interval gives probability ≈ 0; a deterministic coordinate (std 0) is always
+        decided exactly. This keeps the grid small when one coordinate is far narrower than
+        its box (the grid needs about (box width / std) points per coordinate).
     """
     lower = np.asarray(lower, dtype=float)
     upper = np.asarray(upper, dtype=float)
@@ -99,9 +118,23 @@ def box_probability_from_cf(
         raise ValueError("lower, upper, mean, std: expected vectors of the same length")
     if np.any(lower > upper):
         raise ValueError("lower, upper: expected lower <= upper")
-    bounded = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std)) and np.all(std >= 0)):
+        raise ValueError("mean, std: expected finite numbers (std >= 0)")
+    bounded = np.isfinite(lower) | np.isfinite(upper)
+    # coordinates decided without the grid: deterministic ones exactly; with a log-concave
+    # law, those whose window mean ± t·std is inside (or misses) the interval
+    t_marg = max(tail_sigmas, 1.0 + math.log(20.0 * max(n, 1) / accuracy))
+    half = np.where(std > 0, t_marg * std, 0.0) if log_concave else np.where(std > 0, np.inf, 0.0)
+    with np.errstate(invalid="ignore"):
+        inside = bounded & (mean - half >= lower) & (mean + half <= upper)
+        outside = bounded & ((mean + half < lower) | (mean - half > upper))
+    tail_err = _tail_level(t_marg) * float(np.count_nonzero(inside & (std > 0)))
+    if np.any(outside):
+        out_err = _tail_level(t_marg) if np.any(outside & (std > 0)) else 0.0
+        return CharacteristicFunctionProbability(0.0, out_err, 0)
+    bounded = np.flatnonzero(bounded & ~inside)
     if bounded.size == 0:
-        return CharacteristicFunctionProbability(1.0, 0.0, 0)
+        return CharacteristicFunctionProbability(1.0, min(tail_err, 1.0), 0)
     if bounded.size > 3:
         raise ValueError(
             f"lower, upper: at most 3 bounded coordinates are supported by the grid inversion, got {bounded.size}"
@@ -110,7 +143,7 @@ def box_probability_from_cf(
     a = lower[bounded].copy()
     b = upper[bounded].copy()
     mu = mean[bounded]
-    sd = np.maximum(std[bounded], 1e-12)
+    sd = np.maximum(std[bounded], 1e-300)
     # one-sided boxes: cap the open side far in the tail (mass beyond is below the tail level)
     a = np.where(np.isfinite(a), a, mu - tail_sigmas * sd)
     b = np.where(np.isfinite(b), b, mu + tail_sigmas * sd)
@@ -118,17 +151,23 @@ def box_probability_from_cf(
     half_span = np.maximum(np.abs(a - mu), np.abs(b - mu)) + tail_sigmas * sd
     h = 2 * np.pi / (2.0 * half_span + (b - a))
     centre = 0.5 * (a + b)
+    bytes_per_point = 8 * (d + n) + 16 * 3 + 8 * d  # points, t_full, complex values, axes
+
+    def grid_size(c) -> float:
+        """Points of the grid of half-width c/σ_i, computed before anything is allocated."""
+        k = np.ceil(c / (sd * h))
+        return float(np.prod(2.0 * k + 1.0))
 
     def trapezoid(c):
         # half-width T_i = c / σ_i along each bounded axis
+        if grid_size(c) > max_points:
+            return None, grid_size(c)
         axes = []
         for i in range(d):
             k = int(np.ceil(c / (sd[i] * h[i])))
             axes.append(np.arange(-k, k + 1) * h[i])
         grids = np.meshgrid(*axes, indexing="ij")
         pts = np.stack([g.ravel() for g in grids], axis=1)
-        if pts.shape[0] > max_points:
-            return None, pts.shape[0]
         t_full = np.zeros((pts.shape[0], n))
         t_full[:, bounded] = pts
         vals = np.asarray(cf(t_full), dtype=complex)
@@ -142,7 +181,13 @@ def box_probability_from_cf(
     c = 8.0
     prev, npts = trapezoid(c)
     if prev is None:
-        raise ValueError("max_points: the inversion grid does not fit; increase max_points")
+        raise ValueError(
+            f"max_points: the characteristic-function grid would need {npts:.3g} points "
+            f"(about {npts * bytes_per_point / 2**30:.3g} GiB) for {d} bounded coordinates with "
+            f"box widths {np.array2string(b - a, precision=3)} and standard deviations "
+            f"{np.array2string(sd, precision=3)} (about width / std points each), more than "
+            f"max_points = {max_points}; use method='monte-carlo' (or 'genz' for a Gaussian law)"
+        )
     err = np.inf
     while True:
         c *= 2.0
@@ -153,7 +198,7 @@ def box_probability_from_cf(
         prev, npts = cur, npts2
         if err <= accuracy:
             break
-    return CharacteristicFunctionProbability(float(np.clip(prev, 0.0, 1.0)), float(err), int(npts))
+    return CharacteristicFunctionProbability(float(np.clip(prev, 0.0, 1.0)), float(err + tail_err), int(npts))
 
 
 # --------------------------------------------------------------------------------------------

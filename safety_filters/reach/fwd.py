@@ -30,7 +30,7 @@ from typing import Optional
 
 import numpy as np
 
-from sreach_gym.models import AffineController, Gaussian, Polytope, TargetTube
+from sreach_gym.models import AffineController, Gaussian, LinearSystem, Polytope, ReachProblem, TargetTube
 from sreach_gym.models.validation import as_generator, as_vector, check_probability
 from sreach_gym.models.random_vectors import RandomVector, concatenate
 
@@ -40,6 +40,7 @@ from .genz import gaussian_polytope_probability
 __all__ = ["ForwardProbability", "sreach_fwd", "hoeffding_samples"]
 
 MODES = ("state-stoch", "concat-stoch", "state-prob", "concat-prob")
+METHODS = ("auto", "genz", "monte-carlo", "char-fn")
 
 
 @dataclass(frozen=True)
@@ -74,35 +75,53 @@ def hoeffding_samples(accuracy: float, failure_probability: float) -> int:
 
 
 
-def _affine_pieces(system, k: int, inputs):
-    """(Φ_k (n×n), c_U (n,), C_W (n×pk)) with x_k = Φ_k x0 + c_U + C_W W_{0:k}, for all j ≤ k
-    stacked: returns (Abar (nk×n), offset (nk,), Ew (nk×pk))."""
-    n, m, p = system.state_dim, system.input_dim, system.disturbance_dim
-    Abar, H, E = system.lifted(k)
-    offset = np.zeros(n * k)
-    Ew = np.array(E)
-    if m:
-        if inputs is None:
+def _check_time(k) -> int:
+    """The target time k: an integer >= 0 (a float with an integer value is accepted)."""
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer, float, np.floating)):
+        raise TypeError(f"k: expected an integer time >= 0, got {k!r}")
+    if not (math.isfinite(k) and float(k).is_integer() and k >= 0):
+        raise ValueError(f"k: expected an integer time >= 0, got {k!r}")
+    return int(k)
+
+
+def _check_inputs(system, inputs, k: int):
+    """Validate ``inputs`` for a horizon k (also when k = 0 and they are not used)."""
+    m, p = system.input_dim, system.disturbance_dim
+    if not m:
+        if inputs is not None:
+            raise ValueError("inputs: given for an uncontrolled system")
+        return None
+    if inputs is None:
+        if k > 0:
             raise ValueError(
                 "inputs: required for a controlled system (an open-loop input sequence "
                 "u_0..u_{k-1} of length m·k, or an AffineController)"
             )
-        if isinstance(inputs, AffineController):
-            if inputs.horizon < k or inputs.input_dim != m or inputs.disturbance_dim != p:
-                raise ValueError(
-                    f"inputs: expected a controller with horizon >= {k}, m = {m}, p = {p}"
-                )
-            d = inputs.d[: m * k]
-            Mk = inputs.M[: m * k, : p * k]  # causal, so truncation is exact
-            offset = H @ d
-            Ew = E + H @ Mk
-        else:
-            U = as_vector(inputs, "inputs")
-            if U.size < m * k:
-                raise ValueError(f"inputs: expected at least {m * k} numbers (m·k), got {U.size}")
-            offset = H @ U[: m * k]
+        return None
+    if isinstance(inputs, AffineController):
+        if inputs.horizon < k or inputs.input_dim != m or inputs.disturbance_dim != p:
+            raise ValueError(f"inputs: expected a controller with horizon >= {k}, m = {m}, p = {p}")
+        return inputs
+    U = as_vector(inputs, "inputs")
+    if U.size < m * k:
+        raise ValueError(f"inputs: expected at least {m * k} numbers (m·k), got {U.size}")
+    return U
+
+
+def _affine_pieces(system, k: int, inputs):
+    """(Φ_k (n×n), c_U (n,), C_W (n×pk)) with x_k = Φ_k x0 + c_U + C_W W_{0:k}, for all j ≤ k
+    stacked: returns (Abar (nk×n), offset (nk,), Ew (nk×pk)); ``inputs`` already checked."""
+    n, m, p = system.state_dim, system.input_dim, system.disturbance_dim
+    Abar, H, E = system.lifted(k)
+    offset = np.zeros(n * k)
+    Ew = np.array(E)
+    if isinstance(inputs, AffineController):
+        d = inputs.d[: m * k]
+        Mk = inputs.M[: m * k, : p * k]  # causal, so truncation is exact
+        offset = H @ d
+        Ew = E + H @ Mk
     elif inputs is not None:
-        raise ValueError("inputs: given for an uncontrolled system")
+        offset = H @ inputs[: m * k]
     return np.asarray(Abar), offset, Ew
 
 
@@ -136,6 +155,28 @@ def _distribution(system, x0, k: int, inputs, concat: bool):
     return W.affine(Ew, Abar @ x0_vec + offset), x0_vec
 
 
+def _check_target(mode: str, target, n: int, k: int) -> None:
+    """The target of a ``*-prob`` mode (``None`` for the ``*-stoch`` modes)."""
+    if mode.endswith("stoch"):
+        if target is not None:
+            raise ValueError(f"target: not used by mode {mode!r} (use {mode[:-5] + 'prob'!r})")
+        return
+    if mode == "state-prob":
+        if not isinstance(target, Polytope):
+            raise TypeError(f"target: expected a Polytope for 'state-prob', got {type(target).__name__}")
+        if target.dim != n:
+            raise ValueError(f"target: expected a set in R^{n}, got dimension {target.dim}")
+        if target.is_empty():
+            raise ValueError("target: the target set is empty")
+        return
+    if not isinstance(target, TargetTube):
+        raise TypeError(f"target: expected a TargetTube for 'concat-prob', got {type(target).__name__}")
+    if target.dim != n:
+        raise ValueError(f"target: expected a tube in R^{n}, got dimension {target.dim}")
+    if len(target) < k + 1:
+        raise ValueError(f"target: expected a tube with at least k + 1 = {k + 1} sets, got {len(target)}")
+
+
 def _probability(rv, G, h, method, accuracy, rng, failure_probability, box=None):
     """P{G x ≤ h} for x ~ rv."""
     if method == "auto":
@@ -160,7 +201,8 @@ def _probability(rv, G, h, method, accuracy, rng, failure_probability, box=None)
             raise ValueError("method: 'char-fn' needs an axis-aligned box target (state-prob)")
         lower, upper = box
         std = np.sqrt(np.maximum(np.diag(rv.cov), 0.0))
-        res = box_probability_from_cf(rv.characteristic_function, lower, upper, rv.mean, std, accuracy=accuracy)
+        res = box_probability_from_cf(rv.characteristic_function, lower, upper, rv.mean, std, accuracy=accuracy,
+                                      log_concave=bool(rv.is_log_concave))
         return ForwardProbability(res.probability, res.error, "char-fn", res.n_points)
     raise ValueError(f"method: expected 'auto', 'genz', 'monte-carlo' or 'char-fn', got {method!r}")
 
@@ -204,41 +246,38 @@ def sreach_fwd(
     RandomVector for the ``*-stoch`` modes; ``(ForwardProbability, RandomVector)`` for the
     ``*-prob`` modes.
     """
-    if mode not in MODES:
+    # every argument is validated before any shortcut (k = 0, x_0 outside T_0)
+    if not isinstance(mode, str) or mode not in MODES:
         raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
-    if isinstance(k, bool) or int(k) != k or k < 0:
-        raise ValueError(f"k: expected an integer time >= 0, got {k!r}")
-    k = int(k)
+    if not isinstance(system, LinearSystem):
+        hint = (" (pass problem.system, and problem.tube as the target of 'concat-prob')"
+                if isinstance(system, ReachProblem) else "")
+        raise TypeError(f"system: expected a LinearSystem, got {type(system).__name__}{hint}")
+    k = _check_time(k)
     if k > 0:
         system.check_horizon(k, "k")
+    if not isinstance(method, str) or method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    if accuracy is not None:
+        accuracy = check_probability(accuracy, "accuracy")
+    failure_probability = check_probability(failure_probability, "failure_probability")
+    rng = as_generator(rng)
+    inputs = _check_inputs(system, inputs, k)
+    _check_target(mode, target, system.state_dim, k)
     concat = mode.startswith("concat")
     rv, x0_vec = _distribution(system, x0, k, inputs, concat)
     if mode.endswith("stoch"):
         return rv
     if accuracy is None:
         accuracy = 1e-2 if method == "monte-carlo" or (method == "auto" and not isinstance(rv, Gaussian)) else 1e-3
-    check_probability(accuracy, "accuracy")
-    check_probability(failure_probability, "failure_probability")
     n = system.state_dim
 
     if mode == "state-prob":
-        if not isinstance(target, Polytope):
-            raise TypeError(f"target: expected a Polytope for 'state-prob', got {type(target).__name__}")
-        if target.dim != n:
-            raise ValueError(f"target: expected a set in R^{n}, got dimension {target.dim}")
-        if target.is_empty():
-            raise ValueError("target: the target set is empty")
         if k == 0 and x0_vec is not None:
             return ForwardProbability(float(target.contains(x0_vec)), 0.0, "exact"), rv
         return _probability(rv, target.A, target.b, method, accuracy, rng, failure_probability, target.box_bounds()), rv
 
     # concat-prob: x_j ∈ T_j for j = 0..k
-    if not isinstance(target, TargetTube):
-        raise TypeError(f"target: expected a TargetTube for 'concat-prob', got {type(target).__name__}")
-    if target.dim != n:
-        raise ValueError(f"target: expected a tube in R^{n}, got dimension {target.dim}")
-    if len(target) < k + 1:
-        raise ValueError(f"target: expected a tube with at least k + 1 = {k + 1} sets, got {len(target)}")
     if x0_vec is not None:
         # x_0 is known: check T_0 directly and integrate x_1..x_k only (no singular block)
         if not target.contains_initial(x0_vec):

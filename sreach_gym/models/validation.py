@@ -71,7 +71,7 @@ def as_real_array(x, name: str, what: str = "array") -> np.ndarray:
     if kind == "c" or (kind == "O" and any(isinstance(v, (complex, np.complexfloating)) for v in arr.flat)):
         raise TypeError(f"{name}: expected real numbers, got complex values (take .real explicitly)")
     if kind not in "biuf":
-        if kind != "O":
+        if kind != "O" or any(v is None for v in arr.flat):  # numpy would turn None into NaN
             raise TypeError(f"{name}: expected a numeric {what}, got dtype {arr.dtype}")
         try:
             return arr.astype(float)
