@@ -89,21 +89,28 @@ Method
    reuse its engines (their set-up costs 0.2-2 ms).  In our tests both sequences needed
    similar numbers of points for polytopes with many facets; Sobol' was better for box
    tubes at small point counts.  With :math:`R`
-   randomisations of :math:`n` points the estimate is the mean of the :math:`R` rule means,
-   and the reported error is 3 standard errors of that mean.  The number of points grows
-   geometrically (by a factor between 1.25 and 8 predicted from the smallest error of the
-   queries still active) until
-   the error is :math:`\le` ``accuracy`` for every query of a batch; queries that
-   have met it are frozen.  If ``max_points`` is reached first, the error actually achieved
-   is reported and an :class:`AccuracyWarning` is issued.
+   randomisations of :math:`n` points the estimate is the mean of the :math:`R` rule means
+   and its error the half-width of a two-sided 99.5 % Student-t interval,
+   :math:`t_{R-1}(0.9975)\, s/\sqrt{R}` (3.69 standard errors for :math:`R = 10`).  The
+   number of points grows geometrically (by a factor between 1.25 and 8 predicted from the
+   smallest error of the queries still active) until the error is :math:`\le` ``accuracy``
+   for every query of a batch; queries that have met it are frozen.  If ``max_points`` is
+   reached first, the error actually achieved is reported and an :class:`AccuracyWarning`
+   is issued.
 
-   The error is an *estimate*: with 10 randomisations the standard error itself is known
-   to about ±25 %, and stopping as soon as it falls below ``accuracy`` favours
-   underestimates.  Over 200 seeds the true error exceeded the reported one in 0.5-1.5 %
-   (``accuracy=1e-3``) and 4-5.5 % (``1e-4``) of the runs for the lattice and in 0.5-2 %
-   for Sobol' (equicorrelated orthant in :math:`\mathbb{R}^5`), and in about 8 % (lattice)
-   and 2-4 % (Sobol') for a polygon in :math:`\mathbb{R}^2`, whose integral is
-   one-dimensional and whose randomly shifted lattice error is far from normal.
+6. **A reported error that covers.**  Three standard errors do not make a 99 % bound: with
+   10 randomisations the standard error is itself known to about ±25 % (normal replicates
+   exceed 3 s.e. in 1.5 % of runs), stopping at the first round whose estimated error is
+   below ``accuracy`` selects underestimates, and the rule means of a randomly shifted
+   lattice are far from normal when the integral has few effective dimensions (a polygon in
+   :math:`\mathbb{R}^2`; a tube whose bounds are mostly far).  On main, over 200-400 seeds,
+   the true error exceeded the reported 3 s.e. in 3 % of the runs for 40 half-spaces in
+   :math:`\mathbb{R}^{10}`, 4.5 % for a CWH tube and 3.75 % for a hexagon
+   (``benchmarks/bench_genz_coverage.py``).  Two changes close the gap: the Student-t
+   quantile above, and the slack the caller granted is used — an error estimate ``e`` below
+   the accuracy is reported as :math:`\min(\text{accuracy}, 2e)` (never above the accuracy
+   that was asked for; above it, ``e`` itself).  The benchmark's measured coverage with
+   these rules is printed in its output and quoted in its docstring.
    :attr:`PolytopeProbability.lower` subtracts the reported error, as SReachTools does.
 
 Fixed points
@@ -155,6 +162,27 @@ _CHUNK_MIN, _CHUNK_MAX = 1 << 10, 1 << 15  # columns (queries x points) per eval
 _DEFAULT_MIN_PER_RAND = 1 << 8
 _GROWTH_EXP = 1.25  # next n = n * (err / accuracy) ** _GROWTH_EXP (assumed decay n ** -0.8)
 _DEFAULT_MAX_PER_RAND = 1 << _LOG2_NMAX
+_ERROR_CONFIDENCE = 0.995  # two-sided level of the Student-t interval behind ``error``
+_SLACK_INFLATION = 2.0  # an error below the accuracy is reported as min(accuracy, 2 x error)
+
+
+def _error_factor(R):
+    """Student-t quantile t_{R-1}(1 - (1 - 0.995)/2) multiplying the standard error of the
+    mean of R randomisations (3.69 for R = 10; 3 standard errors would cover only 98.5 %
+    of normal replicates at R = 10, before any stopping bias)."""
+    return float(special.stdtrit(R - 1, 0.5 + 0.5 * _ERROR_CONFIDENCE))
+
+
+def _reported_error(err, accuracy):
+    """The error reported after the adaptive loop: ``max(err, min(accuracy, 2 err))``.
+
+    Stopping at the first round whose estimated error is below the accuracy selects
+    underestimates, and randomly shifted lattices in few effective dimensions have strongly
+    non-normal replicate means; both are absorbed by using the slack the caller granted:
+    an error estimate below ``accuracy`` is raised towards it (at most doubled), which
+    never exceeds the requested accuracy.
+    """
+    return np.maximum(err, np.minimum(accuracy, _SLACK_INFLATION * err))
 
 
 class AccuracyWarning(RuntimeWarning):
@@ -175,7 +203,10 @@ class PolytopeProbability:
     probability : float or ndarray, shape (K,)
         The estimate (a float for a single query).
     error : float or ndarray, shape (K,)
-        Three standard errors over the randomisations (0 where the value is exact).
+        Half-width of a two-sided 99.5 % Student-t interval over the randomisations
+        (3.69 standard errors for 10 randomisations), raised to ``min(accuracy, 2 error)``
+        when it is below the accuracy (module docstring, step 6); 0 where the value is
+        exact.
     n_points : int
         QMC points per query used in the end, all randomisations together (the largest
         count over a batch; 0 when no query needed integration).
@@ -1082,7 +1113,7 @@ class GaussianPolytopeIntegrator:
             Right-hand side(s); defaults to the integrator's ``h``.  ``+inf`` disables a
             facet, ``-inf`` gives probability 0.
         accuracy : float in (0, 1), default 1e-3
-            Target for the error (3 standard errors) of every query.
+            Target for the reported error of every query (module docstring, steps 5-6).
         min_points, max_points : int, optional
             Points per query, all randomisations together, of the first round and the
             cap (defaults ``256 * n_randomizations`` and ``2**20 * n_randomizations``, which
@@ -1154,7 +1185,7 @@ class GaussianPolytopeIntegrator:
             n_q[act] = n_have
             means = sums[act] / n_have
             est[act] = means.mean(axis=1)
-            err[act] = 3.0 * means.std(axis=1, ddof=1) / math.sqrt(R)
+            err[act] = _error_factor(R) * means.std(axis=1, ddof=1) / math.sqrt(R)
             done = err[act] <= accuracy
             act = act[~done]
             if act.size == 0 or n_have >= nmax:
@@ -1171,7 +1202,7 @@ class GaussianPolytopeIntegrator:
                 AccuracyWarning,
                 stacklevel=3,
             )
-        return np.clip(est, 0.0, 1.0), err, int(n_q.max() * R)
+        return np.clip(est, 0.0, 1.0), _reported_error(err, accuracy), int(n_q.max() * R)
 
     @staticmethod
     def _sums(red, betaT, seq, count):
@@ -1223,7 +1254,8 @@ class FixedPointsEstimator:
     Created by :meth:`GaussianPolytopeIntegrator.fixed_points`.  The same points and the same
     variable ordering are used for every call, so :math:`\hat p` is a deterministic,
     continuous, piecewise-smooth function of the mean and of ``h`` (suitable for an
-    optimiser); :attr:`error` of a call is still 3 standard errors over the randomisations.
+    optimiser); :attr:`error` of a call is the Student-t half-width over the randomisations
+    (step 5 of the module docstring; no accuracy, so no slack is used).
 
     Attributes
     ----------
@@ -1288,7 +1320,7 @@ class FixedPointsEstimator:
             means = sums / n
             prob[live] = means.mean(axis=1)
             if not closed:
-                err[live] = 3.0 * means.std(axis=1, ddof=1) / math.sqrt(R)
+                err[live] = _error_factor(R) * means.std(axis=1, ddof=1) / math.sqrt(R)
         out = PolytopeProbability(float(prob[0]), float(err[0]), self.n_points) if single \
             else PolytopeProbability(prob, err, self.n_points)
         if not grad:
@@ -1345,8 +1377,7 @@ def gaussian_polytope_probability(G, h, mean, cov, *, accuracy=1e-3, rng=None, n
 
     Genz's method for linear constraints with a possibly singular covariance (see the
     module docstring): rank-r factor, reduction to an r-dimensional lower-echelon system,
-    separation of variables and randomised quasi-Monte Carlo with a 3-standard-error
-    estimate.
+    separation of variables and randomised quasi-Monte Carlo with a Student-t error bound.
 
     Parameters
     ----------
@@ -1359,7 +1390,8 @@ def gaussian_polytope_probability(G, h, mean, cov, *, accuracy=1e-3, rng=None, n
     cov : array_like, shape (d, d)
         Positive semidefinite covariance, possibly singular.
     accuracy : float in (0, 1), default 1e-3
-        Target for the reported error (3 standard errors) of every query.
+        Target for the reported error of every query (a 99.5 % Student-t half-width over
+        the randomisations, see the module docstring, steps 5-6).
     rng : numpy.random.Generator, int or None
         Randomisation source; a fixed seed gives a reproducible result.
     n_randomizations : int, default 10

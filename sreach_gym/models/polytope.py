@@ -22,6 +22,7 @@ from .validation import as_matrix, as_points, as_real_array, as_vector, check_po
 __all__ = ["Polytope"]
 
 _LP_TOL = 1e-9
+_LP_INFINITY = 1e20  # HiGHS's infinite_bound: |bounds| beyond it are infinite
 
 
 # --------------------------------------------------------------------------------------------
@@ -127,6 +128,25 @@ def order_ccw(V) -> np.ndarray:
     return V[np.argsort(ang)]
 
 
+def _check_lp_range(A: np.ndarray, b: np.ndarray) -> None:
+    """Refuse a half-space ``a x <= b`` (a != 0) at distance beyond the LP solver's range from
+    the origin on the wrong side (``b / ||a|| < -1e20``): HiGHS treats such bounds as infinite
+    and rejects the model. (Beyond ``+1e20`` a row is void for HiGHS, which is harmless.)"""
+    if not A.shape[0]:
+        return
+    nrm = row_norms(A)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        dist = np.where(nrm > 0, b / np.where(nrm > 0, nrm, 1.0), 0.0)
+    far = np.flatnonzero((dist < -_LP_INFINITY) & (b > -np.inf))
+    if far.size:
+        i = int(far[0])
+        raise ValueError(
+            f"b: the half-space of row {i} lies at distance {-float(dist[i]):.3g} from the origin "
+            f"(b_i / ||a_i||), beyond the {_LP_INFINITY:g} range of the LP solver; shift or rescale "
+            "the coordinates"
+        )
+
+
 class Polytope:
     r"""Convex polyhedron :math:`\{x \in \mathbb{R}^n : A x \le b\}` (H-representation).
 
@@ -201,6 +221,7 @@ class Polytope:
         if np.any(np.isnan(b_arr)):
             raise ValueError("b: expected numbers or +inf, got NaN")
         A_arr, b_arr = _rescale_rows(A_arr, b_arr)
+        _check_lp_range(A_arr, b_arr)
         keep = b_arr < np.inf
         A_arr, b_arr = A_arr[keep], b_arr[keep]
         if np.any(b_arr == -np.inf):

@@ -70,6 +70,7 @@ from .validation import (
     as_points,
     as_real_array,
     as_vector,
+    check_allocation,
     check_finite,
     check_positive_int,
     psd_factor,
@@ -699,6 +700,8 @@ class Gaussian(RandomVector):
         )
 
     def _iid(self, N):
+        d, r = self._sqrt_cov.shape
+        check_allocation(float(N * d) * N * (d + r), "N", f"the covariance of {N} i.i.d. copies (dense)")
         eye = np.eye(N)
         return Gaussian._from_factor(
             np.tile(self._mean, N), np.kron(eye, self._sqrt_cov), np.kron(eye, self._cov),
@@ -884,7 +887,7 @@ class Exponential(_IndependentComponents):
         return self._loc + 1.0 / self._rate
 
     def _variance(self):
-        return 1.0 / self._rate**2
+        return (1.0 / self._rate) ** 2
 
     @property
     def support_bounds(self):
@@ -1096,8 +1099,9 @@ class AffineRandomVector(RandomVector):
         # moments of F y + c stay finite: |F| std(y) bounds every standard deviation
         with np.errstate(over="ignore", invalid="ignore"):
             spread = np.abs(F) @ base.std
+            spread2 = spread * spread
             centre = np.abs(F) @ np.abs(base.mean) + np.abs(c)
-        check_finite(spread * spread, "F", "the covariance of F x + c")
+        check_finite(spread2, "F", "the covariance of F x + c")
         check_finite(centre, "F", "the mean of F x + c")
         self._base = base
         self._F = _readonly(F)
@@ -1170,6 +1174,8 @@ class AffineRandomVector(RandomVector):
         return AffineRandomVector(self, F, c)
 
     def _iid(self, N):
+        check_allocation(float(N * self._F.shape[0]) * N * self._F.shape[1], "N",
+                         f"the map of {N} i.i.d. copies (dense)")
         eye = np.eye(N)
         return AffineRandomVector(self._base.iid(N), np.kron(eye, self._F), np.tile(self._c, N))
 
@@ -1315,8 +1321,9 @@ class IndependentSum(RandomVector):
         self._terms = tuple(others + gauss)
         with np.errstate(over="ignore", invalid="ignore"):
             spread = np.sum([t.std for t in self._terms], axis=0)
+            spread2 = spread * spread
             centre = np.sum([np.abs(t.mean) for t in self._terms], axis=0)
-        check_finite(spread * spread, "terms", "the covariance of the sum")
+        check_finite(spread2, "terms", "the covariance of the sum")
         check_finite(centre, "terms", "the mean of the sum")
         self.is_log_concave = all(t.is_log_concave for t in self._terms)
         self.is_gaussian = all(t.is_gaussian for t in self._terms)

@@ -21,7 +21,7 @@ from typing import Optional, Sequence, Tuple, Union
 import numpy as np
 import scipy.linalg
 
-from .validation import as_matrix, as_points, as_real_array, check_finite, check_positive_int
+from .validation import as_matrix, as_points, as_real_array, check_allocation, check_finite, check_positive_int
 
 __all__ = ["LinearSystem", "c2d"]
 
@@ -268,6 +268,8 @@ class LinearSystem:
         if N in self._lift_cache:
             return self._lift_cache[N]
         n, m, p = self.state_dim, self.input_dim, self.disturbance_dim
+        check_allocation(n * N * (n + m * N + p * N), "N",
+                         f"the dense lifted matrices (Ā, H, E) of horizon {N} ({n * N} rows)")
         Abar = np.zeros((n * N, n))
         H = np.zeros((n * N, m * N))
         E = np.zeros((n * N, p * N))
@@ -298,6 +300,9 @@ class LinearSystem:
         N = self.check_horizon(N)
         if self.input_set is None:
             return np.zeros((0, 0)), np.zeros(0)
+        q_rows = self.input_set.A.shape[0]
+        check_allocation(q_rows * N * (self.input_dim * N + 1), "N",
+                         f"the dense lifted input constraints of horizon {N}")
         P = np.kron(np.eye(N), self.input_set.A)
         q = np.tile(self.input_set.b, N)
         return P, q

@@ -14,6 +14,7 @@ coordinate's own scale, never relative to the largest eigenvalue alone (see its 
 
 from __future__ import annotations
 
+import math
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
@@ -27,6 +28,8 @@ __all__ = [
     "check_positive_int",
     "as_generator",
     "check_finite",
+    "check_allocation",
+    "MAX_DENSE_BYTES",
     "row_norms",
     "psd_factor",
     "SYMMETRY_TOL",
@@ -80,6 +83,22 @@ def as_real_array(x, name: str, what: str = "array") -> np.ndarray:
         except (TypeError, ValueError) as exc:
             raise TypeError(f"{name}: expected a numeric {what}, got {type(x).__name__} of non-numbers") from exc
     return arr.astype(float, copy=False)
+
+
+#: Largest dense float64 allocation a model method makes before refusing (bytes); a module
+#: attribute, so a user with more memory may raise it.
+MAX_DENSE_BYTES = 4 * 2**30
+
+
+def check_allocation(n_floats: float, name: str, what: str) -> None:
+    """Refuse (``ValueError`` naming ``name``) a dense allocation of ``n_floats`` float64
+    numbers above :data:`MAX_DENSE_BYTES`, before it is attempted."""
+    need = 8.0 * float(n_floats)
+    if need > MAX_DENSE_BYTES:
+        raise ValueError(
+            f"{name}: {what} would need {need / 2**30:.3g} GiB (more than "
+            f"sreach_gym.models.validation.MAX_DENSE_BYTES = {MAX_DENSE_BYTES / 2**30:.3g} GiB)"
+        )
 
 
 def check_finite(arr: np.ndarray, name: str, what: str) -> np.ndarray:
@@ -297,7 +316,7 @@ def psd_factor(
             )
         # rows of zero variance must vanish (Cauchy-Schwarz: M_ij^2 <= M_ii M_jj)
         off = np.abs(M[zero])
-        limit = np.sqrt(neg_tol * np.where(live, diag, neg_tol))[None, :]
+        limit = (math.sqrt(neg_tol) * np.sqrt(np.where(live, diag, neg_tol)))[None, :]
         if strict and np.any(off > limit):
             i, j = (int(v) for v in np.argwhere(off > limit)[0])
             i = int(np.flatnonzero(zero)[i])
