@@ -422,7 +422,7 @@ def test_fast_cbc_matches_brute_force_small():
         (dict(mean=[np.inf, 0.0]), ValueError, "mean"),
         (dict(cov=np.eye(3)), ValueError, "cov"),
         (dict(cov=[[1.0, 0.5], [0.0, 1.0]]), ValueError, "cov"),
-        (dict(cov=[[1.0, 2.0], [2.0, 1.0]]), ValueError, "smallest eigenvalue"),
+        (dict(cov=[[1.0, 2.0], [2.0, 1.0]]), ValueError, "cov: expected a positive semidefinite.*eigenvalue -1"),
         (dict(cov=[[1.0, np.nan], [np.nan, 1.0]]), ValueError, "cov"),
         (dict(accuracy=0.0), ValueError, "accuracy"),
         (dict(accuracy=1.5), ValueError, "accuracy"),
@@ -459,3 +459,33 @@ def test_fixed_reordering_option():
     a = GaussianPolytopeIntegrator(G, cov, h=h, rng=0, reorder="fixed").probability(accuracy=2e-3)
     b = GaussianPolytopeIntegrator(G, cov, h=h, rng=0).probability(accuracy=2e-3)
     assert abs(a.probability - b.probability) <= a.error + b.error
+
+
+def test_reported_error_covers_the_truth_in_99_percent_of_runs():
+    """Issue 12 item 9: |estimate - truth| <= error in >= 99 % of runs.
+
+    A correlated 2-D box (a one-dimensional integral after the reduction, where randomly
+    shifted lattice errors are far from normal); truth by adaptive quadrature of
+    ∫ φ(x1) [Φ((u2 - ρ x1)/s) - Φ((l2 - ρ x1)/s)] dx1. Binomial margin: with coverage exactly
+    99 %, 600 runs miss 12 times or more with probability 0.0195, so ``misses <= 11`` accepts
+    any coverage >= 99 % except with that probability (main missed 17 times: 97.2 %)."""
+    from scipy import special
+
+    rho = 0.6
+    s = math.sqrt(1 - rho**2)
+    lo, up = np.array([-0.8, -1.2]), np.array([1.0, 0.5])
+
+    def f(x):
+        return math.exp(-0.5 * x * x) / math.sqrt(2 * math.pi) * (
+            special.ndtr((up[1] - rho * x) / s) - special.ndtr((lo[1] - rho * x) / s))
+
+    truth = integrate.quad(f, lo[0], up[0], epsabs=1e-14, epsrel=1e-13)[0]
+    G = np.vstack([np.eye(2), -np.eye(2)])
+    h = np.concatenate([up, -lo])
+    cov = np.array([[1.0, rho], [rho, 1.0]])
+    misses = 0
+    for seed in range(600):
+        r = gaussian_polytope_probability(G, h, np.zeros(2), cov, accuracy=1e-3, rng=seed)
+        assert r.error <= 1e-3
+        misses += abs(r.probability - truth) > r.error
+    assert misses <= 11, misses

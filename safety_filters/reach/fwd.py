@@ -47,7 +47,7 @@ METHODS = ("auto", "genz", "monte-carlo", "char-fn")
 class ForwardProbability:
     """A probability with its error.
 
-    ``error`` is 3 standard errors (``"genz"``), the Hoeffding half-width at confidence
+    ``error`` is Genz's Student-t error bound (``"genz"``), the Hoeffding half-width at confidence
     1 − ``failure_probability`` (``"monte-carlo"``), or the refinement difference
     (``"char-fn"``). ``lower`` is the conservative value any lower bound may use.
     """

@@ -18,14 +18,18 @@ Method
 ------
 1. **Rank-r factor.**  :math:`\Sigma` is scaled to a correlation matrix
    :math:`R = D^{-1}\Sigma D^{-1}`, :math:`D = \operatorname{diag}(\Sigma)^{1/2}` (components with zero
-   variance are left unscaled), and :math:`R = V \Lambda V^\top` is computed with
-   ``numpy.linalg.eigh``.  Eigenvalues :math:`\lambda_i \le 10^{-10}\lambda_{\max}` are taken as
-   zero (Genz's singularity tolerance), which gives :math:`X = \mu + C Z` with
-   :math:`C = D V_+ \Lambda_+^{1/2}` (:math:`d\times r`) and :math:`Z \sim \mathcal{N}(0, I_r)`.
+   variance are deterministic), and :math:`R = V \Lambda V^\top` is computed with
+   ``numpy.linalg.eigh`` (:func:`sreach_gym.models.validation.psd_factor`, the factorisation
+   every model class uses).  Eigenvalues :math:`\lambda_i \le 10^{-10}` of :math:`R` (unit
+   diagonal: relative to each coordinate's own variance, never to the largest eigenvalue of
+   :math:`\Sigma`) are taken as zero (Genz's singularity tolerance), which gives
+   :math:`X = \mu + C Z` with :math:`C = D V_+ \Lambda_+^{1/2}` (:math:`d\times r`) and
+   :math:`Z \sim \mathcal{N}(0, I_r)`.
    Hence :math:`G X \le h \iff A Z \le b` with :math:`A = G C` and :math:`b = h - G\mu`.
-2. **Deterministic constraints.**  A row with :math:`\|a_i\| \le 10^{-10}\|G_i D\|\lambda_{\max}^{1/2}`
-   does not depend on :math:`Z`: every query with :math:`b_i < -10^{-10}(|h_i| + |G_i||\mu|)`
-   has probability exactly 0, and the row is dropped otherwise.
+2. **Deterministic constraints.**  A row with :math:`\|a_i\| \le 10^{-10}\|G_i D\|` (its
+   own scale) does not depend on :math:`Z`: every query with
+   :math:`b_i < -10^{-10}(|h_i| + |G_i||\mu|)` has probability exactly 0, and the row is
+   dropped otherwise.
 3. **Reduction to an r-dimensional lower-echelon system.**  Rows are normalised,
    :math:`\hat a_i = a_i/\|a_i\|`, :math:`\hat b_i = b_i/\|a_i\|`.  A greedy sequence of Householder
    reflections acting on the columns (an orthogonal change of variables
@@ -132,6 +136,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special
 
+from sreach_gym.models.validation import psd_factor
+
 __all__ = [
     "AccuracyWarning",
     "FixedPointsEstimator",
@@ -142,9 +148,8 @@ __all__ = [
 ]
 
 # Tolerances (see the module docstring).
-_RANK_TOL = 1e-10  # eigenvalues of the correlation matrix <= tol * max are zero
-_NEG_EIG_TOL = 1e-12  # eigenvalue < -tol * max  =>  not positive semidefinite
-_SYM_TOL = 1e-8  # |cov - cov.T| <= tol * max|cov|
+_RANK_TOL = 1e-10  # eigenvalues of the correlation matrix (unit diagonal) <= tol are zero
+_SYM_TOL = 1e-8  # |cov_ij - cov_ji| <= tol * sqrt(cov_ii cov_jj)
 _DET_ROW_TOL = 1e-10  # ||G_i C|| <= tol * ||G_i D|| sqrt(lambda_max)  =>  deterministic row
 _DET_B_TOL = 1e-10  # deterministic row violated if b_i < -tol (|h_i| + |G_i| |mu|)
 _FOLD_TOL = 1e-10  # residual norm of a unit row below which it is folded
@@ -885,7 +890,13 @@ def _per_rand_points(total, n_rand, name, cap, pow2=False):
 
 
 def _factor_cov(cov, d):
-    """Validate ``cov`` and return (C, D, lam_max): X = mu + C Z (module docstring, step 1)."""
+    """Validate ``cov`` and return (C, D): X = mu + C Z (module docstring, step 1).
+
+    The factor is the project's one equilibrated factorisation
+    (:func:`sreach_gym.models.validation.psd_factor`) with Genz's tolerances: every decision
+    is made at each coordinate's own scale, so a coordinate with a tiny variance next to a
+    huge one keeps it.
+    """
     cov = _float_array(cov, "cov")
     if cov.ndim == 0 and d == 1:
         cov = cov.reshape(1, 1)
@@ -893,27 +904,10 @@ def _factor_cov(cov, d):
         raise ValueError(f"cov: expected shape ({d}, {d}) to match G, got {cov.shape}")
     if not np.all(np.isfinite(cov)):
         raise ValueError("cov: contains NaN or infinite values")
-    scale = float(np.max(np.abs(cov))) if d else 0.0
-    if d and np.max(np.abs(cov - cov.T)) > _SYM_TOL * scale:
-        raise ValueError(f"cov: not symmetric (max |cov - cov.T| = {np.max(np.abs(cov - cov.T)):.3e})")
-    if d == 0 or scale == 0.0:
-        return np.zeros((d, 0)), np.zeros(d), 0.0
-    cov = 0.5 * (cov + cov.T)
-    diag = np.diag(cov).copy()
-    Dinv = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), 1.0)
-    D = np.where(diag > 0, np.sqrt(np.maximum(diag, 0.0)), 1.0)
-    corr = cov * Dinv[:, None] * Dinv[None, :]
-    lam, V = np.linalg.eigh(corr)
-    lam_max = float(lam[-1])
-    if lam_max <= 0.0 or lam[0] < -_NEG_EIG_TOL * lam_max or np.any(diag < 0):
-        lmin = float(np.linalg.eigvalsh(cov)[0])
-        raise ValueError(
-            f"cov: not positive semidefinite (smallest eigenvalue {lmin:.6g}; "
-            f"of the correlation matrix: {float(lam[0]):.6g})"
-        )
-    keep = lam > _RANK_TOL * lam_max
-    C = (D[:, None] * V[:, keep]) * np.sqrt(lam[keep])[None, :]
-    return C, np.where(diag > 0, D, 0.0), lam_max
+    if d == 0:
+        return np.zeros((0, 0)), np.zeros(0)
+    cov, C, _ = psd_factor(cov, "cov", symmetry_tol=_SYM_TOL, eigenvalue_tol=_RANK_TOL)
+    return C, np.sqrt(np.diag(cov))
 
 
 # ----------------------------------------------------------------------------------------
@@ -986,12 +980,12 @@ class GaussianPolytopeIntegrator:
             raise ValueError(f"reorder: expected 'batch' or 'fixed', got {reorder!r}")
         self.sequence, self.reorder = sequence, reorder
         self._rng = _as_rng(rng)
-        C, D, lam_max = _factor_cov(cov, self.d)
+        C, D = _factor_cov(cov, self.d)
         self.C = C
         self.rank = C.shape[1]
         A = G @ C
         norms = np.sqrt(np.einsum("ij,ij->i", A, A))
-        scale = np.linalg.norm(G * D[None, :], axis=1) * math.sqrt(max(lam_max, 0.0))
+        scale = np.linalg.norm(G * D[None, :], axis=1)  # the row's own scale, ||G_i D||
         det = norms <= _DET_ROW_TOL * scale
         self._det = np.flatnonzero(det)
         self._kept = np.flatnonzero(~det)
