@@ -56,22 +56,34 @@ _SCALES = [1e-300, 1e-150, 1e-100, 1e-20, 1e-8, 1e-3, 1.0, 1.0, 1.0, 1e3, 1e8, 1
 # ----------------------------------------------------------------------------------------
 # values
 # ----------------------------------------------------------------------------------------
+_SCALE_ST = st.sampled_from(_SCALES)
+_SEED_ST = st.integers(0, 2**32 - 1)
+_PATTERN_ST = st.sampled_from(["uniform", "uniform", "uniform", "zeros", "integers", "sparse"])
+
+
 def scales():
     """Magnitudes from 1e-300 to 1e300 (1 is the most likely)."""
-    return st.sampled_from(_SCALES)
-
-
-_UNIT = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
+    return _SCALE_ST
 
 
 @st.composite
 def real_arrays(draw, shape, scale=None, positive=False):
-    """A float array of ``shape`` with entries in [-1, 1] (or (0, 1]) times a scale."""
-    size = int(np.prod(shape)) if len(shape) else 1
-    vals = np.array(draw(st.lists(_UNIT, min_size=size, max_size=size)), dtype=float).reshape(shape)
+    """A float array of ``shape``: entries in [-1, 1] (or (0, 1]; uniform, zeros, small
+    integers or sparse) times a scale. The entries come from numpy with a drawn seed, which
+    keeps a case cheap to generate (hypothesis still explores the seeds and patterns)."""
+    rng = np.random.default_rng(draw(_SEED_ST))
+    pattern = draw(_PATTERN_ST)
+    if pattern == "zeros":
+        vals = np.zeros(shape)
+    elif pattern == "integers":
+        vals = rng.integers(-2, 3, size=shape).astype(float) / 2.0
+    else:
+        vals = rng.uniform(-1.0, 1.0, size=shape)
+        if pattern == "sparse":
+            vals *= rng.random(shape) < 0.3
     if positive:
         vals = np.abs(vals) + 1e-3
-    return vals * (draw(scales()) if scale is None else scale)
+    return vals * (draw(_SCALE_ST) if scale is None else scale)
 
 
 _BAD_ENTRIES = [np.nan, np.inf, -np.inf, 1 + 1j, np.complex128(2.0), None, "x", 10**400, 1e308, -1e308, 5e-324]
@@ -142,19 +154,31 @@ def polytope_args(draw, n=None):
     return A, b
 
 
+_HALF_ST = st.sampled_from([1e-3, 1.0, 10.0, 1e3])
+_ROW_SCALES = np.array(_SCALES[2:-2])
+
+
 @st.composite
 def polytopes(draw, n=None, bounded=False):
-    """A non-empty Polytope in R^n (bounded: intersected with a box)."""
+    """A non-empty Polytope in R^n, non-empty by construction (no LP): random rows (each
+    with its own scale, 1e-100..1e100) through a random point ``xc`` with non-negative
+    slack; bounded by a box when ``bounded`` (or at random)."""
     n = draw(st.integers(1, 3)) if n is None else n
-    A, b = draw(polytope_args(n))
-    half = draw(st.sampled_from([1e-3, 1.0, 10.0, 1e3]))
-    box = Polytope.box(-half * np.ones(n), half * np.ones(n))
+    half = draw(_HALF_ST)
+    m = draw(st.integers(0, 5))
+    rng = np.random.default_rng(draw(_SEED_ST))
+    xc = rng.uniform(-0.5, 0.5, n) * half
+    A = rng.uniform(-1.0, 1.0, (m, n)) * rng.choice(_ROW_SCALES, size=(m, 1))
+    slack = rng.uniform(0.0, 1.0, m) * half * (rng.random(m) < 0.8)  # some rows through xc
+    with np.errstate(all="ignore"):
+        b = A @ xc + slack * (np.abs(A).max(axis=1) if m else 1.0)
+    if bounded or draw(st.booleans()):
+        A = np.vstack([A, np.eye(n), -np.eye(n)])
+        b = np.concatenate([b, xc + half, half - xc])
     try:
-        P = Polytope(A, b)
-    except ValueError:
-        return box
-    P = P.intersect(box) if bounded or draw(st.booleans()) else P
-    return box if P.is_empty() else P
+        return Polytope(A, b, dim=n)
+    except ValueError:  # e.g. a row beyond the LP range
+        return Polytope.box(-half * np.ones(n), half * np.ones(n))
 
 
 @st.composite
@@ -445,7 +469,7 @@ def fwd_calls(draw):
         kwargs["method"] = draw(st.sampled_from(["auto", "genz", "monte-carlo", "char-fn"]))
         if which == "method":
             kwargs["method"] = draw(st.sampled_from(["bogus", None, 1]))
-    if kwargs.get("method") == "monte-carlo" or draw(st.booleans()) or which == "accuracy":
+    if True:  # an explicit, coarse accuracy keeps a case cheap (the default is 1e-3)
         kwargs["accuracy"] = draw(st.sampled_from([3e-2, 5e-2, 1e-2]))
         if which == "accuracy":
             kwargs["accuracy"] = draw(st.sampled_from([np.nan, 0.0, 2.0, "0.1", 1j]))

@@ -258,3 +258,34 @@ def test_case7_fwd_time_checked(k):
     system = LinearSystem(np.eye(1), disturbance=Gaussian([0.0], [[1.0]]))
     with pytest.raises((TypeError, ValueError), match=r"^k: expected an integer time"):
         sreach_fwd("state-stoch", system, [0.0], k)
+
+
+# ----------------------------------------------------------------------------------------
+# case 1, geometry: rank decisions of sets at each coordinate's own scale
+# ----------------------------------------------------------------------------------------
+NARROW = np.diag([1e8, 1e-5])
+
+
+def test_case1_polytope_maps_and_hulls_keep_a_narrow_coordinate():
+    box = Polytope.box([-1, -1], [1, 1])
+    Q = box.affine_map(NARROW)  # bounded: through the vertices and from_vertices
+    lo, hi = Q.bounding_box()
+    np.testing.assert_allclose(np.c_[lo, hi], [[-1e8, 1e8], [-1e-5, 1e-5]], rtol=1e-9)
+    assert Q.affine_dimension() == 2
+    V = np.array([[1e8, 1e-5], [-1e8, 1e-5], [1e8, -1e-5], [-1e8, -1e-5]])
+    H = Polytope.from_vertices(V)
+    np.testing.assert_allclose(H.support([[0, 1], [0, -1]]), [1e-5, 1e-5], rtol=1e-9)
+    fresh = Polytope(H.A, H.b)  # vertices recomputed by halfspace intersection
+    assert len(fresh.vertices()) == 4 and fresh.volume() == pytest.approx(4e3, rel=1e-6)
+    # unbounded: the SVD rank of M decided on its equilibrated rows
+    U = Polytope(np.array([[1.0, 0.0], [-1.0, 0.0], [1.0, 1.0]]), [1.0, 1.0, 5.0])
+    img = U.affine_map(NARROW)
+    assert list(img.contains([[1e8, -1e9], [0.0, 4e-5], [0.0, 6e-5]])) == [True, True, False]
+
+
+def test_case1_ellipsoid_keeps_a_narrow_axis():
+    E = Ellipsoid([0.0, 0.0], NARROW)
+    assert not E.is_degenerate() and E.rank == 2
+    np.testing.assert_allclose(E.support([[1, 0], [0, 1]]), [1e4, np.sqrt(1e-5)], rtol=1e-12)
+    assert E.contains([0.0, 0.9 * np.sqrt(1e-5)]) and not E.contains([0.0, 1.1 * np.sqrt(1e-5)])
+    assert E.volume() == pytest.approx(np.pi * 1e4 * np.sqrt(1e-5), rel=1e-12)

@@ -1071,8 +1071,10 @@ class GaussianPolytopeIntegrator:
             return np.zeros(self._kept.size)
         mean = np.zeros(self.d) if mean is None else mean
         mean2, h2 = np.atleast_2d(mean), np.atleast_2d(h)
-        b = h2[:, self._kept] - mean2 @ self.G[self._kept].T
-        return np.clip(b / self._norms, -_ORDER_CLIP, _ORDER_CLIP).mean(axis=0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            b = h2[:, self._kept] - mean2 @ self.G[self._kept].T
+            bhat = np.clip(b / self._norms, -_ORDER_CLIP, _ORDER_CLIP)
+        return np.where(np.isnan(bhat), 0.0, bhat).mean(axis=0)
 
     def _reduction_at(self, bbar):
         """Reduced system ordered at ``bbar``; reuses the previous one if ``bbar`` moved little.
@@ -1091,8 +1093,9 @@ class GaussianPolytopeIntegrator:
     def _beta_T(self, red, mean, h):
         """Folded right-hand sides, shape (L_red, K)."""
         rows = self._kept[red.perm]
-        b = h[:, rows] - mean @ self.G[rows].T
-        return np.ascontiguousarray(((b / self._norms[red.perm]) * red.rho).T)
+        with np.errstate(over="ignore"):  # a bound beyond float range is an infinite one
+            b = h[:, rows] - mean @ self.G[rows].T
+            return np.ascontiguousarray(((b / self._norms[red.perm]) * red.rho).T)
 
     # -- evaluation -----------------------------------------------------------------------
 

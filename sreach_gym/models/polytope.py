@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from .validation import as_matrix, as_points, as_real_array, as_vector, check_positive_int, row_norms
+from .validation import as_matrix, as_points, as_real_array, as_vector, check_positive_int, row_norms, satisfies
 
 __all__ = ["Polytope"]
 
@@ -105,13 +105,14 @@ def _rescale_rows(A: np.ndarray, b: np.ndarray):
     return A, b
 
 
-def _dedupe_rows(X: np.ndarray, tol: float) -> np.ndarray:
-    """Merge rows of ``X`` closer than ``tol`` (infinity norm), keeping the first of each."""
+def _dedupe_rows(X: np.ndarray, tol: float, metric: Optional[np.ndarray] = None) -> np.ndarray:
+    """Merge rows of ``X`` closer than ``tol`` (infinity norm, measured on ``metric`` rows
+    when given, e.g. coordinates scaled to their own spread), keeping the first of each."""
     if X.shape[0] <= 1:
         return X
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(X)
+    tree = cKDTree(X if metric is None else metric)
     keep = np.ones(X.shape[0], dtype=bool)
     for i, j in sorted(tree.query_pairs(tol, p=np.inf)):
         if keep[i] and keep[j]:
@@ -352,8 +353,12 @@ class Polytope:
         V : array_like, shape (k, n)
             Points (rows); ``k >= 1``. Repeated and interior points are allowed.
         tol : float
-            Relative tolerance used to detect the affine hull (singular values of the
-            centred points below ``tol * max(1, scale)`` are treated as zero).
+            Relative tolerance used to detect the affine hull, at each coordinate's own
+            scale: a coordinate whose spread is below ``tol`` times its largest magnitude is
+            constant (round-off); the others are scaled by their spread and singular values
+            of the scaled, centred points below ``tol * max(1, sqrt(k))`` are zero. (A
+            cut-off relative to the largest coordinate would flatten a coordinate of spread
+            1e-5 next to one of 1e8.)
 
         Notes
         -----
@@ -371,15 +376,26 @@ class Polytope:
         c = V.mean(axis=0)
         D = V - c
         scale = max(1.0, float(np.max(np.abs(V))))
-        if k > 1:
-            _, s, Vt = np.linalg.svd(D, full_matrices=k < n)  # the k x k factor only when cheap
-            r = int(np.sum(s > tol * scale * max(1.0, np.sqrt(k))))
+        # each coordinate at its own scale: its spread, unless the spread is round-off of
+        # a constant coordinate (below tol times the coordinate's own magnitude)
+        spread = np.max(np.abs(D), axis=0)
+        colscale = np.where(spread > tol * np.max(np.abs(V), axis=0), spread, 0.0)
+        live = colscale > 0
+        Dn = np.zeros_like(D)
+        Dn[:, live] = D[:, live] / colscale[live]
+        unscale = np.where(live, 1.0 / np.where(live, colscale, 1.0), 0.0)
+        if k > 1 and np.any(live):
+            _, s, Vt = np.linalg.svd(Dn, full_matrices=k < n)  # the k x k factor only when cheap
+            r = int(np.sum(s > tol * max(1.0, np.sqrt(k))))
         else:
             Vt = np.eye(n)
             r = 0
-        basis = Vt[:r].T  # (n, r)
-        perp = Vt[r:].T  # (n, n - r)
-        Z = D @ basis  # (k, r)
+        # z = basis_n^T D_s^-1 (x - c) with D_s = diag(colscale): map the rows back to x
+        basis_n = Vt[:r].T  # (n, r), in scaled coordinates
+        perp_n = Vt[r:].T  # (n, n - r)
+        Z = Dn @ basis_n  # (k, r)
+        basis = basis_n * unscale[:, None]  # rows act on x - c (flat coordinates: 0)
+        perp = perp_n * np.where(live, unscale, 1.0)[:, None]  # flat coordinates: x_j = c_j
         idx = None  # indices of the extreme points, when known exactly
         if r == 0:
             Az, bz = np.zeros((0, 0)), np.zeros(0)
@@ -410,8 +426,8 @@ class Polytope:
         if r == 0:
             W = c[None, :].copy()
         elif idx is not None:
-            W = V[idx] if r == n else c + Z[idx] @ basis.T
-            W = _dedupe_rows(W, 1e-12 * scale)
+            W = V[idx] if r == n else c + (Z[idx] @ basis_n.T) * colscale
+            W = _dedupe_rows(W, 1e-12 * max(1.0, float(np.max(np.abs(Dn)))), metric=(W - c) * unscale)
         else:
             W = None
         if W is not None:
@@ -451,10 +467,7 @@ class Polytope:
         bool or ndarray of bool, shape (k,)
         """
         X, single = as_points(x, "x", self._dim)
-        if self.n_constraints == 0:
-            out = np.ones(X.shape[0], dtype=bool)
-        else:
-            out = np.all(X @ self._A.T <= self._b + tol, axis=1)
+        out = satisfies(X, self._A, self._b, tol)
         return bool(out[0]) if single else out
 
     def __contains__(self, x) -> bool:
@@ -818,19 +831,27 @@ class Polytope:
     def _vertices_full(self) -> np.ndarray:
         from scipy.spatial import HalfspaceIntersection
 
+        # in coordinates scaled to the bounding box, y = (x - mid) / half, so that a set of
+        # width 1e8 in one coordinate and 1e-5 in another is a well-shaped one for qhull
         An, bn, *_ = self._normalized_rows()
         c, _ = self.chebyshev_center()
-        hs = np.hstack([An, -bn[:, None]])
-        try:
-            hi = HalfspaceIntersection(hs, c)
-        except Exception:
-            hi = HalfspaceIntersection(hs, c, qhull_options="QJ")
-        V = hi.intersections
-        V = V[np.all(np.isfinite(V), axis=1)]
         lo, up = self.bounding_box()
-        scale = max(1.0, float(np.max(np.abs(np.concatenate([lo, up])))))
-        V = _dedupe_rows(V, 1e-8 * scale)
-        return V
+        mid, half = 0.5 * (lo + up), 0.5 * (up - lo)
+        half = np.where(half > 0, half, 1.0)
+        Ay = An * half[None, :]
+        by = bn - An @ mid
+        nrm = row_norms(Ay)
+        Ay, by = Ay / nrm[:, None], by / nrm
+        hs = np.hstack([Ay, -by[:, None]])
+        cy = (c - mid) / half
+        try:
+            hi = HalfspaceIntersection(hs, cy)
+        except Exception:
+            hi = HalfspaceIntersection(hs, cy, qhull_options="QJ")
+        Y = hi.intersections
+        Y = Y[np.all(np.isfinite(Y), axis=1)]
+        Y = _dedupe_rows(Y, 1e-8)
+        return mid + Y * half
 
     def volume(self) -> float:
         r"""Lebesgue measure in :math:`\mathbb{R}^n` (exact via qhull on the vertices).
@@ -982,6 +1003,24 @@ class Polytope:
             return Polytope(A2, self._b + A2 @ c, dim=p)
         if self.is_bounded():
             return Polytope.from_vertices(self.vertices() @ M.T + c)
+        # rank of M at each output coordinate's own scale: M = D Mt with unit rows Mt
+        rn = row_norms(M)
+        if np.any(rn == 0) or np.max(rn) > 1e3 * np.min(rn):
+            live = rn > 0
+            parts_A, parts_b = [], []
+            if np.any(live):
+                # {Mt x} with unit rows Mt; then y = c + D (Mt x) and y_i = c_i on zero rows
+                img = self.affine_map(M[live] / rn[live][:, None])
+                A_y = np.zeros((img.A.shape[0], p))
+                A_y[:, live] = img.A / rn[live][None, :]
+                parts_A.append(A_y)
+                parts_b.append(img.b + A_y @ c)
+            flat = np.flatnonzero(~live)
+            if flat.size:
+                E = np.eye(p)[flat]
+                parts_A += [E, -E]
+                parts_b += [c[flat], -c[flat]]
+            return Polytope(np.vstack(parts_A), np.concatenate(parts_b), dim=p)
         U, s, Vt = np.linalg.svd(M, full_matrices=True)
         r = int(np.sum(s > 1e-12 * max(1.0, s[0] if s.size else 0.0)))
         Ur, Uperp = U[:, :r], U[:, r:]

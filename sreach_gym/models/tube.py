@@ -15,7 +15,7 @@ from typing import List, Sequence, Tuple
 
 import numpy as np
 
-from .validation import as_points, as_real_array, check_positive_int
+from .validation import as_points, as_real_array, check_positive_int, satisfies
 
 __all__ = ["TargetTube"]
 
@@ -163,14 +163,14 @@ class TargetTube:
         ok = np.ones(X.shape[0], dtype=bool)
         for j in range(X.shape[1]):
             T = self._sets[j + offset]
-            ok &= np.all(X[:, j] @ T.A.T <= T.b + tol, axis=1)
+            ok &= satisfies(X[:, j], T.A, T.b, tol)
         return bool(ok[0]) if single else ok
 
     def contains_initial(self, x0, tol: float = 0.0):
         """x_0 ∈ T_0, batched."""
         pts, single = as_points(x0, "x0", self.dim)
         T0 = self._sets[0]
-        ok = np.all(pts @ T0.A.T <= T0.b + tol, axis=1)
+        ok = satisfies(pts, T0.A, T0.b, tol)
         return bool(ok[0]) if single else ok
 
     def __repr__(self) -> str:

@@ -31,6 +31,7 @@ __all__ = [
     "check_allocation",
     "MAX_DENSE_BYTES",
     "row_norms",
+    "satisfies",
     "psd_factor",
     "SYMMETRY_TOL",
     "EIGENVALUE_TOL",
@@ -216,6 +217,20 @@ def row_norms(X: np.ndarray) -> np.ndarray:
     safe = np.where(big > 0, big, 1.0)
     with np.errstate(over="ignore"):
         return big * np.sqrt(np.einsum("ij,ij->i", X / safe[:, None], X / safe[:, None]))
+
+
+def satisfies(X: np.ndarray, A: np.ndarray, b: np.ndarray, tol: float = 0.0) -> np.ndarray:
+    """``A x <= b + tol`` for every row x of ``X``, shape (k,), without overflow: each point
+    is scaled by a power of two (exact) so that its largest entry is at most 1, and the
+    inequality is tested as ``A (x / s) <= (b + tol) / s``."""
+    X = np.asarray(X, dtype=float)
+    if A.shape[0] == 0:
+        return np.ones(X.shape[0], dtype=bool)
+    big = np.max(np.abs(X), axis=1) if X.shape[1] else np.zeros(X.shape[0])
+    k = np.where(big > 1.0, np.frexp(big)[1], 0)
+    with np.errstate(over="ignore"):
+        rhs = b + tol
+        return np.all(np.ldexp(X, -k[:, None]) @ A.T <= np.ldexp(rhs[None, :], -k[:, None]), axis=1)
 
 
 def _equilibrated(Lt: np.ndarray, sd: np.ndarray, live: np.ndarray, eigenvalue_tol: float):
