@@ -362,7 +362,8 @@ class Polytope:
 
         Notes
         -----
-        The full-dimensional case uses :class:`scipy.spatial.ConvexHull` facet equations.
+        The full-dimensional case uses :class:`scipy.spatial.ConvexHull` facet equations
+        (rows are unit normals, so ``b_i`` is the offset of face i).
         When the points span an affine subspace of dimension ``r < n`` the hull is computed
         in coordinates of that subspace and the subspace is added as pairs of opposite
         inequalities :math:`u_j^T x \le u_j^T c`, :math:`-u_j^T x \le -u_j^T c`.
@@ -420,7 +421,12 @@ class Polytope:
         if r < n:
             A_parts += [perp.T, -perp.T]
             b_parts += [perp.T @ c, -(perp.T @ c)]
-        P = cls(np.vstack(A_parts), np.concatenate(b_parts), dim=n)
+        A_out, b_out = np.vstack(A_parts), np.concatenate(b_parts)
+        nrm = row_norms(A_out)
+        ok = nrm > 0
+        A_out[ok] /= nrm[ok, None]  # unit normals: b_i is the distance of face i (margins)
+        b_out[ok] /= nrm[ok]
+        P = cls(A_out, b_out, dim=n)
         P._cache["empty"] = False
         P._cache["bounded"] = True
         if r == 0:
