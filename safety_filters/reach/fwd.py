@@ -31,7 +31,7 @@ from typing import Optional
 import numpy as np
 
 from sreach_gym.models import AffineController, Gaussian, LinearSystem, Polytope, ReachProblem, TargetTube
-from sreach_gym.models.validation import as_generator, as_vector, check_probability
+from sreach_gym.models.validation import as_generator, as_vector, check_finite, check_probability
 from sreach_gym.models.random_vectors import RandomVector, concatenate
 
 from .charfun import box_probability_from_cf
@@ -115,13 +115,16 @@ def _affine_pieces(system, k: int, inputs):
     Abar, H, E = system.lifted(k)
     offset = np.zeros(n * k)
     Ew = np.array(E)
-    if isinstance(inputs, AffineController):
-        d = inputs.d[: m * k]
-        Mk = inputs.M[: m * k, : p * k]  # causal, so truncation is exact
-        offset = H @ d
-        Ew = E + H @ Mk
-    elif inputs is not None:
-        offset = H @ inputs[: m * k]
+    with np.errstate(over="ignore", invalid="ignore"):
+        if isinstance(inputs, AffineController):
+            d = inputs.d[: m * k]
+            Mk = inputs.M[: m * k, : p * k]  # causal, so truncation is exact
+            offset = H @ d
+            Ew = E + H @ Mk
+        elif inputs is not None:
+            offset = H @ inputs[: m * k]
+    check_finite(offset, "inputs", "the input's contribution H U to the state")
+    check_finite(Ew, "inputs", "the feedback's disturbance map E + H M")
     return np.asarray(Abar), offset, Ew
 
 
@@ -152,7 +155,10 @@ def _distribution(system, x0, k: int, inputs, concat: bool):
     if random_x0:
         joint = concatenate([x0, W])
         return joint.affine(np.hstack([Abar, Ew]), offset), None
-    return W.affine(Ew, Abar @ x0_vec + offset), x0_vec
+    with np.errstate(over="ignore", invalid="ignore"):
+        shift = Abar @ x0_vec + offset
+    check_finite(shift, "x0", "the mean of the state (Ā x0 + H U)")
+    return W.affine(Ew, shift), x0_vec
 
 
 def _check_target(mode: str, target, n: int, k: int) -> None:

@@ -50,11 +50,9 @@ class _LP:
     def set_row_upper(self, i: int, value: float) -> None:
         self.h.changeRowBounds(int(i), -self._hs.kHighsInf, float(value))
 
-    def solve(self, c: np.ndarray):
-        """Return ``(status, value, x)`` with status in {'optimal', 'unbounded', 'infeasible'}."""
+    def _result(self):
+        """``(status, value, x)`` of the last run, or ``None`` for an undecided status."""
         hs = self._hs
-        self.h.changeColsCost(self.n, np.arange(self.n, dtype=np.int32), np.asarray(c, float))
-        self.h.run()
         st = self.h.getModelStatus()
         if st == hs.HighsModelStatus.kOptimal:
             x = np.array(self.h.getSolution().col_value, dtype=float)
@@ -65,14 +63,21 @@ class _LP:
             return "infeasible", -np.inf, None
         if st == hs.HighsModelStatus.kUnboundedOrInfeasible:
             return "unbounded_or_infeasible", np.nan, None
-        # retry once from scratch (numerical trouble after many warm starts)
-        self.h.clearSolver()
+        return None
+
+    def solve(self, c: np.ndarray):
+        """Return ``(status, value, x)`` with status in {'optimal', 'unbounded', 'infeasible',
+        'unbounded_or_infeasible'}."""
+        self.h.changeColsCost(self.n, np.arange(self.n, dtype=np.int32), np.asarray(c, float))
         self.h.run()
-        st = self.h.getModelStatus()
-        if st == hs.HighsModelStatus.kOptimal:
-            x = np.array(self.h.getSolution().col_value, dtype=float)
-            return "optimal", float(self.h.getInfo().objective_function_value), x
-        raise RuntimeError(f"HiGHS failed on an LP: {self.h.modelStatusToString(st)}")
+        res = self._result()
+        if res is None:  # retry once from scratch (numerical trouble after many warm starts)
+            self.h.clearSolver()
+            self.h.run()
+            res = self._result()
+        if res is None:
+            raise RuntimeError(f"HiGHS failed on an LP: {self.h.modelStatusToString(self.h.getModelStatus())}")
+        return res
 
 
 def _to_float_array(x, name: str, what: str) -> np.ndarray:
