@@ -189,6 +189,7 @@ def box_probability_from_cf(
             f"max_points = {max_points}; use method='monte-carlo' (or 'genz' for a Gaussian law)"
         )
     err = np.inf
+    c_first = c
     while True:
         c *= 2.0
         cur, npts2 = trapezoid(c)
@@ -198,6 +199,9 @@ def box_probability_from_cf(
         prev, npts = cur, npts2
         if err <= accuracy:
             break
+    if not np.isfinite(err):  # not even one refinement fits: compare with a coarser grid
+        coarse, _ = trapezoid(c_first / 2.0)
+        err = abs(prev - coarse)
     return CharacteristicFunctionProbability(float(np.clip(prev, 0.0, 1.0)), float(err + tail_err), int(npts))
 
 

@@ -75,6 +75,12 @@ class _LP:
             self.h.clearSolver()
             self.h.run()
             res = self._result()
+        if res is None:  # HiGHS' simplex without presolve may end "Unknown" on unbounded LPs
+            self.h.setOptionValue("presolve", "on")
+            self.h.clearSolver()
+            self.h.run()
+            res = self._result()
+            self.h.setOptionValue("presolve", "off")
         if res is None:
             raise RuntimeError(f"HiGHS failed on an LP: {self.h.modelStatusToString(self.h.getModelStatus())}")
         return res
