@@ -19,6 +19,17 @@ accuracy 5e-5 with seeds disjoint from the tested ones (each run is unbiased, so
 whose own standard error is printed: 3.0e-6 for (a), 2.3e-9 for (b), a tenth of the standard
 error of a run at the tightest tolerance. ``--ref-cache FILE`` keeps them between runs.
 
+Measured (200 seeds each; coverage at accuracy 1e-3 / 1e-4; median QMC points of (a)):
+
+====================  ===================  ===================
+case                  3 s.e. (before)      t(0.9975) + slack
+====================  ===================  ===================
+(a) 40 half-spaces    97.0 % / 97.5 %      100 % / 99.5 %
+(b) CWH tube          95.5 % / 95.5 %      100 % / 100 %
+(c) hexagon           97.5 % / 97.5 %      99.5 % / 99.5 %
+(a) points            111 880 / 7.44 M     143 175 / 9.18 M
+====================  ===================  ===================
+
 Run ``python benchmarks/bench_genz_coverage.py`` (``--quick``: 60 seeds, tolerance 1e-3 only;
 ``--seeds N``, ``--tols 1e-3 1e-4``, ``--cases a c``, ``--sequence sobol``).
 """

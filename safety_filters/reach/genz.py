@@ -107,14 +107,16 @@ Method
    exceed 3 s.e. in 1.5 % of runs), stopping at the first round whose estimated error is
    below ``accuracy`` selects underestimates, and the rule means of a randomly shifted
    lattice are far from normal when the integral has few effective dimensions (a polygon in
-   :math:`\mathbb{R}^2`; a tube whose bounds are mostly far).  On main, over 200-400 seeds,
-   the true error exceeded the reported 3 s.e. in 3 % of the runs for 40 half-spaces in
-   :math:`\mathbb{R}^{10}`, 4.5 % for a CWH tube and 3.75 % for a hexagon
-   (``benchmarks/bench_genz_coverage.py``).  Two changes close the gap: the Student-t
-   quantile above, and the slack the caller granted is used — an error estimate ``e`` below
-   the accuracy is reported as :math:`\min(\text{accuracy}, 2e)` (never above the accuracy
-   that was asked for; above it, ``e`` itself).  The benchmark's measured coverage with
-   these rules is printed in its output and quoted in its docstring.
+   :math:`\mathbb{R}^2`; a tube whose bounds are mostly far).  With 3 s.e., over 200 seeds
+   (``benchmarks/bench_genz_coverage.py``), the true error exceeded the reported one in
+   3.0 % / 2.5 % of the runs (``accuracy`` 1e-3 / 1e-4) for 40 half-spaces in
+   :math:`\mathbb{R}^{10}`, 4.5 % / 4.5 % for a CWH tube and 2.5 % / 2.5 % for a hexagon.
+   Two changes close the gap: the Student-t quantile above, and the slack the caller
+   granted is used — an error estimate ``e`` below the accuracy is reported as
+   :math:`\min(\text{accuracy}, 2e)` (never above the accuracy that was asked for; above
+   it, ``e`` itself).  Coverage is then 100 % / 99.5 %, 100 % / 100 % and 99.5 % / 99.5 %
+   on the same seeds, for 1.2-1.3 times the points (median over the seeds: 111 880 →
+   143 175 at 1e-3 and 7.44 M → 9.18 M at 1e-4 for the half-spaces).
    :attr:`PolytopeProbability.lower` subtracts the reported error, as SReachTools does.
 
 Fixed points
