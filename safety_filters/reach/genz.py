@@ -18,14 +18,18 @@ Method
 ------
 1. **Rank-r factor.**  :math:`\Sigma` is scaled to a correlation matrix
    :math:`R = D^{-1}\Sigma D^{-1}`, :math:`D = \operatorname{diag}(\Sigma)^{1/2}` (components with zero
-   variance are left unscaled), and :math:`R = V \Lambda V^\top` is computed with
-   ``numpy.linalg.eigh``.  Eigenvalues :math:`\lambda_i \le 10^{-10}\lambda_{\max}` are taken as
-   zero (Genz's singularity tolerance), which gives :math:`X = \mu + C Z` with
-   :math:`C = D V_+ \Lambda_+^{1/2}` (:math:`d\times r`) and :math:`Z \sim \mathcal{N}(0, I_r)`.
+   variance are deterministic), and :math:`R = V \Lambda V^\top` is computed with
+   ``numpy.linalg.eigh`` (:func:`sreach_gym.models.validation.psd_factor`, the factorisation
+   every model class uses).  Eigenvalues :math:`\lambda_i \le 10^{-10}` of :math:`R` (unit
+   diagonal: relative to each coordinate's own variance, never to the largest eigenvalue of
+   :math:`\Sigma`) are taken as zero (Genz's singularity tolerance), which gives
+   :math:`X = \mu + C Z` with :math:`C = D V_+ \Lambda_+^{1/2}` (:math:`d\times r`) and
+   :math:`Z \sim \mathcal{N}(0, I_r)`.
    Hence :math:`G X \le h \iff A Z \le b` with :math:`A = G C` and :math:`b = h - G\mu`.
-2. **Deterministic constraints.**  A row with :math:`\|a_i\| \le 10^{-10}\|G_i D\|\lambda_{\max}^{1/2}`
-   does not depend on :math:`Z`: every query with :math:`b_i < -10^{-10}(|h_i| + |G_i||\mu|)`
-   has probability exactly 0, and the row is dropped otherwise.
+2. **Deterministic constraints.**  A row with :math:`\|a_i\| \le 10^{-10}\|G_i D\|` (its
+   own scale) does not depend on :math:`Z`: every query with
+   :math:`b_i < -10^{-10}(|h_i| + |G_i||\mu|)` has probability exactly 0, and the row is
+   dropped otherwise.
 3. **Reduction to an r-dimensional lower-echelon system.**  Rows are normalised,
    :math:`\hat a_i = a_i/\|a_i\|`, :math:`\hat b_i = b_i/\|a_i\|`.  A greedy sequence of Householder
    reflections acting on the columns (an orthogonal change of variables
@@ -89,21 +93,30 @@ Method
    reuse its engines (their set-up costs 0.2-2 ms).  In our tests both sequences needed
    similar numbers of points for polytopes with many facets; Sobol' was better for box
    tubes at small point counts.  With :math:`R`
-   randomisations of :math:`n` points the estimate is the mean of the :math:`R` rule means,
-   and the reported error is 3 standard errors of that mean.  The number of points grows
-   geometrically (by a factor between 1.25 and 8 predicted from the smallest error of the
-   queries still active) until
-   the error is :math:`\le` ``accuracy`` for every query of a batch; queries that
-   have met it are frozen.  If ``max_points`` is reached first, the error actually achieved
-   is reported and an :class:`AccuracyWarning` is issued.
+   randomisations of :math:`n` points the estimate is the mean of the :math:`R` rule means
+   and its error the half-width of a two-sided 99.5 % Student-t interval,
+   :math:`t_{R-1}(0.9975)\, s/\sqrt{R}` (3.69 standard errors for :math:`R = 10`).  The
+   number of points grows geometrically (by a factor between 1.25 and 8 predicted from the
+   smallest error of the queries still active) until the error is :math:`\le` ``accuracy``
+   for every query of a batch; queries that have met it are frozen.  If ``max_points`` is
+   reached first, the error actually achieved is reported and an :class:`AccuracyWarning`
+   is issued.
 
-   The error is an *estimate*: with 10 randomisations the standard error itself is known
-   to about ±25 %, and stopping as soon as it falls below ``accuracy`` favours
-   underestimates.  Over 200 seeds the true error exceeded the reported one in 0.5-1.5 %
-   (``accuracy=1e-3``) and 4-5.5 % (``1e-4``) of the runs for the lattice and in 0.5-2 %
-   for Sobol' (equicorrelated orthant in :math:`\mathbb{R}^5`), and in about 8 % (lattice)
-   and 2-4 % (Sobol') for a polygon in :math:`\mathbb{R}^2`, whose integral is
-   one-dimensional and whose randomly shifted lattice error is far from normal.
+6. **A reported error that covers.**  Three standard errors do not make a 99 % bound: with
+   10 randomisations the standard error is itself known to about ±25 % (normal replicates
+   exceed 3 s.e. in 1.5 % of runs), stopping at the first round whose estimated error is
+   below ``accuracy`` selects underestimates, and the rule means of a randomly shifted
+   lattice are far from normal when the integral has few effective dimensions (a polygon in
+   :math:`\mathbb{R}^2`; a tube whose bounds are mostly far).  With 3 s.e., over 200 seeds
+   (``benchmarks/bench_genz_coverage.py``), the true error exceeded the reported one in
+   3.0 % / 2.5 % of the runs (``accuracy`` 1e-3 / 1e-4) for 40 half-spaces in
+   :math:`\mathbb{R}^{10}`, 4.5 % / 4.5 % for a CWH tube and 2.5 % / 2.5 % for a hexagon.
+   Two changes close the gap: the Student-t quantile above, and the slack the caller
+   granted is used — an error estimate ``e`` below the accuracy is reported as
+   :math:`\min(\text{accuracy}, 2e)` (never above the accuracy that was asked for; above
+   it, ``e`` itself).  Coverage is then 100 % / 99.5 %, 100 % / 100 % and 99.5 % / 99.5 %
+   on the same seeds, for 1.2-1.3 times the points (median over the seeds: 111 880 →
+   143 175 at 1e-3 and 7.44 M → 9.18 M at 1e-4 for the half-spaces).
    :attr:`PolytopeProbability.lower` subtracts the reported error, as SReachTools does.
 
 Fixed points
@@ -125,6 +138,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import special
 
+from sreach_gym.models.validation import psd_factor
+
 __all__ = [
     "AccuracyWarning",
     "FixedPointsEstimator",
@@ -135,9 +150,8 @@ __all__ = [
 ]
 
 # Tolerances (see the module docstring).
-_RANK_TOL = 1e-10  # eigenvalues of the correlation matrix <= tol * max are zero
-_NEG_EIG_TOL = 1e-12  # eigenvalue < -tol * max  =>  not positive semidefinite
-_SYM_TOL = 1e-8  # |cov - cov.T| <= tol * max|cov|
+_RANK_TOL = 1e-10  # eigenvalues of the correlation matrix (unit diagonal) <= tol are zero
+_SYM_TOL = 1e-8  # |cov_ij - cov_ji| <= tol * sqrt(cov_ii cov_jj)
 _DET_ROW_TOL = 1e-10  # ||G_i C|| <= tol * ||G_i D|| sqrt(lambda_max)  =>  deterministic row
 _DET_B_TOL = 1e-10  # deterministic row violated if b_i < -tol (|h_i| + |G_i| |mu|)
 _FOLD_TOL = 1e-10  # residual norm of a unit row below which it is folded
@@ -155,6 +169,27 @@ _CHUNK_MIN, _CHUNK_MAX = 1 << 10, 1 << 15  # columns (queries x points) per eval
 _DEFAULT_MIN_PER_RAND = 1 << 8
 _GROWTH_EXP = 1.25  # next n = n * (err / accuracy) ** _GROWTH_EXP (assumed decay n ** -0.8)
 _DEFAULT_MAX_PER_RAND = 1 << _LOG2_NMAX
+_ERROR_CONFIDENCE = 0.995  # two-sided level of the Student-t interval behind ``error``
+_SLACK_INFLATION = 2.0  # an error below the accuracy is reported as min(accuracy, 2 x error)
+
+
+def _error_factor(R):
+    """Student-t quantile t_{R-1}(1 - (1 - 0.995)/2) multiplying the standard error of the
+    mean of R randomisations (3.69 for R = 10; 3 standard errors would cover only 98.5 %
+    of normal replicates at R = 10, before any stopping bias)."""
+    return float(special.stdtrit(R - 1, 0.5 + 0.5 * _ERROR_CONFIDENCE))
+
+
+def _reported_error(err, accuracy):
+    """The error reported after the adaptive loop: ``max(err, min(accuracy, 2 err))``.
+
+    Stopping at the first round whose estimated error is below the accuracy selects
+    underestimates, and randomly shifted lattices in few effective dimensions have strongly
+    non-normal replicate means; both are absorbed by using the slack the caller granted:
+    an error estimate below ``accuracy`` is raised towards it (at most doubled), which
+    never exceeds the requested accuracy.
+    """
+    return np.maximum(err, np.minimum(accuracy, _SLACK_INFLATION * err))
 
 
 class AccuracyWarning(RuntimeWarning):
@@ -175,7 +210,10 @@ class PolytopeProbability:
     probability : float or ndarray, shape (K,)
         The estimate (a float for a single query).
     error : float or ndarray, shape (K,)
-        Three standard errors over the randomisations (0 where the value is exact).
+        Half-width of a two-sided 99.5 % Student-t interval over the randomisations
+        (3.69 standard errors for 10 randomisations), raised to ``min(accuracy, 2 error)``
+        when it is below the accuracy (module docstring, step 6); 0 where the value is
+        exact.
     n_points : int
         QMC points per query used in the end, all randomisations together (the largest
         count over a batch; 0 when no query needed integration).
@@ -854,7 +892,13 @@ def _per_rand_points(total, n_rand, name, cap, pow2=False):
 
 
 def _factor_cov(cov, d):
-    """Validate ``cov`` and return (C, D, lam_max): X = mu + C Z (module docstring, step 1)."""
+    """Validate ``cov`` and return (C, D): X = mu + C Z (module docstring, step 1).
+
+    The factor is the project's one equilibrated factorisation
+    (:func:`sreach_gym.models.validation.psd_factor`) with Genz's tolerances: every decision
+    is made at each coordinate's own scale, so a coordinate with a tiny variance next to a
+    huge one keeps it.
+    """
     cov = _float_array(cov, "cov")
     if cov.ndim == 0 and d == 1:
         cov = cov.reshape(1, 1)
@@ -862,27 +906,10 @@ def _factor_cov(cov, d):
         raise ValueError(f"cov: expected shape ({d}, {d}) to match G, got {cov.shape}")
     if not np.all(np.isfinite(cov)):
         raise ValueError("cov: contains NaN or infinite values")
-    scale = float(np.max(np.abs(cov))) if d else 0.0
-    if d and np.max(np.abs(cov - cov.T)) > _SYM_TOL * scale:
-        raise ValueError(f"cov: not symmetric (max |cov - cov.T| = {np.max(np.abs(cov - cov.T)):.3e})")
-    if d == 0 or scale == 0.0:
-        return np.zeros((d, 0)), np.zeros(d), 0.0
-    cov = 0.5 * (cov + cov.T)
-    diag = np.diag(cov).copy()
-    Dinv = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), 1.0)
-    D = np.where(diag > 0, np.sqrt(np.maximum(diag, 0.0)), 1.0)
-    corr = cov * Dinv[:, None] * Dinv[None, :]
-    lam, V = np.linalg.eigh(corr)
-    lam_max = float(lam[-1])
-    if lam_max <= 0.0 or lam[0] < -_NEG_EIG_TOL * lam_max or np.any(diag < 0):
-        lmin = float(np.linalg.eigvalsh(cov)[0])
-        raise ValueError(
-            f"cov: not positive semidefinite (smallest eigenvalue {lmin:.6g}; "
-            f"of the correlation matrix: {float(lam[0]):.6g})"
-        )
-    keep = lam > _RANK_TOL * lam_max
-    C = (D[:, None] * V[:, keep]) * np.sqrt(lam[keep])[None, :]
-    return C, np.where(diag > 0, D, 0.0), lam_max
+    if d == 0:
+        return np.zeros((0, 0)), np.zeros(0)
+    cov, C, _ = psd_factor(cov, "cov", symmetry_tol=_SYM_TOL, eigenvalue_tol=_RANK_TOL)
+    return C, np.sqrt(np.diag(cov))
 
 
 # ----------------------------------------------------------------------------------------
@@ -955,12 +982,12 @@ class GaussianPolytopeIntegrator:
             raise ValueError(f"reorder: expected 'batch' or 'fixed', got {reorder!r}")
         self.sequence, self.reorder = sequence, reorder
         self._rng = _as_rng(rng)
-        C, D, lam_max = _factor_cov(cov, self.d)
+        C, D = _factor_cov(cov, self.d)
         self.C = C
         self.rank = C.shape[1]
         A = G @ C
         norms = np.sqrt(np.einsum("ij,ij->i", A, A))
-        scale = np.linalg.norm(G * D[None, :], axis=1) * math.sqrt(max(lam_max, 0.0))
+        scale = np.linalg.norm(G * D[None, :], axis=1)  # the row's own scale, ||G_i D||
         det = norms <= _DET_ROW_TOL * scale
         self._det = np.flatnonzero(det)
         self._kept = np.flatnonzero(~det)
@@ -1046,8 +1073,10 @@ class GaussianPolytopeIntegrator:
             return np.zeros(self._kept.size)
         mean = np.zeros(self.d) if mean is None else mean
         mean2, h2 = np.atleast_2d(mean), np.atleast_2d(h)
-        b = h2[:, self._kept] - mean2 @ self.G[self._kept].T
-        return np.clip(b / self._norms, -_ORDER_CLIP, _ORDER_CLIP).mean(axis=0)
+        with np.errstate(over="ignore", invalid="ignore"):
+            b = h2[:, self._kept] - mean2 @ self.G[self._kept].T
+            bhat = np.clip(b / self._norms, -_ORDER_CLIP, _ORDER_CLIP)
+        return np.where(np.isnan(bhat), 0.0, bhat).mean(axis=0)
 
     def _reduction_at(self, bbar):
         """Reduced system ordered at ``bbar``; reuses the previous one if ``bbar`` moved little.
@@ -1066,8 +1095,9 @@ class GaussianPolytopeIntegrator:
     def _beta_T(self, red, mean, h):
         """Folded right-hand sides, shape (L_red, K)."""
         rows = self._kept[red.perm]
-        b = h[:, rows] - mean @ self.G[rows].T
-        return np.ascontiguousarray(((b / self._norms[red.perm]) * red.rho).T)
+        with np.errstate(over="ignore"):  # a bound beyond float range is an infinite one
+            b = h[:, rows] - mean @ self.G[rows].T
+            return np.ascontiguousarray(((b / self._norms[red.perm]) * red.rho).T)
 
     # -- evaluation -----------------------------------------------------------------------
 
@@ -1082,7 +1112,7 @@ class GaussianPolytopeIntegrator:
             Right-hand side(s); defaults to the integrator's ``h``.  ``+inf`` disables a
             facet, ``-inf`` gives probability 0.
         accuracy : float in (0, 1), default 1e-3
-            Target for the error (3 standard errors) of every query.
+            Target for the reported error of every query (module docstring, steps 5-6).
         min_points, max_points : int, optional
             Points per query, all randomisations together, of the first round and the
             cap (defaults ``256 * n_randomizations`` and ``2**20 * n_randomizations``, which
@@ -1154,7 +1184,7 @@ class GaussianPolytopeIntegrator:
             n_q[act] = n_have
             means = sums[act] / n_have
             est[act] = means.mean(axis=1)
-            err[act] = 3.0 * means.std(axis=1, ddof=1) / math.sqrt(R)
+            err[act] = _error_factor(R) * means.std(axis=1, ddof=1) / math.sqrt(R)
             done = err[act] <= accuracy
             act = act[~done]
             if act.size == 0 or n_have >= nmax:
@@ -1171,7 +1201,7 @@ class GaussianPolytopeIntegrator:
                 AccuracyWarning,
                 stacklevel=3,
             )
-        return np.clip(est, 0.0, 1.0), err, int(n_q.max() * R)
+        return np.clip(est, 0.0, 1.0), _reported_error(err, accuracy), int(n_q.max() * R)
 
     @staticmethod
     def _sums(red, betaT, seq, count):
@@ -1223,7 +1253,8 @@ class FixedPointsEstimator:
     Created by :meth:`GaussianPolytopeIntegrator.fixed_points`.  The same points and the same
     variable ordering are used for every call, so :math:`\hat p` is a deterministic,
     continuous, piecewise-smooth function of the mean and of ``h`` (suitable for an
-    optimiser); :attr:`error` of a call is still 3 standard errors over the randomisations.
+    optimiser); :attr:`error` of a call is the Student-t half-width over the randomisations
+    (step 5 of the module docstring; no accuracy, so no slack is used).
 
     Attributes
     ----------
@@ -1288,7 +1319,7 @@ class FixedPointsEstimator:
             means = sums / n
             prob[live] = means.mean(axis=1)
             if not closed:
-                err[live] = 3.0 * means.std(axis=1, ddof=1) / math.sqrt(R)
+                err[live] = _error_factor(R) * means.std(axis=1, ddof=1) / math.sqrt(R)
         out = PolytopeProbability(float(prob[0]), float(err[0]), self.n_points) if single \
             else PolytopeProbability(prob, err, self.n_points)
         if not grad:
@@ -1345,8 +1376,7 @@ def gaussian_polytope_probability(G, h, mean, cov, *, accuracy=1e-3, rng=None, n
 
     Genz's method for linear constraints with a possibly singular covariance (see the
     module docstring): rank-r factor, reduction to an r-dimensional lower-echelon system,
-    separation of variables and randomised quasi-Monte Carlo with a 3-standard-error
-    estimate.
+    separation of variables and randomised quasi-Monte Carlo with a Student-t error bound.
 
     Parameters
     ----------
@@ -1359,7 +1389,8 @@ def gaussian_polytope_probability(G, h, mean, cov, *, accuracy=1e-3, rng=None, n
     cov : array_like, shape (d, d)
         Positive semidefinite covariance, possibly singular.
     accuracy : float in (0, 1), default 1e-3
-        Target for the reported error (3 standard errors) of every query.
+        Target for the reported error of every query (a 99.5 % Student-t half-width over
+        the randomisations, see the module docstring, steps 5-6).
     rng : numpy.random.Generator, int or None
         Randomisation source; a fixed seed gives a reproducible result.
     n_randomizations : int, default 10

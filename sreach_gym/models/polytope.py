@@ -17,11 +17,12 @@ from typing import Optional
 
 import numpy as np
 
-from .validation import as_matrix, as_points, as_vector, check_positive_int
+from .validation import as_matrix, as_points, as_real_array, as_vector, check_positive_int, row_norms, satisfies
 
 __all__ = ["Polytope"]
 
 _LP_TOL = 1e-9
+_LP_INFINITY = 1e20  # HiGHS's infinite_bound: |bounds| beyond it are infinite
 
 
 # --------------------------------------------------------------------------------------------
@@ -49,11 +50,9 @@ class _LP:
     def set_row_upper(self, i: int, value: float) -> None:
         self.h.changeRowBounds(int(i), -self._hs.kHighsInf, float(value))
 
-    def solve(self, c: np.ndarray):
-        """Return ``(status, value, x)`` with status in {'optimal', 'unbounded', 'infeasible'}."""
+    def _result(self):
+        """``(status, value, x)`` of the last run, or ``None`` for an undecided status."""
         hs = self._hs
-        self.h.changeColsCost(self.n, np.arange(self.n, dtype=np.int32), np.asarray(c, float))
-        self.h.run()
         st = self.h.getModelStatus()
         if st == hs.HighsModelStatus.kOptimal:
             x = np.array(self.h.getSolution().col_value, dtype=float)
@@ -64,30 +63,67 @@ class _LP:
             return "infeasible", -np.inf, None
         if st == hs.HighsModelStatus.kUnboundedOrInfeasible:
             return "unbounded_or_infeasible", np.nan, None
-        # retry once from scratch (numerical trouble after many warm starts)
-        self.h.clearSolver()
+        return None
+
+    def solve(self, c: np.ndarray):
+        """Return ``(status, value, x)`` with status in {'optimal', 'unbounded', 'infeasible',
+        'unbounded_or_infeasible'}."""
+        self.h.changeColsCost(self.n, np.arange(self.n, dtype=np.int32), np.asarray(c, float))
         self.h.run()
-        st = self.h.getModelStatus()
-        if st == hs.HighsModelStatus.kOptimal:
-            x = np.array(self.h.getSolution().col_value, dtype=float)
-            return "optimal", float(self.h.getInfo().objective_function_value), x
-        raise RuntimeError(f"HiGHS failed on an LP: {self.h.modelStatusToString(st)}")
+        res = self._result()
+        if res is None:  # retry once from scratch (numerical trouble after many warm starts)
+            self.h.clearSolver()
+            self.h.run()
+            res = self._result()
+        if res is None:  # HiGHS' simplex without presolve may end "Unknown" on unbounded LPs
+            self.h.setOptionValue("presolve", "on")
+            self.h.clearSolver()
+            self.h.run()
+            res = self._result()
+            self.h.setOptionValue("presolve", "off")
+        if res is None:
+            raise RuntimeError(f"HiGHS failed on an LP: {self.h.modelStatusToString(self.h.getModelStatus())}")
+        return res
 
 
 def _to_float_array(x, name: str, what: str) -> np.ndarray:
-    try:
-        return np.array(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name}: expected a numeric {what}, got {type(x).__name__}") from exc
+    """An owned float copy of ``x`` (complex, ragged, non-numeric input refused)."""
+    return np.array(as_real_array(x, name, what), dtype=float)
 
 
-def _dedupe_rows(X: np.ndarray, tol: float) -> np.ndarray:
-    """Merge rows of ``X`` closer than ``tol`` (infinity norm), keeping the first of each."""
+#: Rows whose largest coefficient lies outside [2^-16, 2^16] are rescaled by a power of two.
+_ROW_SCALE_RANGE = (2.0**-16, 2.0**16)
+
+
+def _rescale_rows(A: np.ndarray, b: np.ndarray):
+    """Scale badly scaled rows of ``A x <= b`` by exact powers of two (the set is unchanged).
+
+    A row whose largest |coefficient| is outside :data:`_ROW_SCALE_RANGE` (e.g. 1e-100 x <= 1e-100)
+    is multiplied by ``2**k`` so that it becomes 1 <= max |a_ij| < 2; powers of two are exact in
+    floating point, so the inequality is the same one. Every consumer of ``A, b`` (HiGHS LPs,
+    chance constraints, tubes, membership with an absolute ``tol``) then sees rows of unit
+    scale instead of coefficients HiGHS drops (< 1e-9) or rejects (> 1e15).
+    """
+    big = np.max(np.abs(A), axis=1) if A.shape[1] else np.zeros(A.shape[0])
+    bad = (big > 0) & ((big < _ROW_SCALE_RANGE[0]) | (big > _ROW_SCALE_RANGE[1]))
+    if not np.any(bad):
+        return A, b
+    k = 1 - np.frexp(big[bad])[1]  # big * 2**k in [1, 2)
+    A, b = A.copy(), b.copy()
+    A[bad] = np.ldexp(A[bad], k[:, None])
+    with np.errstate(over="ignore"):
+        b[bad] = np.ldexp(b[bad], k)  # may overflow: x <= 1e400 is void, x <= -1e400 empty
+    return A, b
+
+
+def _dedupe_rows(X: np.ndarray, tol: float, metric: Optional[np.ndarray] = None) -> np.ndarray:
+    """Merge rows of ``X`` closer than ``tol`` (infinity norm, measured on ``metric`` rows
+    when given, e.g. coordinates scaled to their own spread), keeping the first of each."""
     if X.shape[0] <= 1:
         return X
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(X)
+    tree = cKDTree(X if metric is None else metric)
     keep = np.ones(X.shape[0], dtype=bool)
     for i, j in sorted(tree.query_pairs(tol, p=np.inf)):
         if keep[i] and keep[j]:
@@ -102,6 +138,25 @@ def order_ccw(V) -> np.ndarray:
     c = V.mean(axis=0)
     ang = np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0])
     return V[np.argsort(ang)]
+
+
+def _check_lp_range(A: np.ndarray, b: np.ndarray) -> None:
+    """Refuse a half-space ``a x <= b`` (a != 0) at distance beyond the LP solver's range from
+    the origin on the wrong side (``b / ||a|| < -1e20``): HiGHS treats such bounds as infinite
+    and rejects the model. (Beyond ``+1e20`` a row is void for HiGHS, which is harmless.)"""
+    if not A.shape[0]:
+        return
+    nrm = row_norms(A)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        dist = np.where(nrm > 0, b / np.where(nrm > 0, nrm, 1.0), 0.0)
+    far = np.flatnonzero((dist < -_LP_INFINITY) & (b > -np.inf))
+    if far.size:
+        i = int(far[0])
+        raise ValueError(
+            f"b: the half-space of row {i} lies at distance {-float(dist[i]):.3g} from the origin "
+            f"(b_i / ||a_i||), beyond the {_LP_INFINITY:g} range of the LP solver; shift or rescale "
+            "the coordinates"
+        )
 
 
 class Polytope:
@@ -177,6 +232,8 @@ class Polytope:
             )
         if np.any(np.isnan(b_arr)):
             raise ValueError("b: expected numbers or +inf, got NaN")
+        A_arr, b_arr = _rescale_rows(A_arr, b_arr)
+        _check_lp_range(A_arr, b_arr)
         keep = b_arr < np.inf
         A_arr, b_arr = A_arr[keep], b_arr[keep]
         if np.any(b_arr == -np.inf):
@@ -307,12 +364,17 @@ class Polytope:
         V : array_like, shape (k, n)
             Points (rows); ``k >= 1``. Repeated and interior points are allowed.
         tol : float
-            Relative tolerance used to detect the affine hull (singular values of the
-            centred points below ``tol * max(1, scale)`` are treated as zero).
+            Relative tolerance used to detect the affine hull, at each coordinate's own
+            scale: a coordinate whose spread is below ``tol`` times its largest magnitude is
+            constant (round-off); the others are scaled by their spread and singular values
+            of the scaled, centred points below ``tol * max(1, sqrt(k))`` are zero. (A
+            cut-off relative to the largest coordinate would flatten a coordinate of spread
+            1e-5 next to one of 1e8.)
 
         Notes
         -----
-        The full-dimensional case uses :class:`scipy.spatial.ConvexHull` facet equations.
+        The full-dimensional case uses :class:`scipy.spatial.ConvexHull` facet equations
+        (rows are unit normals, so ``b_i`` is the offset of face i).
         When the points span an affine subspace of dimension ``r < n`` the hull is computed
         in coordinates of that subspace and the subspace is added as pairs of opposite
         inequalities :math:`u_j^T x \le u_j^T c`, :math:`-u_j^T x \le -u_j^T c`.
@@ -326,15 +388,26 @@ class Polytope:
         c = V.mean(axis=0)
         D = V - c
         scale = max(1.0, float(np.max(np.abs(V))))
-        if k > 1:
-            _, s, Vt = np.linalg.svd(D, full_matrices=k < n)  # the k x k factor only when cheap
-            r = int(np.sum(s > tol * scale * max(1.0, np.sqrt(k))))
+        # each coordinate at its own scale: its spread, unless the spread is round-off of
+        # a constant coordinate (below tol times the coordinate's own magnitude)
+        spread = np.max(np.abs(D), axis=0)
+        colscale = np.where(spread > tol * np.max(np.abs(V), axis=0), spread, 0.0)
+        live = colscale > 0
+        Dn = np.zeros_like(D)
+        Dn[:, live] = D[:, live] / colscale[live]
+        unscale = np.where(live, 1.0 / np.where(live, colscale, 1.0), 0.0)
+        if k > 1 and np.any(live):
+            _, s, Vt = np.linalg.svd(Dn, full_matrices=k < n)  # the k x k factor only when cheap
+            r = int(np.sum(s > tol * max(1.0, np.sqrt(k))))
         else:
             Vt = np.eye(n)
             r = 0
-        basis = Vt[:r].T  # (n, r)
-        perp = Vt[r:].T  # (n, n - r)
-        Z = D @ basis  # (k, r)
+        # z = basis_n^T D_s^-1 (x - c) with D_s = diag(colscale): map the rows back to x
+        basis_n = Vt[:r].T  # (n, r), in scaled coordinates
+        perp_n = Vt[r:].T  # (n, n - r)
+        Z = Dn @ basis_n  # (k, r)
+        basis = basis_n * unscale[:, None]  # rows act on x - c (flat coordinates: 0)
+        perp = perp_n * np.where(live, unscale, 1.0)[:, None]  # flat coordinates: x_j = c_j
         idx = None  # indices of the extreme points, when known exactly
         if r == 0:
             Az, bz = np.zeros((0, 0)), np.zeros(0)
@@ -359,14 +432,19 @@ class Polytope:
         if r < n:
             A_parts += [perp.T, -perp.T]
             b_parts += [perp.T @ c, -(perp.T @ c)]
-        P = cls(np.vstack(A_parts), np.concatenate(b_parts), dim=n)
+        A_out, b_out = np.vstack(A_parts), np.concatenate(b_parts)
+        nrm = row_norms(A_out)
+        ok = nrm > 0
+        A_out[ok] /= nrm[ok, None]  # unit normals: b_i is the distance of face i (margins)
+        b_out[ok] /= nrm[ok]
+        P = cls(A_out, b_out, dim=n)
         P._cache["empty"] = False
         P._cache["bounded"] = True
         if r == 0:
             W = c[None, :].copy()
         elif idx is not None:
-            W = V[idx] if r == n else c + Z[idx] @ basis.T
-            W = _dedupe_rows(W, 1e-12 * scale)
+            W = V[idx] if r == n else c + (Z[idx] @ basis_n.T) * colscale
+            W = _dedupe_rows(W, 1e-12 * max(1.0, float(np.max(np.abs(Dn)))), metric=(W - c) * unscale)
         else:
             W = None
         if W is not None:
@@ -406,10 +484,7 @@ class Polytope:
         bool or ndarray of bool, shape (k,)
         """
         X, single = as_points(x, "x", self._dim)
-        if self.n_constraints == 0:
-            out = np.ones(X.shape[0], dtype=bool)
-        else:
-            out = np.all(X @ self._A.T <= self._b + tol, axis=1)
+        out = satisfies(X, self._A, self._b, tol)
         return bool(out[0]) if single else out
 
     def __contains__(self, x) -> bool:
@@ -424,7 +499,7 @@ class Polytope:
     def _normalized_rows(self):
         """Rows scaled to unit norm; zero rows dropped (their feasibility is checked apart)."""
         if "normrows" not in self._cache:
-            nrm = np.linalg.norm(self._A, axis=1)
+            nrm = row_norms(self._A)
             nz = nrm > 0
             trivially_empty = bool(np.any(self._b[~nz] < 0))
             An = self._A[nz] / nrm[nz, None]
@@ -773,19 +848,27 @@ class Polytope:
     def _vertices_full(self) -> np.ndarray:
         from scipy.spatial import HalfspaceIntersection
 
+        # in coordinates scaled to the bounding box, y = (x - mid) / half, so that a set of
+        # width 1e8 in one coordinate and 1e-5 in another is a well-shaped one for qhull
         An, bn, *_ = self._normalized_rows()
         c, _ = self.chebyshev_center()
-        hs = np.hstack([An, -bn[:, None]])
-        try:
-            hi = HalfspaceIntersection(hs, c)
-        except Exception:
-            hi = HalfspaceIntersection(hs, c, qhull_options="QJ")
-        V = hi.intersections
-        V = V[np.all(np.isfinite(V), axis=1)]
         lo, up = self.bounding_box()
-        scale = max(1.0, float(np.max(np.abs(np.concatenate([lo, up])))))
-        V = _dedupe_rows(V, 1e-8 * scale)
-        return V
+        mid, half = 0.5 * (lo + up), 0.5 * (up - lo)
+        half = np.where(half > 0, half, 1.0)
+        Ay = An * half[None, :]
+        by = bn - An @ mid
+        nrm = row_norms(Ay)
+        Ay, by = Ay / nrm[:, None], by / nrm
+        hs = np.hstack([Ay, -by[:, None]])
+        cy = (c - mid) / half
+        try:
+            hi = HalfspaceIntersection(hs, cy)
+        except Exception:
+            hi = HalfspaceIntersection(hs, cy, qhull_options="QJ")
+        Y = hi.intersections
+        Y = Y[np.all(np.isfinite(Y), axis=1)]
+        Y = _dedupe_rows(Y, 1e-8)
+        return mid + Y * half
 
     def volume(self) -> float:
         r"""Lebesgue measure in :math:`\mathbb{R}^n` (exact via qhull on the vertices).
@@ -937,6 +1020,24 @@ class Polytope:
             return Polytope(A2, self._b + A2 @ c, dim=p)
         if self.is_bounded():
             return Polytope.from_vertices(self.vertices() @ M.T + c)
+        # rank of M at each output coordinate's own scale: M = D Mt with unit rows Mt
+        rn = row_norms(M)
+        if np.any(rn == 0) or np.max(rn) > 1e3 * np.min(rn):
+            live = rn > 0
+            parts_A, parts_b = [], []
+            if np.any(live):
+                # {Mt x} with unit rows Mt; then y = c + D (Mt x) and y_i = c_i on zero rows
+                img = self.affine_map(M[live] / rn[live][:, None])
+                A_y = np.zeros((img.A.shape[0], p))
+                A_y[:, live] = img.A / rn[live][None, :]
+                parts_A.append(A_y)
+                parts_b.append(img.b + A_y @ c)
+            flat = np.flatnonzero(~live)
+            if flat.size:
+                E = np.eye(p)[flat]
+                parts_A += [E, -E]
+                parts_b += [c[flat], -c[flat]]
+            return Polytope(np.vstack(parts_A), np.concatenate(parts_b), dim=p)
         U, s, Vt = np.linalg.svd(M, full_matrices=True)
         r = int(np.sum(s > 1e-12 * max(1.0, s[0] if s.size else 0.0)))
         Ur, Uperp = U[:, :r], U[:, r:]

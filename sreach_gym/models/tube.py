@@ -15,13 +15,17 @@ from typing import List, Sequence, Tuple
 
 import numpy as np
 
-from .validation import as_points, check_positive_int
+from .validation import as_points, as_real_array, check_positive_int, satisfies
 
 __all__ = ["TargetTube"]
 
 
+def _looks_like_polytope(P) -> bool:
+    return hasattr(P, "A") and hasattr(P, "b") and hasattr(P, "dim") and hasattr(P, "contains")
+
+
 def _check_polytope(P, name: str):
-    if not (hasattr(P, "A") and hasattr(P, "b") and hasattr(P, "dim") and hasattr(P, "contains")):
+    if not _looks_like_polytope(P):
         raise TypeError(f"{name}: expected a Polytope, got {type(P).__name__}")
     return P
 
@@ -39,7 +43,12 @@ class TargetTube:
     """
 
     def __init__(self, sets: Sequence):
-        sets = list(sets)
+        if _looks_like_polytope(sets) or isinstance(sets, (str, bytes)):
+            raise TypeError(f"sets: expected a sequence of Polytopes T_0..T_N, got {type(sets).__name__}")
+        try:
+            sets = list(sets)
+        except TypeError as exc:
+            raise TypeError(f"sets: expected a sequence of Polytopes T_0..T_N, got {type(sets).__name__}") from exc
         if len(sets) < 2:
             raise ValueError(
                 f"sets: a target tube needs at least two sets T_0, T_1 (horizon >= 1), got {len(sets)}"
@@ -141,7 +150,7 @@ class TargetTube:
         or (N, n) / (k, N, n) without x_0 — checked against T_1..T_N.
         Returns a bool, or a (k,) bool array.
         """
-        X = np.asarray(trajectories, dtype=float)
+        X = as_real_array(trajectories, "trajectories")
         single = X.ndim == 2
         if single:
             X = X[None]
@@ -154,14 +163,14 @@ class TargetTube:
         ok = np.ones(X.shape[0], dtype=bool)
         for j in range(X.shape[1]):
             T = self._sets[j + offset]
-            ok &= np.all(X[:, j] @ T.A.T <= T.b + tol, axis=1)
+            ok &= satisfies(X[:, j], T.A, T.b, tol)
         return bool(ok[0]) if single else ok
 
     def contains_initial(self, x0, tol: float = 0.0):
         """x_0 ∈ T_0, batched."""
         pts, single = as_points(x0, "x0", self.dim)
         T0 = self._sets[0]
-        ok = np.all(pts @ T0.A.T <= T0.b + tol, axis=1)
+        ok = satisfies(pts, T0.A, T0.b, tol)
         return bool(ok[0]) if single else ok
 
     def __repr__(self) -> str:
