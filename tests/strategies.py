@@ -498,6 +498,108 @@ def check_fwd(out):
     assert_finite(rv.cov, "cov")
 
 
+@st.composite
+def point_calls(draw):
+    """``sreach_point(problem, x0, "chance-open", pwa_accuracy=…)`` on a small, often badly
+    scaled problem; one case in ten has an option out of its domain or an unknown option."""
+    from safety_filters.reach import sreach_point
+
+    problem, x0 = draw(problems_and_states())
+    kwargs: Dict[str, Any] = {"pwa_accuracy": draw(st.sampled_from([1e-2, 5e-2, 1e-3]))}
+    which = draw(st.sampled_from(["pwa_accuracy", "bogus", "method"])) if draw(st.integers(0, 9)) == 0 else None
+    method = "chance-open"
+    if which == "pwa_accuracy":
+        kwargs["pwa_accuracy"] = draw(st.sampled_from([np.nan, 0.0, 1.5, -1e-3, "0.01"]))
+    elif which == "bogus":
+        kwargs["bogus"] = 1
+    elif which == "method":
+        method = draw(st.sampled_from(["chance-bogus", "", 3]))
+    return Call(sreach_point, (problem, x0, method), kwargs)
+
+
+def check_point(res):
+    assert_probability(res.probability)
+    if res.controller is None:
+        assert res.probability == 0.0 or not res.is_lower_bound, res
+        return
+    problem = res.problem
+    U = np.asarray(res.controller.d, dtype=float)
+    assert_finite(U, "open-loop input")
+    m, N = problem.system.input_dim, problem.horizon
+    if m and problem.system.input_set is not None:
+        P = problem.system.input_set
+        for k in range(N):  # every input in U (up to the LP's tolerance, at the set's own scale)
+            u = U[k * m:(k + 1) * m]
+            assert P.contains(u, tol=1e-6 * max(1.0, float(np.max(np.abs(u))))), (k, u)
+
+
+#: one instance per env id, reused across examples (an env is cheap to reset, slow to build)
+_ENVS: Dict[str, Any] = {}
+_ENV_IDS = ["sreach_gym/CwhRendezvous-v0", "sreach_gym/Anesthesia-v0", "sreach_gym/ChainOfIntegrators-v0",
+            "sreach_gym/DubinsTube-v0", "sreach_gym/StochasticObstacles-v0"]
+
+
+def _env(env_id: str, shielded: bool):
+    key = f"{env_id}|{shielded}"
+    if key not in _ENVS:
+        import gymnasium as gym
+
+        import sreach_gym  # noqa: F401  (registers the ids)
+
+        env = gym.make(env_id)
+        if shielded:
+            from safety_filters import ShieldWrapper
+
+            env = ShieldWrapper(env, method="chance-open", reset_budget="alpha")
+        _ENVS[key] = env
+    return _ENVS[key]
+
+
+def _action(draw, m: int):
+    """An action of length m: in the box, far outside it (up to 1e300), or corrupted (NaN,
+    inf, complex, wrong shape, another type)."""
+    return draw(maybe_corrupt(draw(real_arrays((m,))), 0.3))
+
+
+class _Stepper:
+    """Reset (seeded), take ``k`` well-formed steps, then the drawn action; returns the step's
+    5-tuple. A callable so that a refusal of the drawn action is the call's outcome."""
+
+    def __init__(self, env, seed: int, k: int, action):
+        self.env, self.seed, self.k, self.action = env, seed, k, action
+        self.__qualname__ = f"{type(env).__name__}.step"
+
+    def __call__(self):
+        env = self.env
+        env.reset(seed=self.seed)
+        space = env.action_space
+        for _ in range(self.k):
+            env.step(np.zeros(space.shape, dtype=space.dtype))
+        return env.step(self.action)
+
+
+def _step_calls(shielded: bool):
+    env_ids = _ENV_IDS[:3] if shielded else _ENV_IDS  # the shielded N = 50 / obstacle envs are slow to build
+
+    @st.composite
+    def calls(draw):
+        env = _env(draw(st.sampled_from(env_ids)), shielded)
+        return Call(_Stepper(env, draw(st.integers(0, 2**16)), draw(st.integers(0, 3)),
+                             _action(draw, int(env.action_space.shape[0]))))
+
+    return calls()
+
+
+def check_step(out):
+    obs, reward, terminated, truncated, info = out
+    assert_finite(obs, "observation")
+    assert np.isfinite(reward), reward
+    assert isinstance(terminated, bool) and isinstance(truncated, bool)
+    for key in ("shield/executed_action", "shield/proposed_action"):
+        if key in info:
+            assert_finite(info[key], key)
+
+
 @dataclass(frozen=True)
 class EntryPoint:
     name: str
@@ -513,6 +615,9 @@ ENTRY_POINTS = [
     EntryPoint("TargetTube", tube_calls(), check_tube),
     EntryPoint("ReachProblem", problem_calls(), check_problem),
     EntryPoint("sreach_fwd", fwd_calls(), check_fwd),
+    EntryPoint("sreach_point", point_calls(), check_point),
+    EntryPoint("env.step", _step_calls(shielded=False), check_step),
+    EntryPoint("ShieldWrapper.step", _step_calls(shielded=True), check_step),
 ]
 
 

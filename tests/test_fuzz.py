@@ -1,4 +1,5 @@
-"""Property-based fuzz suite over the public constructors and ``sreach_fwd`` (issue 12).
+"""Property-based fuzz suite over the public constructors, ``sreach_fwd``, ``sreach_point``,
+``env.step`` and ``ShieldWrapper.step`` (issue 12).
 
 For every entry point of ``tests/strategies.py``'s registry: whatever the input (badly scaled,
 complex, ragged, empty, NaN/inf, wrong types), the call returns a result with finite

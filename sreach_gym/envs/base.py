@@ -40,6 +40,7 @@ from gymnasium import spaces
 from ..models import ReachProblem
 from ..models.scene import nonnegative as check_nonnegative
 from ..models.scene import positive as check_positive
+from ..models.validation import as_real_array
 from .rendering import FrameRenderer, LazyRendererMixin, overlay_polygons, polygon_2d
 
 __all__ = [
@@ -100,7 +101,9 @@ class ActionBox:
 
     ``clip(action)`` returns ``(u, clipped)``: the action as a float64 array of shape (m,),
     clipped to [lo, hi], and whether it was outside the box by more than float32 round-off
-    (:data:`ACTION_CLIP_RTOL`). NaN/inf or a wrong size raise ``ValueError``.
+    (:data:`ACTION_CLIP_RTOL`). NaN/inf or a wrong size raise ``ValueError``; complex numbers,
+    strings, ``None`` or other non-numbers raise ``TypeError`` (a cast would drop or invent a
+    value), each naming ``action``.
     """
 
     def __init__(self, lo: np.ndarray, hi: np.ndarray):
@@ -114,7 +117,7 @@ class ActionBox:
 
     def clip(self, action):
         m = self.m
-        u = np.asarray(action, dtype=np.float64)
+        u = as_real_array(action, "action", "action")
         if u.shape != (m,):
             if u.size != m:
                 raise ValueError(f"action: expected {m} number(s) (shape ({m},)), got shape {np.shape(action)}")
