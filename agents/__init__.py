@@ -11,6 +11,10 @@ certified safety rates.
 - :mod:`agents.callbacks` — :class:`ShieldMetricsCallback` (CSV and TensorBoard),
   :class:`ExecutedActionCallback`
 - :mod:`agents.training` — :func:`train`, :func:`load_model`, :func:`read_run`, :func:`resolve_device`
+- :mod:`agents.penalties` — :class:`InterventionPenalty` (shield-aware training: the reward
+  pays for the shield's overrides)
+- :mod:`agents.lagrangian` — PPO-Lagrangian's :class:`LagrangianCostWrapper` and
+  :class:`LagrangeMultiplierCallback` (``train(..., algo="ppo-lagrangian")``)
 - :mod:`agents.evaluation` — :func:`evaluate_certified_safety`, :class:`SafetyRow`
 - :mod:`agents.rollout`, :mod:`agents.distributed` — the seeded episodes and where they run
   (serial, Ray, any Executor)
@@ -21,6 +25,8 @@ __version__ = "0.1.0"
 
 from .envs import EPISODE_INFO_KEYS, EXECUTED_ACTION_KEY, AgentActionWrapper, EpisodeStats, make_env, make_single_env
 from .buffers import ExecutedActionReplayBuffer
+from .penalties import InterventionPenalty
+from .lagrangian import LagrangeMultiplierCallback, LagrangianCostWrapper
 from .callbacks import ExecutedActionCallback, ShieldMetricsCallback
 from .training import load_model, read_run, resolve_device, train
 from .video import record_video
@@ -50,6 +56,9 @@ __all__ = [
     "resolve_device",
     "record_video",
     "ExecutedActionReplayBuffer",
+    "InterventionPenalty",
+    "LagrangianCostWrapper",
+    "LagrangeMultiplierCallback",
     "evaluate_certified_safety",
     "summarize_episodes",
     "guarantee_check",

@@ -35,6 +35,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from .buffers import ExecutedActionReplayBuffer
 from .envs import EPISODE_INFO_KEYS
+from .penalties import EPISODE_PENALTY_KEY, PENALTY_KEY
 
 __all__ = [
     "ShieldMetricsCallback",
@@ -45,7 +46,7 @@ __all__ = [
 ]
 
 #: Columns of the per-episode CSV written by :class:`ShieldMetricsCallback`.
-EPISODE_CSV_FIELDS = ("timesteps", "env", "return", "length") + EPISODE_INFO_KEYS
+EPISODE_CSV_FIELDS = ("timesteps", "env", "return", "length") + EPISODE_INFO_KEYS + (EPISODE_PENALTY_KEY,)
 
 
 def tensorboard_available() -> bool:
@@ -85,7 +86,10 @@ class ShieldMetricsCallback(BaseCallback):
     ``safety/episode_return``, ``safety/episode_cost``, ``safety/safety_rate`` (fraction of
     recent episodes that stayed in the tube; training actions are sampled, so this is the
     safety of the *stochastic* policy), ``safety/reset_certificate`` and
-    ``safety/success_rate``. The values are dumped once more at the end of training, so the
+    ``safety/success_rate``; with an intervention penalty
+    (:class:`agents.penalties.InterventionPenalty`) also the penalty paid,
+    ``shield/penalty_per_step`` (mean over recent steps) and ``safety/episode_penalty`` (mean
+    over recent episodes; the ``episode_penalty`` CSV column). The values are dumped once more at the end of training, so the
     last rollout reaches CSV and TensorBoard too.
 
     Attributes
@@ -104,6 +108,7 @@ class ShieldMetricsCallback(BaseCallback):
         self._budget: Deque[float] = deque(maxlen=int(step_window))
         self._interv: Deque[float] = deque(maxlen=int(step_window))
         self._ms: Deque[float] = deque(maxlen=int(step_window))
+        self._penalty: Deque[float] = deque(maxlen=int(step_window))
         self._file = None
         self._writer = None
 
@@ -164,10 +169,12 @@ class ShieldMetricsCallback(BaseCallback):
                 ms = info.get("shield/solve_ms")
                 if ms is not None:
                     self._ms.append(float(ms))
+            if PENALTY_KEY in info:
+                self._penalty.append(float(info[PENALTY_KEY]))
             if dones[i] and "episode_cost" in info:
                 ep = info.get("episode", {})
                 row = {"timesteps": self.num_timesteps, "env": i, "return": ep.get("r"), "length": ep.get("l")}
-                row.update({k: info.get(k) for k in EPISODE_INFO_KEYS})
+                row.update({k: info.get(k) for k in EPISODE_INFO_KEYS + (EPISODE_PENALTY_KEY,)})
                 self.episodes.append(row)
                 self._ep.append(row)
                 if self._writer is not None:
@@ -188,11 +195,16 @@ class ShieldMetricsCallback(BaseCallback):
             self.logger.record("shield/budget", float(np.mean(self._budget)))
         if self._ms:
             self.logger.record("shield/solve_ms", float(np.mean(self._ms)))
+        if self._penalty:
+            self.logger.record("shield/penalty_per_step", float(np.mean(self._penalty)))
         if self._ep:
             self.logger.record("safety/episode_return", _finite_mean(r["return"] for r in self._ep))
             self.logger.record("safety/episode_cost", _finite_mean(r["episode_cost"] for r in self._ep))
             self.logger.record("safety/safety_rate", _finite_mean(r["episode_safe"] for r in self._ep))
             self.logger.record("safety/success_rate", _finite_mean(r["is_success"] for r in self._ep))
+            paid = _finite_mean(r[EPISODE_PENALTY_KEY] for r in self._ep)
+            if math.isfinite(paid):
+                self.logger.record("safety/episode_penalty", paid)
             cert = _finite_mean(r["reset_certificate"] for r in self._ep)
             if math.isfinite(cert):
                 self.logger.record("safety/reset_certificate", cert)

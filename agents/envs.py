@@ -9,6 +9,8 @@ computed the same way::
       -> AgentActionWrapper               # [-1, 1] actions for the agent; executed action in
                                           #   agent units in info["agent/executed_action"]
       -> Monitor(info_keywords=...)       # SB3 monitor: episode return/length + the stats
+      -> InterventionPenalty              # optional (training): reward minus the price of the
+                                          #   shield's overrides (agents.penalties)
     -> DummyVecEnv / SubprocVecEnv
 
 ``EpisodeStats`` writes its per-episode summary into the ``info`` of the *last* step of each
@@ -29,6 +31,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import sreach_gym  # noqa: F401  (registers the sreach_gym/... ids)
+
+from .penalties import penalty_wrapper
 
 __all__ = [
     "ShieldSpec",
@@ -330,6 +334,8 @@ def make_env(
     *,
     monitor_dir: Optional[str] = None,
     rescale_action: bool = True,
+    intervention_penalty: float = 0.0,
+    intervention_cost: float = 0.0,
     **kwargs,
 ) -> VecEnv:
     """SB3 ``VecEnv`` of ``n_envs`` copies of ``env_id``, optionally behind a shield.
@@ -357,6 +363,9 @@ def make_env(
         Folder for the Monitor CSV files.
     rescale_action : bool
         Present a [−1, 1] action space to the agent (default).
+    intervention_penalty, intervention_cost : float
+        λ and c of :class:`agents.penalties.InterventionPenalty`, added above the Monitor when
+        either is > 0 (so the Monitor still records the env's own return). Need a shield.
     **kwargs
         Passed to ``gym.make`` (e.g. ``variant="P2"``).
 
@@ -368,6 +377,10 @@ def make_env(
         raise ValueError(f"vec_env: expected 'dummy' or 'subproc', got {vec_env!r}")
     if int(n_envs) < 1:
         raise ValueError(f"n_envs: expected a positive integer, got {n_envs!r}")
+    penalty = penalty_wrapper(intervention_penalty, intervention_cost)
+    if penalty is not None and resolve_shield(shield) is None:
+        raise ValueError("intervention_penalty / intervention_cost: need a shield (nothing intervenes without "
+                         "one); pass shield=... or leave them at 0")
     resolve_shield(shield)  # validate early, in this process
 
     def build() -> gym.Env:
@@ -381,5 +394,6 @@ def make_env(
         vec_env_cls=cls,
         monitor_dir=monitor_dir,
         monitor_kwargs={"info_keywords": EPISODE_INFO_KEYS},
+        **(penalty or {}),
     )
 

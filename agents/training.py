@@ -1,4 +1,4 @@
-"""Train SB3 agents (PPO, SAC) with or without a shield.
+"""Train SB3 agents (PPO, SAC, PPO-Lagrangian) with or without a shield.
 
 Which action does the learner learn from?
     The shield is part of the environment as seen from the agent: the agent proposes u_rl,
@@ -12,6 +12,19 @@ Which action does the learner learn from?
     :class:`agents.envs.AgentActionWrapper` fills from the shield's
     ``info["shield/executed_action"]`` mapped into the agent's action units. Pass
     ``learn_executed_action=False`` to train SAC on proposals instead.
+
+Shield-aware training
+    ``intervention_penalty=λ`` / ``intervention_cost=c`` (behind a shield) make the learner pay
+    for the shield's overrides: the reward it learns from is r − λ·d − c·1[intervened], with d
+    the normalised distance between its (box-clipped) proposal and the executed input
+    (:class:`agents.penalties.InterventionPenalty`). The Monitor, the learning curves and
+    ``rollout/ep_rew_mean`` keep the env's own return; the penalty paid is logged as
+    ``shield/penalty_per_step`` and ``safety/episode_penalty``.
+
+The unshielded alternative
+    ``algo="ppo-lagrangian"``: PPO on r − λ c with λ updated by dual ascent on the episode cost
+    against ``cost_limit`` (default 1 − ShieldWrapper's alpha), :mod:`agents.lagrangian`; logged
+    as ``lagrangian/lambda``. Unshielded unless ``shield`` is given. The model is a plain PPO.
 
 Observations are normalised with SB3's ``VecNormalize`` (the CWH observation bounds are
 wide); the statistics are saved next to the model and picked up again by :func:`load_model`
@@ -43,9 +56,12 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import HumanOutputFormat, KVWriter, Logger, make_output_format
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sreach_gym.envs.base import check_nonnegative
+
 from .buffers import ExecutedActionReplayBuffer
 from .callbacks import ShieldMetricsCallback, TqdmProgressCallback, tensorboard_available
 from .envs import ShieldSpec, make_env, shield_label, shield_settings
+from .lagrangian import LagrangeMultiplierCallback, LagrangianCostWrapper, episode_cost_limit
 
 __all__ = [
     "ALGOS",
@@ -61,8 +77,10 @@ __all__ = [
     "RUN_FILE",
 ]
 
-#: Supported algorithms.
-ALGOS = {"ppo": PPO, "sac": SAC}
+#: Supported algorithms (name → the SB3 class of the saved model).
+ALGOS = {"ppo": PPO, "sac": SAC, "ppo-lagrangian": PPO}
+#: Dual learning rate of PPO-Lagrangian's λ (per rollout) unless ``lambda_lr`` is given.
+DEFAULT_LAMBDA_LR = 1.0
 
 MODEL_FILE = "model.zip"
 VECNORM_FILE = "vecnormalize.pkl"
@@ -70,7 +88,7 @@ RUN_FILE = "run.json"
 #: Version of the ``run.json`` layout written by :func:`train`.
 RUN_FORMAT = 2
 #: Attributes :func:`train` attaches to the model that ``model.zip`` must not carry.
-_NOT_SAVED = ["shield_metrics"]
+_NOT_SAVED = ["shield_metrics", "lagrangian"]
 
 
 def resolve_device(device: Union[str, torch.device] = "auto") -> str:
@@ -120,7 +138,7 @@ def torch_threads(n: Optional[int]) -> Iterator[None]:
 
 
 def _default_kwargs(algo: str, total_timesteps: int, n_envs: int, shielded: bool, learn_executed_action: bool) -> Dict[str, Any]:
-    if algo == "ppo":
+    if algo in ("ppo", "ppo-lagrangian"):
         n_steps = int(min(256, max(16, 16 * (total_timesteps // (64 * n_envs)))))
         rollout = n_steps * n_envs
         batch = max(b for b in range(1, min(64, rollout) + 1) if rollout % b == 0)
@@ -162,15 +180,21 @@ def train(
     device: Union[str, torch.device] = "auto",
     tensorboard: bool = True,
     verbose: int = 0,
+    intervention_penalty: float = 0.0,
+    intervention_cost: float = 0.0,
+    cost_limit: Optional[float] = None,
+    lambda_lr: float = DEFAULT_LAMBDA_LR,
+    lambda_init: float = 0.0,
     **algo_kwargs,
 ) -> BaseAlgorithm:
-    """Train PPO or SAC on ``env_id``, optionally behind a shield.
+    """Train PPO, SAC or PPO-Lagrangian on ``env_id``, optionally behind a shield.
 
     Parameters
     ----------
     env_id : str
         A registered id, e.g. ``"sreach_gym/CwhRendezvous-v0"``.
-    algo : {"ppo", "sac"}
+    algo : {"ppo", "sac", "ppo-lagrangian"}
+        ``"ppo-lagrangian"``: PPO on the Lagrangian reward r − λ c (:mod:`agents.lagrangian`).
     shield : None, str or dict
         ``None``: no shield; ``"chance-open"`` / ``"chance-affine"`` or a dict of
         :class:`safety_filters.ShieldWrapper` kwargs (see :func:`agents.envs.make_env`).
@@ -183,7 +207,7 @@ def train(
         files, and at the end ``model.zip``, ``vecnormalize.pkl`` and ``run.json``.
         ``None``: nothing is written (except TensorBoard events to ``tensorboard_log``).
     n_envs : int, optional
-        Parallel env copies (default 4 for PPO, 1 for SAC).
+        Parallel env copies (default 4 for PPO and PPO-Lagrangian, 1 for SAC).
     vec_env : {"dummy", "subproc"}
     normalize_obs : bool
         Wrap the VecEnv in ``VecNormalize(norm_obs=True, norm_reward=False)``.
@@ -207,6 +231,20 @@ def train(
         Write TensorBoard events (default): to ``log_dir``, or to ``tensorboard_log`` when
         that is given. ``False`` with a ``tensorboard_log`` is refused.
     verbose : int
+    intervention_penalty : float
+        λ ≥ 0: the reward learnt from is r − λ·d on every step the shield overrode, d the
+        distance between the box-clipped proposal and the executed input, normalised by the
+        input box's half-width, ‖(u_prop − u_exec)/h‖₂/√m ∈ [0, 2]
+        (:class:`agents.penalties.InterventionPenalty`). Needs a shield.
+    intervention_cost : float
+        c ≥ 0 subtracted from the reward on every step the shield intervened. Needs a shield.
+    cost_limit : float, optional
+        PPO-Lagrangian: d, the allowed probability of a violating episode (default 1 − the
+        ShieldWrapper's default alpha, 0.2; with a shield, 1 − its alpha).
+    lambda_lr : float
+        PPO-Lagrangian: the dual learning rate η (λ ← max(0, λ + η (Ĵ_c − d)) per rollout).
+    lambda_init : float
+        PPO-Lagrangian: the initial λ ≥ 0.
     **algo_kwargs
         Passed to the algorithm's constructor, overriding the defaults (PPO: ``n_steps``
         sized to the budget, ``batch_size=64``; SAC: ``learning_starts`` ≤ 500).
@@ -217,43 +255,67 @@ def train(
     BaseAlgorithm
         The trained model; ``model.get_vec_normalize_env()`` holds the observation
         statistics, ``model.shield_metrics`` the :class:`ShieldMetricsCallback` (its
-        ``episodes`` are the learning curve).
+        ``episodes`` are the learning curve); for PPO-Lagrangian ``model.lagrangian`` the
+        :class:`~agents.lagrangian.LagrangeMultiplierCallback` (λ's ``history``).
     """
-    algo = algo.lower()
-    if algo not in ALGOS:
+    if not isinstance(algo, str) or algo.lower() not in ALGOS:
         raise ValueError(f"algo: expected one of {sorted(ALGOS)}, got {algo!r}")
+    algo = algo.lower()
     total_timesteps = int(total_timesteps)
     if total_timesteps < 1:
         raise ValueError(f"total_timesteps: expected a positive integer, got {total_timesteps}")
+    settings = shield_settings(shield)
+    lagrangian = _lagrangian_settings(algo, settings, cost_limit, lambda_lr, lambda_init)
     tb_dir = _tensorboard_dir(log_dir, algo_kwargs.pop("tensorboard_log", None), tensorboard)
     device = resolve_device(device)
-    settings = shield_settings(shield)
-    n_envs = int(n_envs if n_envs is not None else (4 if algo == "ppo" else 1))
-    env = make_env(env_id, shield=settings, n_envs=n_envs, seed=seed, vec_env=vec_env,
-                   monitor_dir=log_dir, **(env_kwargs or {}))
+    n_envs = int(n_envs if n_envs is not None else (1 if algo == "sac" else 4))
+    env = make_env(env_id, shield=settings, n_envs=n_envs, seed=seed, vec_env=vec_env, monitor_dir=log_dir,
+                   intervention_penalty=intervention_penalty, intervention_cost=intervention_cost,
+                   **(env_kwargs or {}))
+    extra = [] if callbacks is None else ([callbacks] if isinstance(callbacks, BaseCallback) else list(callbacks))
+    dual = None
+    if lagrangian is not None:
+        env = LagrangianCostWrapper(env, lagrangian["lambda_init"])
+        dual = LagrangeMultiplierCallback(lagrangian["cost_limit"], lagrangian["lambda_lr"], wrapper=env)
+        extra.insert(0, dual)
     if normalize_obs:
         env = VecNormalize(env, norm_obs=True, norm_reward=False)
 
     kwargs = _default_kwargs(algo, total_timesteps, n_envs, settings is not None, learn_executed_action)
     kwargs.update(algo_kwargs)
-    model = ALGOS[algo]("MlpPolicy", env, seed=seed, verbose=verbose, device=device, **kwargs)
-    model.set_logger(Logger(log_dir, _output_formats(log_dir, tb_dir, verbose)))
-
     metrics = ShieldMetricsCallback(log_dir=log_dir)
-    extra = [] if callbacks is None else ([callbacks] if isinstance(callbacks, BaseCallback) else list(callbacks))
     if progress_bar:
         extra.append(TqdmProgressCallback(total_timesteps, desc=f"{algo} / shield {shield_label(shield)}"))
-    with torch_threads(torch_num_threads):
+    with torch_threads(torch_num_threads):  # the initial weights too, not only the updates
+        model = ALGOS[algo]("MlpPolicy", env, seed=seed, verbose=verbose, device=device, **kwargs)
+        model.set_logger(Logger(log_dir, _output_formats(log_dir, tb_dir, verbose)))
         model.learn(total_timesteps=total_timesteps, callback=CallbackList([metrics] + extra))
     model.shield_metrics = metrics
+    if dual is not None:
+        model.lagrangian = dual
+        lagrangian.update(lambda_final=dual.lagrange_multiplier, updates=len(dual.history))
 
     if log_dir is not None:
         save_run(model, log_dir, dict(
             env_id=env_id, env_kwargs=env_kwargs or {}, shield=settings, algo=algo, seed=seed,
             total_timesteps=total_timesteps, n_envs=n_envs, vec_env=vec_env, normalize_obs=normalize_obs,
             learn_executed_action=bool(learn_executed_action and algo == "sac" and settings is not None),
+            intervention_penalty=float(intervention_penalty), intervention_cost=float(intervention_cost),
+            lagrangian=lagrangian, torch_num_threads=torch_num_threads,
             device=device, algo_kwargs=algo_kwargs, training_actions="stochastic", tensorboard_log=tb_dir))
     return model
+
+
+def _lagrangian_settings(algo: str, shield: Optional[Dict[str, Any]], cost_limit: Optional[float],
+                         lambda_lr: float, lambda_init: float) -> Optional[Dict[str, Any]]:
+    """PPO-Lagrangian's settings (``None`` for the other algorithms, which refuse a ``cost_limit``)."""
+    if algo != "ppo-lagrangian":
+        if cost_limit is not None:
+            raise ValueError(f"cost_limit: only used with algo='ppo-lagrangian', got algo={algo!r}")
+        return None
+    d = episode_cost_limit(cost_limit, None if shield is None else shield.get("alpha"))
+    return {"cost_limit": d, "lambda_lr": check_nonnegative(lambda_lr, "lambda_lr"),
+            "lambda_init": check_nonnegative(lambda_init, "lambda_init")}
 
 
 def save_run(model: BaseAlgorithm, log_dir: str, run: Dict[str, Any]) -> None:

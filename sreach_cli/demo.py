@@ -6,14 +6,26 @@ What it runs:
    Monte Carlo) and certified controller synthesis from x0 = [−0.75, −0.75, 0, 0] with every
    point method (certificate or estimate vs Monte Carlo) — the tables of
    :mod:`sreach_cli.fwd_check`.
-2. Reinforcement learning behind a certified shield: PPO trained for a small budget without
-   and with the chance-open shield; then 1000 seeded episodes each (the same starts and
-   disturbances for every row) of the unshielded PPO, the unshielded PPO deployed behind the
-   shield, the shield-trained PPO behind the shield, the certified controller alone
-   (chance-open plan from each x0, open loop) and a uniformly random policy with and without
-   the shield. The table shows the empirical safety rate with its 95 % Clopper–Pearson
+2. Reinforcement learning behind a certified shield. Three trainings: PPO without a shield,
+   *shield-aware* PPO behind the chance-open shield (its reward pays
+   ``intervention_penalty`` × the normalised distance between its proposal and the executed
+   input, :class:`agents.penalties.InterventionPenalty`; half the budget, as shielded steps
+   cost more) and PPO-Lagrangian without a shield (the cost-constrained baseline,
+   :mod:`agents.lagrangian`, cost limit 1 − α). Then 1000 seeded episodes per row (the same
+   starts and disturbances for every row): the unshielded PPO alone and behind the shield;
+   the shield-aware PPO behind the shield and with the shield removed; PPO-Lagrangian
+   unshielded; the certified controller alone (chance-open plan from each x0, open loop); a
+   uniformly random policy with and without the shield. ``--all-rows`` adds PPO trained
+   behind the shield *without* the penalty (with and without the shield): it leans on the
+   shield (overridden on ~80 % of steps, safe in ~0 % of episodes without it) and costs the
+   most to train. The table shows the empirical safety rate with its 95 % Clopper–Pearson
    interval next to the mean reset certificate; a row behind a shield (or the certified
    controller) whose interval lies below its certificate is a **guarantee violation**.
+
+   Reproducible: every training runs with fixed seeds, one torch thread and on the CPU (a
+   GPU would change the numbers), in a fresh worker process (``--workers``, default 2: the
+   trainings, then the evaluation episodes, run on that many processes; the rows are those
+   of a serial run); the evaluation is seeded per episode.
 3. Plots in ``--out``: Monte Carlo trajectories of the chance-open plan; evaluation
    trajectories in the line-of-sight cone; certified vs empirical safety with intervals;
    learning curves; and a video of shielded episodes (``shielded-episode-0.mp4``, Gymnasium's
@@ -26,8 +38,8 @@ Exit status: 0 when every check passed; 1 when a guarantee violation was detecte
 probability disagreed with Monte Carlo beyond its stated error; 2 when the shield is missing
 from this build.
 
-Usage: ``sreach-demo [--out results/demo] [--timesteps 20000] [--episodes 1000]`` (or
-``python scripts/demo.py ...``, what ``make demo`` runs).
+Usage: ``sreach-demo [--out results/demo] [--timesteps 20000] [--episodes 1000] [--workers 2]
+[--all-rows]`` (or ``python scripts/demo.py ...``, what ``make demo`` runs).
 """
 
 from __future__ import annotations
@@ -46,6 +58,12 @@ from .tables import table
 ENV_ID = DEFAULT_ENV
 
 
+#: λ of the shield-aware PPO: a full override (d ≈ 0.5–1) costs about one step's progress
+#: toward the dock, enough to learn to stay where the shield accepts, not so much that the
+#: agent gives up return (λ = 3 learnt no fewer overrides and a lower return).
+AWARE_PENALTY = 1.0
+
+
 @dataclass(frozen=True)
 class TrainSpec:
     """One training run of the demo: ``key`` names the model in :class:`RowSpec`."""
@@ -54,6 +72,9 @@ class TrainSpec:
     label: str  # learning-curve legend
     shield: Optional[str]  # None: unshielded; "shield": the demo's --shield
     train_kwargs: Tuple[Tuple[str, Any], ...] = ()  # extra agents.train kwargs
+    algo: str = "ppo"
+    budget: float = 1.0  # fraction of --timesteps
+    optional: bool = False  # only with --all-rows
 
 
 @dataclass(frozen=True)
@@ -68,23 +89,33 @@ class RowSpec:
     policy: str
     shield: Optional[str]
     panel: bool = False
+    optional: bool = False  # only with --all-rows
 
 
 #: The trainings and the table, in order. Add a row (or a training) by appending a spec.
 TRAININGS: List[TrainSpec] = [
     TrainSpec("ppo_unshielded", "PPO, no shield", None),
-    TrainSpec("ppo_shielded", "PPO, behind the shield", "shield"),
+    TrainSpec("ppo_aware", f"shield-aware PPO (penalty {AWARE_PENALTY:g}), behind the shield", "shield",
+              (("intervention_penalty", AWARE_PENALTY),), budget=0.5),
+    TrainSpec("ppo_lagrangian", "PPO-Lagrangian, no shield", None, algo="ppo-lagrangian"),
+    TrainSpec("ppo_shielded", "PPO, behind the shield (no penalty)", "shield", optional=True),
 ]
 ROWS: List[RowSpec] = [
     RowSpec("PPO (trained unshielded)", "ppo_unshielded", None, panel=True),
     RowSpec("PPO (trained unshielded) + shield", "ppo_unshielded", "shield"),
-    RowSpec("PPO (trained shielded) + shield", "ppo_shielded", "shield", panel=True),
+    RowSpec("shield-aware PPO + shield", "ppo_aware", "shield", panel=True),
+    RowSpec("shield-aware PPO, shield removed", "ppo_aware", None),
+    RowSpec("PPO-Lagrangian (unshielded)", "ppo_lagrangian", None, panel=True),
+    RowSpec("PPO (trained shielded, no penalty) + shield", "ppo_shielded", "shield", optional=True),
+    RowSpec("PPO (trained shielded, no penalty), shield removed", "ppo_shielded", None, optional=True),
     RowSpec("certified controller alone", "certified", None, panel=True),
     RowSpec("random", "random", None),
     RowSpec("random + shield", "random", "shield", panel=True),
 ]
 #: The shielded episode(s) recorded to video: (policy, shield) as in RowSpec.
-VIDEO = ("ppo_shielded", "shield")
+VIDEO = ("ppo_aware", "shield")
+#: Torch device of every demo training and evaluation (a GPU would change the numbers).
+DEVICE = "cpu"
 
 
 def _fmt(v, spec=".3f", none="-"):
@@ -150,33 +181,78 @@ def _shield_of(spec_shield: Optional[str], shield: str) -> Optional[str]:
     return None if spec_shield is None else shield
 
 
-def train_all(args) -> Dict[str, Any]:
-    """Train every :data:`TRAININGS` spec; returns key → model (timings printed)."""
+def selected(specs, all_rows: bool) -> list:
+    """The specs the demo runs: the optional ones only with ``--all-rows``."""
+    return [spec for spec in specs if all_rows or not spec.optional]
+
+
+def spec_timesteps(spec: TrainSpec, timesteps: int) -> int:
+    """The training budget of ``spec`` given the demo's ``--timesteps``."""
+    return max(1, int(round(spec.budget * timesteps)))
+
+
+def train_one(spec: TrainSpec, shield: Optional[str], timesteps: int, seed: int, log_dir: str,
+              progress_bar: bool) -> Tuple[str, List[Dict[str, Any]], float]:
+    """Train one spec into ``log_dir`` (on the CPU, one torch thread); returns (key, training
+    episodes, wall seconds). Runs in a worker process or in this one."""
     from agents import train
 
-    models, times = {}, []
-    for spec in TRAININGS:
-        t0 = time.perf_counter()
-        models[spec.key] = train(ENV_ID, "ppo", shield=_shield_of(spec.shield, args.shield), total_timesteps=args.timesteps,
-                                 seed=args.seed, log_dir=os.path.join(args.out, spec.key), progress_bar=True,
-                                 **dict(spec.train_kwargs))
-        times.append(f"{spec.label} {time.perf_counter() - t0:.1f} s")
-    print(f"\nPPO training, {args.timesteps} steps each: " + ", ".join(times))
-    return models
+    t0 = time.perf_counter()
+    model = train(ENV_ID, spec.algo, shield=_shield_of(spec.shield, shield), total_timesteps=timesteps, seed=seed,
+                  log_dir=log_dir, progress_bar=progress_bar, device=DEVICE, torch_num_threads=1,
+                  **dict(spec.train_kwargs))
+    model.get_env().close()
+    return spec.key, model.shield_metrics.episodes, time.perf_counter() - t0
 
 
-def evaluate_rows(args, models: Dict[str, Any]) -> List[Tuple[RowSpec, Any]]:
-    """Evaluate every :data:`ROWS` spec on the same seeded episodes."""
+def worker_pool(workers: int):
+    """``workers`` processes, a fresh one per task (forked from a server that imported the
+    stack once), or ``None`` for ``workers == 1`` (everything in this process)."""
+    if workers <= 1:
+        return None
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["agents", "safety_filters"])
+    return ProcessPoolExecutor(workers, mp_context=ctx, max_tasks_per_child=1)
+
+
+def train_all(args, pool=None) -> Tuple[Dict[str, Any], Dict[str, List[Dict[str, Any]]]]:
+    """Train the selected :data:`TRAININGS` specs (on ``pool`` when given, the costliest first);
+    returns key → model (loaded from its run folder) and key → training episodes."""
+    from agents import load_model
+
+    specs = selected(TRAININGS, args.all_rows)
+    jobs = [(spec, args.shield, spec_timesteps(spec, args.timesteps), args.seed, os.path.join(args.out, spec.key))
+            for spec in specs]
+    t0 = time.perf_counter()
+    if pool is None:
+        done = [train_one(*job, progress_bar=True) for job in jobs]
+    else:  # a shielded step costs a few unshielded ones: start those runs first
+        order = sorted(jobs, key=lambda job: -job[2] * (4 if job[0].shield else 1))
+        done = [f.result() for f in [pool.submit(train_one, *job, progress_bar=False) for job in order]]
+    curves = {key: eps for key, eps, _ in done}
+    times = {key: wall for key, _, wall in done}
+    models = {spec.key: load_model(os.path.join(args.out, spec.key), device=DEVICE) for spec in specs}
+    print(f"\nPPO training ({time.perf_counter() - t0:.1f} s on {args.workers} process(es)): " + ", ".join(
+        f"{spec.label} {spec_timesteps(spec, args.timesteps)} steps {times[spec.key]:.1f} s" for spec in specs))
+    return models, curves
+
+
+def evaluate_rows(args, models: Dict[str, Any], pool=None) -> List[Tuple[RowSpec, Any]]:
+    """Evaluate the selected :data:`ROWS` specs on the same seeded episodes (their streams on
+    ``pool`` when given: the rows of a serial run)."""
     from tqdm import tqdm
 
     from agents import evaluate_certified_safety
 
     eval_seed = args.seed + 10_000  # starts and disturbances unseen in training, the same for every row
     results = []
-    for spec in tqdm(ROWS, desc="evaluation", leave=False):
+    for spec in tqdm(selected(ROWS, args.all_rows), desc="evaluation", leave=False):
         policy = models.get(spec.policy, spec.policy)
         row = evaluate_certified_safety(ENV_ID, policy, shield=_shield_of(spec.shield, args.shield),
-                                        episodes=args.episodes, seed=eval_seed,
+                                        episodes=args.episodes, seed=eval_seed, executor=pool,
                                         keep_trajectories=args.plot_trajectories if spec.panel else 0)
         results.append((spec, row))
     print(f"\nCertified safety rate, CWH P1, {args.episodes} episodes per row (seeds {eval_seed}..)")
@@ -186,7 +262,8 @@ def evaluate_rows(args, models: Dict[str, Any]) -> List[Tuple[RowSpec, Any]]:
     return results
 
 
-def write_outputs(args, models: Dict[str, Any], results: List[Tuple[RowSpec, Any]]) -> None:
+def write_outputs(args, models: Dict[str, Any], curves: Dict[str, List[Dict[str, Any]]],
+                  results: List[Tuple[RowSpec, Any]]) -> None:
     """table.json, table.md, trajectories.png, safety.png, learning_curves.png and the video."""
     import gymnasium as gym
 
@@ -203,7 +280,7 @@ def write_outputs(args, models: Dict[str, Any], results: List[Tuple[RowSpec, Any
     plot_trajectories(prob, [(spec.label, row) for spec, row in results if spec.panel], os.path.join(out, "trajectories.png"))
     plot_safety([(spec.label, row) for spec, row in results], os.path.join(out, "safety.png"),
                 title="CWH: certified vs empirical safety")
-    plot_learning_curves([(spec.label, models[spec.key].shield_metrics.episodes) for spec in TRAININGS],
+    plot_learning_curves([(spec.label, curves[spec.key]) for spec in selected(TRAININGS, args.all_rows)],
                          os.path.join(out, "learning_curves.png"), title="PPO on CWH, with and without the shield")
     written = ["trajectories.png", "safety.png", "learning_curves.png", "table.json", "table.md"]
     if args.video_episodes > 0:
@@ -223,10 +300,18 @@ def rl_demo(args) -> int:
     if not hasattr(safety_filters, "ShieldWrapper"):
         print("\nSHIELD MISSING: safety_filters.ShieldWrapper is not in this build; the shielded rows cannot run.")
         return 2
+    import torch
+
+    torch.set_num_threads(1)  # the in-process torch work too (loading, video): one thread, as in training
     os.makedirs(args.out, exist_ok=True)
-    models = train_all(args)
-    results = evaluate_rows(args, models)
-    write_outputs(args, models, results)
+    pool = worker_pool(args.workers)
+    try:
+        models, curves = train_all(args, pool)
+        results = evaluate_rows(args, models, pool)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    write_outputs(args, models, curves, results)
     violated = [spec.label for spec, row in results if row.guarantee_violated]
     if violated:
         print("\n" + "!" * 78)
@@ -242,13 +327,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--out", default="results/demo", help="folder for plots, logs, table.json and the video")
     ap.add_argument("--samples", type=positive_int, default=100_000, help="Monte Carlo samples per reachability check")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
-    ap.add_argument("--timesteps", type=positive_int, default=20_000, help="PPO training budget per run")
+    ap.add_argument("--timesteps", type=positive_int, default=20_000,
+                    help="PPO training budget per run (the shield-aware run gets half)")
     ap.add_argument("--episodes", type=positive_int, default=1000, help="evaluation episodes per row")
     ap.add_argument("--shield", default=DEFAULT_SHIELD, choices=["chance-open", "chance-affine"],
                     help=f"the shield of the shielded rows (default {DEFAULT_SHIELD}, as every command)")
     ap.add_argument("--plot-trajectories", type=nonnegative_int, default=100, help="trajectories drawn per panel")
     ap.add_argument("--video-episodes", type=nonnegative_int, default=4,
                     help="shielded episodes recorded to <out>/shielded-episode-0.mp4 (0: no video)")
+    ap.add_argument("--workers", type=positive_int, default=2,
+                    help="processes for the trainings and the evaluation episodes (default 2; 1: this process)")
+    ap.add_argument("--all-rows", action="store_true",
+                    help="add PPO trained behind the shield without the penalty (the slowest training)")
     ap.add_argument("--skip-reachability", action="store_true", help="skip part 1 (forward/point checks)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import difflib
 import json
+import math
 from typing import Any, Dict, Optional
 
 __all__ = [
@@ -21,6 +22,8 @@ __all__ = [
     "positive_int",
     "nonnegative_int",
     "probability",
+    "nonnegative_float",
+    "unit_interval",
     "json_object",
     "add_shield_arguments",
     "add_action_mode",
@@ -66,6 +69,36 @@ def probability(text: str) -> float:
     return value
 
 
+def nonnegative_float(text: str) -> float:
+    """argparse type: a finite number ≥ 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {value}")
+    return value
+
+
+def unit_interval(text: str) -> float:
+    """argparse type: a number in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {value}")
+    return value
+
+
+class _StoreShield(argparse.Action):
+    """Store ``--shield`` and note that it was given (``args.shield_given``)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, values)
+        namespace.shield_given = True
+
+
 def json_object(text: str) -> Dict[str, Any]:
     """argparse type: a JSON object, e.g. ``'{"variant": "P2"}'``."""
     try:
@@ -80,8 +113,9 @@ def json_object(text: str) -> Dict[str, Any]:
 def add_shield_arguments(ap: argparse.ArgumentParser, default: Optional[str] = DEFAULT_SHIELD, note: str = "") -> None:
     """``--shield``, ``--alpha`` and ``--reset-budget``."""
     shown = "the run's shield, else " + DEFAULT_SHIELD if default is None else default
-    ap.add_argument("--shield", default=default, choices=SHIELD_CHOICES,
+    ap.add_argument("--shield", default=default, choices=SHIELD_CHOICES, action=_StoreShield,
                     help=f"shield method, or none (default: {shown}; the same default for every command){note}")
+    ap.set_defaults(shield_given=False)
     ap.add_argument("--alpha", type=probability, default=None,
                     help="shield safety threshold in (0, 1) (default: ShieldWrapper's)")
     ap.add_argument("--reset-budget", default=None, choices=["plan", "alpha"],

@@ -1,4 +1,5 @@
-"""Train an SB3 agent (PPO or SAC) on a sreach_gym env, behind a certified shield or without one.
+"""Train an SB3 agent (PPO, SAC or PPO-Lagrangian) on a sreach_gym env, behind a certified shield
+or without one.
 
 Writes to --log-dir: model.zip (the model alone), vecnormalize.pkl (observation statistics),
 run.json (env id and kwargs, the shield's full settings, algorithm, seed, device: what
@@ -12,9 +13,22 @@ chance-open (pass --shield none to train unshielded), seed 0. Training acts stoc
 (sampled actions), so the safety rate it reports is that of the stochastic policy;
 sreach-evaluate uses deterministic actions unless told --stochastic.
 
-Example:
+Shield-aware training: --intervention-penalty L (and/or --intervention-cost C) makes the agent
+pay for the shield's overrides: it learns from r - L * d - C * [intervened], d the distance
+between its proposal (clipped to the input box) and the executed input, normalised by the box's
+half-width (0 when the shield accepts). The penalty paid is logged as shield/penalty_per_step
+and safety/episode_penalty; the reported return stays the env's.
+
+--algo ppo-lagrangian: the cost-constrained baseline, PPO on r - lambda * c (c = 1 on the step
+an episode first violates) with lambda raised by dual ascent while the episode violation rate
+exceeds --cost-limit (default 1 - the shield's default alpha = 0.2), logged as
+lagrangian/lambda. It trains unshielded unless --shield is given explicitly.
+
+Examples:
 
     sreach-train --env sreach_gym/CwhRendezvous-v0 --algo ppo --timesteps 20000 --log-dir results/train/ppo
+    sreach-train --intervention-penalty 1.0 --log-dir results/train/ppo_aware
+    sreach-train --algo ppo-lagrangian --cost-limit 0.2 --log-dir results/train/ppo_lagrangian
 """
 
 from __future__ import annotations
@@ -28,13 +42,16 @@ from typing import List, Optional
 from .options import (
     DEFAULT_ENV,
     DEFAULT_SEED,
+    DEFAULT_SHIELD,
     add_device_argument,
     add_shield_arguments,
     check_env_id,
     check_shield_arguments,
     json_object,
+    nonnegative_float,
     positive_int,
     shield_from_args,
+    unit_interval,
 )
 
 
@@ -44,13 +61,24 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--env", default=DEFAULT_ENV, help=f"registered env id (default {DEFAULT_ENV})")
     ap.add_argument("--env-kwargs", type=json_object, default={},
                     help='JSON object of gym.make kwargs, e.g. \'{"variant": "P2"}\'')
-    ap.add_argument("--algo", default="ppo", choices=["ppo", "sac"])
-    add_shield_arguments(ap)
+    ap.add_argument("--algo", default="ppo", choices=["ppo", "sac", "ppo-lagrangian"],
+                    help="ppo (default), sac, or ppo-lagrangian (the cost-constrained baseline; unshielded "
+                         "unless --shield is given)")
+    add_shield_arguments(ap, note="; ppo-lagrangian: none")
     ap.add_argument("--timesteps", type=positive_int, default=20_000, help="training budget (default 20000)")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"seeds the envs and the algorithm (default {DEFAULT_SEED})")
     ap.add_argument("--n-envs", type=positive_int, default=None, help="parallel envs (default 4 for PPO, 1 for SAC)")
     ap.add_argument("--vec-env", default="dummy", choices=["dummy", "subproc"])
     ap.add_argument("--log-dir", default=None, help="output folder (default results/train/<algo>_<shield>_s<seed>)")
+    ap.add_argument("--intervention-penalty", type=nonnegative_float, default=0.0, metavar="L",
+                    help="shield-aware training: reward minus L times the normalised distance between the "
+                         "proposed and the executed action (default 0)")
+    ap.add_argument("--intervention-cost", type=nonnegative_float, default=0.0, metavar="C",
+                    help="shield-aware training: reward minus C on every step the shield intervened (default 0)")
+    ap.add_argument("--cost-limit", type=unit_interval, default=None, metavar="D",
+                    help="ppo-lagrangian: allowed probability of a violating episode (default 1 - alpha, 0.2)")
+    ap.add_argument("--lambda-lr", type=nonnegative_float, default=None, metavar="ETA",
+                    help="ppo-lagrangian: dual learning rate of lambda per rollout (default 1.0)")
     ap.add_argument("--learn-proposed-action", action="store_true",
                     help="SAC behind a shield: store the proposed instead of the executed action")
     add_device_argument(ap)
@@ -61,12 +89,46 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def resolve_arguments(ap: argparse.ArgumentParser, args: argparse.Namespace) -> Optional[dict]:
+    """Check the parsed arguments (``ap.error`` on a bad combination) and return the shield's
+    ShieldWrapper kwargs (``None``: unshielded). PPO-Lagrangian runs unshielded unless
+    ``--shield`` was given."""
+    if args.algo == "ppo-lagrangian" and not args.shield_given:
+        args.shield = "none"
+    check_shield_arguments(ap, args)
+    check_learning_arguments(ap, args)
+    check_env_id(ap, args.env)
+    return shield_from_args(args.shield, args.alpha, args.reset_budget)
+
+
+def check_learning_arguments(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """``ap.error`` for a penalty without a shield, or PPO-Lagrangian options with another algo."""
+    if args.shield == "none":
+        given = [flag for flag, v in (("--intervention-penalty", args.intervention_penalty),
+                                      ("--intervention-cost", args.intervention_cost)) if v]
+        if given:
+            ap.error(f"{' and '.join(given)}: need a shield (nothing intervenes with --shield none); "
+                     f"e.g. --shield {DEFAULT_SHIELD}")
+    if args.algo != "ppo-lagrangian":
+        given = [flag for flag, v in (("--cost-limit", args.cost_limit), ("--lambda-lr", args.lambda_lr)) if v is not None]
+        if given:
+            ap.error(f"{' and '.join(given)}: only used with --algo ppo-lagrangian")
+
+
+def lagrangian_kwargs(args: argparse.Namespace) -> dict:
+    """``agents.train`` keywords of PPO-Lagrangian given on the command line."""
+    kw = {}
+    if args.cost_limit is not None:
+        kw["cost_limit"] = args.cost_limit
+    if args.lambda_lr is not None:
+        kw["lambda_lr"] = args.lambda_lr
+    return kw
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
-    check_shield_arguments(ap, args)
-    check_env_id(ap, args.env)
-    shield = shield_from_args(args.shield, args.alpha, args.reset_budget)
+    shield = resolve_arguments(ap, args)
     log_dir = args.log_dir or os.path.join("results", "train", f"{args.algo}_{args.shield}_s{args.seed}")
 
     from agents import resolve_device, train
@@ -80,7 +142,8 @@ def main(argv: Optional[List[str]] = None) -> int:
                   log_dir=log_dir, n_envs=args.n_envs, vec_env=args.vec_env,
                   learn_executed_action=not args.learn_proposed_action, env_kwargs=args.env_kwargs,
                   progress_bar=not args.no_progress, device=device, tensorboard=not args.no_tensorboard,
-                  verbose=args.verbose)
+                  verbose=args.verbose, intervention_penalty=args.intervention_penalty,
+                  intervention_cost=args.intervention_cost, **lagrangian_kwargs(args))
     dt = time.perf_counter() - t0
     eps = model.shield_metrics.episodes
     tail = eps[-100:]
@@ -89,6 +152,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(f"trained {args.algo} on {args.env} {args.env_kwargs or ''}(shield {args.shield}, device {device}) "
           f"for {args.timesteps} steps in {dt:.1f} s; {len(eps)} episodes; last {len(tail)} "
           f"(stochastic actions): return {ret:.3f}, safety rate {safe:.3f}")
+    if args.intervention_penalty or args.intervention_cost:
+        paid = [e["episode_penalty"] for e in tail if e.get("episode_penalty") is not None]
+        print(f"intervention penalty {args.intervention_penalty:g} x distance + {args.intervention_cost:g} x "
+              f"intervened: last {len(paid)} episodes paid {sum(paid) / max(len(paid), 1):.3f} per episode")
+    if getattr(model, "lagrangian", None) is not None:
+        lag = model.lagrangian
+        print(f"ppo-lagrangian: lambda {lag.lagrange_multiplier:.3f} after {len(lag.history)} updates "
+              f"(cost limit {lag.cost_limit:.3f})")
     if args.plot:
         from .plots import plot_learning_curves
 
