@@ -96,6 +96,14 @@ def profile(timesteps: int) -> None:
     for label, sec in parts:
         print(f"  {label:56s} {sec:7.2f} s  {sec / total:6.1%}  {1e3 * sec / timesteps:6.2f} ms/step")
 
+    def calls(suffix: str, func: str) -> int:
+        return sum(v[1] for (file, _, name), v in stats.items() if file.endswith(suffix) and name == func)
+
+    steps, lps = calls("safety_filters/wrappers.py", "step"), calls("shields/step_lp.py", "project")
+    resets = calls("safety_filters/wrappers.py", "reset")
+    print(f"  projection LPs on {lps}/{steps} shield steps ({lps / max(steps, 1):.1%}; the rest took the exact "
+          f"accept path or followed the plan); {resets} resets, {1e3 * shield_reset / max(resets, 1):.1f} ms each")
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

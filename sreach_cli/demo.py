@@ -192,17 +192,17 @@ def spec_timesteps(spec: TrainSpec, timesteps: int) -> int:
 
 
 def train_one(spec: TrainSpec, shield: Optional[str], timesteps: int, seed: int, log_dir: str,
-              progress_bar: bool) -> Tuple[str, List[Dict[str, Any]], float]:
+              progress_bar: bool) -> Tuple[str, List[Dict[str, Any]], Tuple[float, float]]:
     """Train one spec into ``log_dir`` (on the CPU, one torch thread); returns (key, training
-    episodes, wall seconds). Runs in a worker process or in this one."""
+    episodes, (wall seconds, CPU seconds)). Runs in a worker process or in this one."""
     from agents import train
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model = train(ENV_ID, spec.algo, shield=_shield_of(spec.shield, shield), total_timesteps=timesteps, seed=seed,
                   log_dir=log_dir, progress_bar=progress_bar, device=DEVICE, torch_num_threads=1,
                   **dict(spec.train_kwargs))
     model.get_env().close()
-    return spec.key, model.shield_metrics.episodes, time.perf_counter() - t0
+    return spec.key, model.shield_metrics.episodes, (time.perf_counter() - t0, time.process_time() - c0)
 
 
 def worker_pool(workers: int):
@@ -236,7 +236,8 @@ def train_all(args, pool=None) -> Tuple[Dict[str, Any], Dict[str, List[Dict[str,
     times = {key: wall for key, _, wall in done}
     models = {spec.key: load_model(os.path.join(args.out, spec.key), device=DEVICE) for spec in specs}
     print(f"\nPPO training ({time.perf_counter() - t0:.1f} s on {args.workers} process(es)): " + ", ".join(
-        f"{spec.label} {spec_timesteps(spec, args.timesteps)} steps {times[spec.key]:.1f} s" for spec in specs))
+        f"{spec.label} {spec_timesteps(spec, args.timesteps)} steps {times[spec.key][0]:.1f} s (CPU {times[spec.key][1]:.1f} s)"
+        for spec in specs))
     return models, curves
 
 

@@ -230,10 +230,10 @@ def test_train_command_resolves_the_new_options(argv, shield):
     (["--intervention-penalty", "-1"], "--intervention-penalty: expected a finite number >= 0, got -1.0"),
 ])
 def test_train_command_refuses_bad_combinations(argv, message, capsys):
-    with pytest.raises(SystemExit) as exc:
-        train_cli.main(argv)
-    assert exc.value.code == 2
-    assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # a usage error (exit 2) before anything is trained
+        train_cli.main(argv + ["--log-dir", "/nonexistent/never-written"])
+    err = capsys.readouterr().err
+    assert (exc.value.code, message in err) == (2, True), err
 
 
 def test_demo_has_the_shield_aware_and_lagrangian_rows():
