@@ -380,22 +380,22 @@ def test_max_points_reports_achieved_error_and_warns():
 
 
 def test_lattice_table_matches_cbc_construction():
-    cbc = genz._EmbeddedLatticeCBC()
+    cbc = genz.EmbeddedLatticeCBC()
     np.testing.assert_array_equal(cbc.extend(3), lattice_generating_vector(3))
 
 
 def test_fast_cbc_matches_brute_force_small():
     M, m0 = 8, 3
-    cbc = genz._EmbeddedLatticeCBC(log2_n=M, log2_min=m0)
+    cbc = genz.EmbeddedLatticeCBC(log2_n=M, log2_min=m0)
     z = cbc.extend(3)
-    w = genz._EmbeddedLatticeCBC.weight
+    w = genz.EmbeddedLatticeCBC.weight
 
     def P2(zs, m):
         N = 1 << m
         k = np.arange(N)
         prod = np.ones(N)
         for j, zj in enumerate(zs, 1):
-            prod *= 1 + w(j) * genz._omega(((k * zj) % N) / N)
+            prod *= 1 + w(j) * genz.korobov_kernel(((k * zj) % N) / N)
         return prod.mean() - 1
 
     cands = np.arange(1, 1 << M, 2)

@@ -142,10 +142,12 @@ from sreach_gym.models.validation import psd_factor
 
 __all__ = [
     "AccuracyWarning",
+    "EmbeddedLatticeCBC",
     "FixedPointsEstimator",
     "GaussianPolytopeIntegrator",
     "PolytopeProbability",
     "gaussian_polytope_probability",
+    "korobov_kernel",
     "lattice_generating_vector",
 ]
 
@@ -241,12 +243,12 @@ class PolytopeProbability:
 # ----------------------------------------------------------------------------------------
 
 
-def _omega(x):
+def korobov_kernel(x):
     """Korobov kernel for alpha = 2: ``2 pi^2 B_2(x)`` with ``B_2(x) = x^2 - x + 1/6``."""
     return (2.0 * math.pi**2) * (x * x - x + 1.0 / 6.0)
 
 
-class _EmbeddedLatticeCBC:
+class EmbeddedLatticeCBC:
     r"""Component-by-component construction of an embedded base-2 lattice sequence.
 
     The squared worst-case error of the ``2**m``-point rule with generating vector ``z`` in
@@ -286,7 +288,7 @@ class _EmbeddedLatticeCBC:
             mask = (1 << mp) - 1
             p = pw[: 1 << (mp - 2)] & mask
             self._levels.append(
-                (mp, p << v, ((-p) & mask) << v, np.fft.rfft(_omega(p / float(1 << mp))))
+                (mp, p << v, ((-p) & mask) << v, np.fft.rfft(korobov_kernel(p / float(1 << mp))))
             )
         self._q = np.ones(n)
         self._k = np.arange(n, dtype=np.int64)
@@ -299,7 +301,7 @@ class _EmbeddedLatticeCBC:
 
     def _update(self, zj, g):
         n = 1 << self.M
-        self._q *= 1.0 + g * _omega(((self._k * zj) & (n - 1)) / float(n))
+        self._q *= 1.0 + g * korobov_kernel(((self._k * zj) & (n - 1)) / float(n))
 
     def extend(self, dim):
         """Extend the generating vector to ``dim`` components."""
@@ -308,11 +310,11 @@ class _EmbeddedLatticeCBC:
         while len(self.z) < dim:
             j = len(self.z) + 1
             g = self.weight(j)
-            cum = np.full(L, q[0] * _omega(0.0))
+            cum = np.full(L, q[0] * korobov_kernel(0.0))
             crit = np.zeros(L)
             for mp, ip, im, om in self._levels:
                 if mp == 1:
-                    T = np.array([q[ip[0]] * _omega(0.5)])
+                    T = np.array([q[ip[0]] * korobov_kernel(0.5)])
                 else:
                     Q = q[ip] + q[im]
                     T = np.fft.irfft(np.conj(np.fft.rfft(Q)) * om, n=Q.size)
@@ -333,7 +335,7 @@ class _EmbeddedLatticeCBC:
             self._update(int(zj), self.weight(j))
 
 
-# First components computed by ``_EmbeddedLatticeCBC().extend`` (M = 20, m0 = 6,
+# First components computed by ``EmbeddedLatticeCBC().extend`` (M = 20, m0 = 6,
 # gamma_j = j**-2); a unit test recomputes a prefix.  Longer vectors are computed on demand.
 _LATTICE_TABLE = np.array(
     [
@@ -373,7 +375,7 @@ def lattice_generating_vector(dim):
     if dim <= _lattice_cache.size:
         return _lattice_cache[:dim].copy()
     if _cbc_state is None:
-        _cbc_state = _EmbeddedLatticeCBC()
+        _cbc_state = EmbeddedLatticeCBC()
         _cbc_state.seed(_lattice_cache)
     _lattice_cache = _cbc_state.extend(dim)
     return _lattice_cache.copy()

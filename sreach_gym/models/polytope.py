@@ -28,7 +28,7 @@ _LP_INFINITY = 1e20  # HiGHS's infinite_bound: |bounds| beyond it are infinite
 # --------------------------------------------------------------------------------------------
 # LP helper: one HiGHS model {x : A x <= b} whose objective (and row bounds) can be changed.
 # --------------------------------------------------------------------------------------------
-from .highs import highs_model  # noqa: E402  (shared HiGHS glue)
+from .highs import DEFAULT_TIME_LIMIT, SolveStatus, highs_model, run  # noqa: E402  (shared HiGHS glue)
 
 
 class _LP:
@@ -50,39 +50,37 @@ class _LP:
     def set_row_upper(self, i: int, value: float) -> None:
         self.h.changeRowBounds(int(i), -self._hs.kHighsInf, float(value))
 
-    def _result(self):
-        """``(status, value, x)`` of the last run, or ``None`` for an undecided status."""
-        hs = self._hs
-        st = self.h.getModelStatus()
-        if st == hs.HighsModelStatus.kOptimal:
-            x = np.array(self.h.getSolution().col_value, dtype=float)
-            return "optimal", float(self.h.getInfo().objective_function_value), x
-        if st == hs.HighsModelStatus.kUnbounded:
+    @staticmethod
+    def _result(sol):
+        """``(status, value, x)`` of a :func:`~sreach_gym.models.highs.run`, or ``None`` for
+        an undecided status (failed, or HiGHS' "infeasible or unbounded" is decided below)."""
+        if sol.status is SolveStatus.OPTIMAL:
+            return "optimal", sol.objective, sol.x
+        if sol.status is SolveStatus.UNBOUNDED:
             return "unbounded", np.inf, None
-        if st == hs.HighsModelStatus.kInfeasible:
+        if sol.status is SolveStatus.INFEASIBLE:
+            if "unbounded" in sol.info["highs_status"].lower():
+                return "unbounded_or_infeasible", np.nan, None
             return "infeasible", -np.inf, None
-        if st == hs.HighsModelStatus.kUnboundedOrInfeasible:
-            return "unbounded_or_infeasible", np.nan, None
+        if sol.status is SolveStatus.TIME_LIMIT:
+            raise RuntimeError(f"HiGHS reached its time limit ({DEFAULT_TIME_LIMIT:g} s) on a polytope LP "
+                               "(an extremely ill-conditioned set?)")
         return None
 
     def solve(self, c: np.ndarray):
         """Return ``(status, value, x)`` with status in {'optimal', 'unbounded', 'infeasible',
-        'unbounded_or_infeasible'}."""
+        'unbounded_or_infeasible'}; every run is time-limited (:data:`DEFAULT_TIME_LIMIT`) and
+        retried once from scratch on numerical trouble (:func:`~sreach_gym.models.highs.run`)."""
         self.h.changeColsCost(self.n, np.arange(self.n, dtype=np.int32), np.asarray(c, float))
-        self.h.run()
-        res = self._result()
-        if res is None:  # retry once from scratch (numerical trouble after many warm starts)
-            self.h.clearSolver()
-            self.h.run()
-            res = self._result()
+        res = self._result(run(self.h, retry=True))
         if res is None:  # HiGHS' simplex without presolve may end "Unknown" on unbounded LPs
             self.h.setOptionValue("presolve", "on")
-            self.h.clearSolver()
-            self.h.run()
-            res = self._result()
-            self.h.setOptionValue("presolve", "off")
+            try:
+                res = self._result(run(self.h, retry=False))
+            finally:
+                self.h.setOptionValue("presolve", "off")
         if res is None:
-            raise RuntimeError(f"HiGHS failed on an LP: {self.h.modelStatusToString(self.h.getModelStatus())}")
+            raise RuntimeError("HiGHS failed on a polytope LP (status undecided after a retry and presolve)")
         return res
 
 
