@@ -212,6 +212,39 @@ def test_chance_affine_own_plan_and_budget():
         assert W.shape[0] == base.t
 
 
+def test_affine_plan_risk_with_shared_sigmas_equals_a_fresh_computation():
+    """A plan keeps its gain's σ's (they do not depend on d): the risk of a plan derived by
+    with_first / with_bias / clip / shift / pickling equals boole_risk of its controller."""
+    from safety_filters.shields.plans import AffinePlan
+    from sreach_gym.models import AffineController
+
+    env = gym.make("sreach_gym/CwhRendezvous-v0")
+    base = env.unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    data = base.problem.compile()
+    m, p, N = 2, 4, base.problem.horizon
+    M = np.tril(rng.normal(scale=1e-3, size=(m * N, p * N)), k=-1)
+    M[:, :] *= np.kron(np.tri(N, k=-1), np.ones((m, p)))  # causal
+    plan = AffinePlan(M, rng.uniform(-0.01, 0.01, m * N), m, p)
+    x = base.state
+
+    def fresh(pl, dat, xx):
+        return boole_risk(dat, xx, AffineController(pl.M, pl.d, m, p)).total
+
+    assert plan.exact_risk(data, x) == pytest.approx(fresh(plan, data, x), rel=1e-12, abs=1e-15)
+    derived = [plan.with_first([0.005, -0.005]), plan.with_bias(rng.uniform(-0.01, 0.01, m * N)),
+               plan.clip(np.array([-1e-3, -1e-3]), np.array([1e-3, 1e-3])), pickle.loads(pickle.dumps(plan))]
+    for q in derived:
+        assert q.exact_risk(data, x) == pytest.approx(fresh(q, data, x), rel=1e-12, abs=1e-15)
+    assert derived[0]._sigmas is plan._sigmas and derived[3]._sigmas is not plan._sigmas
+    # the σ's belong to one time's tail data: the shifted plan and other data recompute them
+    x1 = base.problem.system.state_matrix(0) @ x
+    nxt = plan.shift(data, x, plan.first_input(), x1)
+    d1 = data.tail(1)
+    assert nxt.exact_risk(d1, x1) == pytest.approx(fresh(nxt, d1, x1), rel=1e-12, abs=1e-15)
+
+
 def test_chance_affine_needs_full_rank_F():
     from safety_filters.shields import ChanceAffineShield
     from sreach_gym.models import Gaussian, LinearSystem, Polytope, ReachProblem, TargetTube

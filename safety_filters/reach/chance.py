@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Tuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -72,6 +72,7 @@ __all__ = [
     "BooleRisk",
     "boole_risk",
     "affine_moments",
+    "affine_sigmas",
     "open_loop_risk_lower_bound",
     "ChanceRows",
     "LinearRows",
@@ -303,14 +304,27 @@ class BooleRisk:
         return max(0.0, 1.0 - self.total)
 
 
-def affine_moments(problem, x0, controller):
+def affine_sigmas(problem, M) -> Tuple[np.ndarray, np.ndarray]:
+    r"""Standard deviations of the chance rows under U = M W + d (they do not depend on d):
+    σ_X,i = ‖((H M + E) S_W)ᵀ g_i‖ and σ_U,j = ‖(M S_W)ᵀ p_j‖ ((2.27)–(2.28)); ``M = None`` (or
+    zero) is the open loop (σ_U = 0). A plan that keeps its gain computes them once and
+    passes them to :func:`affine_moments` / :func:`boole_risk` as ``sigmas``."""
+    data = as_data(problem)
+    if M is None or not np.any(M):
+        return data.sigma_open, np.zeros(data.P.shape[0])
+    MS = np.asarray(M, dtype=float) @ data.S_W
+    return np.linalg.norm(data.GH @ MS + data.GXS, axis=1), np.linalg.norm(data.P @ MS, axis=1)
+
+
+def affine_moments(problem, x0, controller, sigmas=None):
     r"""Moments of X and U under U = M W + d (2.27)–(2.28), as the chance rows need them.
 
     Returns
     -------
     dict with ``state_margin`` (h − G μ_X), ``state_sigma`` (‖((H M + E) S_W)ᵀ g_i‖),
     ``input_margin`` (q − P μ_U), ``input_sigma`` (‖(M S_W)ᵀ p_j‖), ``mu_U``.
-    Accepts an :class:`AffineController` or an open-loop vector U.
+    Accepts an :class:`AffineController` (or any object with ``M`` and ``d``) or an open-loop
+    vector U; ``sigmas`` = :func:`affine_sigmas` ``(problem, M)`` when already known.
     """
     data = as_data(problem)
     x0 = np.asarray(x0, dtype=float)
@@ -323,15 +337,8 @@ def affine_moments(problem, x0, controller):
     if d.size != data.m * data.N:
         raise ValueError(f"controller: expected {data.m * data.N} inputs, got {d.size}")
     open_loop = M is None or not np.any(M)
-    if open_loop:
-        mu_U = d
-        sig_X = data.sigma_open
-        sig_U = np.zeros(data.P.shape[0])
-    else:
-        mu_U = M @ data.mu_W + d
-        MS = M @ data.S_W
-        sig_X = np.linalg.norm(data.GH @ MS + data.GXS, axis=1)  # ‖G (H M + E) S_W‖ row-wise
-        sig_U = np.linalg.norm(data.P @ MS, axis=1)
+    mu_U = d if open_loop else M @ data.mu_W + d
+    sig_X, sig_U = affine_sigmas(data, None if open_loop else M) if sigmas is None else sigmas
     return {
         "state_margin": data.h - data.x0_offset(x0) - data.GH @ mu_U,
         "state_sigma": sig_X,
@@ -341,7 +348,7 @@ def affine_moments(problem, x0, controller):
     }
 
 
-def boole_risk(problem, x0, controller) -> BooleRisk:
+def boole_risk(problem, x0, controller, sigmas=None) -> BooleRisk:
     r"""Exact Boole risk of a plan from x0: Σ_i (1 − Φ((h_i − g_iᵀμ_X)/σ_i)) (+ input rows).
 
     This is the function the shields call every step (risk-budget tracking): for an open-loop
@@ -352,6 +359,8 @@ def boole_risk(problem, x0, controller) -> BooleRisk:
     problem : ReachProblem
     x0 : (n,) array
     controller : AffineController or (mN,) open-loop input sequence
+    sigmas : (σ_X, σ_U), optional
+        :func:`affine_sigmas` of the controller's gain, when the caller keeps them.
 
     Returns
     -------
@@ -359,7 +368,7 @@ def boole_risk(problem, x0, controller) -> BooleRisk:
         ``1 − .state`` bounds P{X ∈ tube} for the unsaturated plan; ``1 − .total`` bounds it
         for the saturated closed loop (input violations counted as failures).
     """
-    mom = affine_moments(problem, x0, controller)
+    mom = affine_moments(problem, x0, controller, sigmas)
     state = gaussian_tail(mom["state_margin"], mom["state_sigma"])
     inp = gaussian_tail(mom["input_margin"], mom["input_sigma"], det_tol=INPUT_TOL)
     return BooleRisk(state, inp, mom["state_margin"], mom["state_sigma"])

@@ -59,7 +59,7 @@ import threading
 import numpy as np
 
 from safety_filters.reach import chance_affine as _ca
-from safety_filters.reach.chance import ChanceRows, pwa_quantile
+from safety_filters.reach.chance import ChanceRows, affine_sigmas, pwa_quantile
 from safety_filters.reach.chance_open import reference_state
 
 from .base import Shield
@@ -213,7 +213,9 @@ class ChanceAffineShield(Shield):
             code, d = self.step_lp(t, M).min_risk(self._offset(t, x))
             if d is None:
                 return None, f"chance-affine (fixed gain): the bias LP gave {code}"
-            return AffinePlan(M, d, self.m, self.p, t), "chance-affine: fixed gain, bias LP"
+            data = self.data(t)  # the gain's σ's at time t, kept with the tail data like its LP
+            sig = data.memo(("shield-fixed-gain-sigmas", t, _digest(M)), lambda: affine_sigmas(data, M))
+            return AffinePlan(M, d, self.m, self.p, t, (data, sig)), "chance-affine: fixed gain, bias LP"
         res = _ca.solve(self.problem.tail_problem(t), x, max_input_viol_prob=self.max_input_viol_prob,
                         pwa_accuracy=self.pwa_accuracy, **self.ccp_options)
         if not res.success:
@@ -254,7 +256,7 @@ class ChanceAffineShield(Shield):
     def project(self, t, x, u, budget, fallback):
         lp, offset = self.step_lp(t, fallback.M), self._offset(t, x)
         code, d = lp.project(offset, u, lp.relaxed_budget(offset, budget, fallback.d))
-        return code, (None if d is None else AffinePlan(fallback.M, d, self.m, self.p, t))
+        return code, (None if d is None else fallback.with_bias(d))
 
     def __getstate__(self):
         state = self.__dict__.copy()

@@ -22,13 +22,13 @@ pickled and compared.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
 from sreach_gym.models import AffineController
-from safety_filters.reach.chance import boole_risk
+from safety_filters.reach.chance import affine_sigmas, boole_risk
 
 __all__ = ["Plan", "OpenLoopPlan", "AffinePlan"]
 
@@ -121,6 +121,9 @@ class AffinePlan(Plan):
     m: int
     p: int
     t: int = 0
+    #: (σ_X, σ_U) of M on the tail data it was computed for (``affine_sigmas``); they do not
+    #: depend on d, so plans that keep M (``with_first``, ``clip``, ``with_bias``) share them
+    _sigmas: Optional[tuple] = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         object.__setattr__(self, "M", _frozen(self.M))
@@ -145,7 +148,11 @@ class AffinePlan(Plan):
     def with_first(self, u) -> "AffinePlan":
         d = np.array(self.d)
         d[: self.m] = u
-        return AffinePlan(self.M, d, self.m, self.p, self.t)
+        return self.with_bias(d)
+
+    def with_bias(self, d) -> "AffinePlan":
+        """The plan with the same gain M (and its σ's) and the bias ``d``."""
+        return AffinePlan(self.M, d, self.m, self.p, self.t, self._sigmas)
 
     def clip(self, lo, hi) -> "AffinePlan":
         u = np.minimum(np.maximum(self.d[: self.m], lo), hi)
@@ -163,3 +170,19 @@ class AffinePlan(Plan):
 
     def controller(self, p: Optional[int] = None) -> AffineController:
         return AffineController(self.M, self.d, self.m, self.p)
+
+    def __getstate__(self):  # the σ's are recomputed after unpickling (they reference tail data)
+        state = dict(self.__dict__)
+        state["_sigmas"] = None
+        return state
+
+    def __setstate__(self, state):
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+
+    def exact_risk(self, data_t, x) -> float:
+        sig = self._sigmas
+        if sig is None or sig[0] is not data_t:  # σ's belong to one tail data (one time t)
+            sig = (data_t, affine_sigmas(data_t, self.M))
+            object.__setattr__(self, "_sigmas", sig)
+        return boole_risk(data_t, x, self, sig[1]).total
