@@ -28,6 +28,7 @@ import time
 
 import gymnasium as gym
 import numpy as np
+from tqdm import tqdm
 
 import sreach_gym  # noqa: F401
 from safety_filters import ShieldWrapper
@@ -151,7 +152,7 @@ def timing_obstacles(episodes):
     return dict(median=float(np.median(ms)), p95=float(np.percentile(ms, 95)), sps=steps / t_env)
 
 
-def obstacle_soundness(episodes, reset_budget):
+def obstacle_soundness(episodes, reset_budget, contact_episodes=None):
     """The default scene (model = env: the certificate is about it), the contact-rich scene
     (``contacts=True``: outside the model) and the linear-model MC, side by side."""
     from safety_filters.shields.obstacles import ObstacleShield, simulate_model_exact
@@ -169,13 +170,16 @@ def obstacle_soundness(episodes, reset_budget):
         ok = lo <= 1 - cert + 1e-12
         print(f"{'linear model':16s} {pname:11s} {episodes:8d} {viol / episodes:7.4f} [{lo:.4f}, {hi:.4f}] "
               f"{1 - cert:10.4f} {'-':>11s} {'-':>8s} {'-':>6s} {'PASS' if ok else 'FAIL'}", flush=True)
-        for world, kw in (("pymunk default", {}), ("pymunk contacts", {"contacts": True})):
+        for world, kw, E in (("pymunk default", {}, episodes),
+                             ("pymunk contacts", {"contacts": True}, episodes if contact_episodes is None else contact_episodes)):
+            if E <= 0:
+                continue
             env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0", **kw), reset_budget=reset_budget)
             b = env.unwrapped
             rng = np.random.default_rng(4)
             viol = n_c = steps = ints = 0
             certs, secs = [], []
-            for ep in range(episodes):
+            for ep in tqdm(range(E), desc=f"{world} {pname}", leave=False):
                 t0 = time.perf_counter()
                 _, info = env.reset(seed=1000 + ep)
                 certs.append(info["shield/reset_certificate"])
@@ -189,11 +193,11 @@ def obstacle_soundness(episodes, reset_budget):
                 secs.append(time.perf_counter() - t0)
                 viol += int(info["violated"])
                 n_c += had
-            lo, hi = binomial_interval(viol, episodes)
+            lo, hi = binomial_interval(viol, E)
             cert = float(np.mean(certs))
             verdict = ("PASS" if lo <= 1 - cert + 1e-12 else "FAIL") if not kw else \
                 ("(outside the model)" if lo > 1 - cert else "within")
-            print(f"{world:16s} {pname:11s} {episodes:8d} {viol / episodes:7.4f} [{lo:.4f}, {hi:.4f}] "
+            print(f"{world:16s} {pname:11s} {E:8d} {viol / E:7.4f} [{lo:.4f}, {hi:.4f}] "
                   f"{1 - cert:10.4f} {n_c:11d} {ints / max(steps, 1):8.3f} {np.median(secs):6.2f} {verdict}",
                   flush=True)
 
@@ -209,6 +213,8 @@ def main():
     ap.add_argument("--skip-affine-soundness", action="store_true")
     ap.add_argument("--reset-budget", default="both", choices=["plan", "alpha", "both"])
     ap.add_argument("--obstacle-episodes", type=int, default=300)
+    ap.add_argument("--obstacle-contact-episodes", type=int, default=None,
+                    help="episodes on the contact-rich scene (default: --obstacle-episodes)")
     args = ap.parse_args()
 
     if not args.soundness_only:
@@ -230,7 +236,7 @@ def main():
     if args.timing_only:
         return
     if args.obstacle_episodes > 0:
-        obstacle_soundness(args.obstacle_episodes, "alpha")
+        obstacle_soundness(args.obstacle_episodes, "alpha", args.obstacle_contact_episodes)
     cases = [
         ("sreach_gym/CwhRendezvous-v0", {}, "chance-open", args.episodes),
         ("sreach_gym/Anesthesia-v0", {}, "chance-open", args.episodes),

@@ -297,8 +297,7 @@ class Ellipsoid:
 
     def plot(self, ax=None, dims=(0, 1), n_points: int = 200, **kwargs):
         """Draw the 2-D projection onto ``dims`` as a polygon patch; returns the artist."""
-        import matplotlib.pyplot as plt
-        from matplotlib.patches import Polygon as _MplPolygon
+        from .polytope import draw_polygon
 
         d = [int(i) for i in dims]
         if len(d) != 2 or not all(0 <= i < self._dim for i in d) or d[0] == d[1]:
@@ -306,15 +305,7 @@ class Ellipsoid:
         proj = self.affine_map(np.eye(self._dim)[d])
         t = np.linspace(0, 2 * np.pi, n_points, endpoint=False)
         P = proj.center + np.column_stack([np.cos(t), np.sin(t)]) @ proj.sqrt_shape
-        if ax is None:
-            ax = plt.gca()
-        opts = {"alpha": 0.4}
-        opts.update(kwargs)
-        patch = _MplPolygon(P, closed=True, **opts)
-        ax.add_patch(patch)
-        ax.update_datalim(P)
-        ax.autoscale_view()
-        return patch
+        return draw_polygon(ax, P, **kwargs)
 
     # ----------------------------------------------------------------------------------------
     def __add__(self, other):

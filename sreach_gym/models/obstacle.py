@@ -508,21 +508,12 @@ class ConvexShape:
 
     def plot(self, ax=None, center=None, **kwargs):
         """Draw the planar shape (translated to ``center``) as a patch; returns the artist."""
-        import matplotlib.pyplot as plt
-        from matplotlib.patches import Polygon as _MplPolygon
+        from .polytope import draw_polygon
 
         pts = self.boundary()
         if center is not None:
             pts = pts + as_vector(center, "center", dim=2)
-        if ax is None:
-            ax = plt.gca()
-        opts = {"alpha": 0.4}
-        opts.update(kwargs)
-        patch = _MplPolygon(pts, closed=True, **opts)
-        ax.add_patch(patch)
-        ax.update_datalim(pts)
-        ax.autoscale_view()
-        return patch
+        return draw_polygon(ax, pts, **kwargs)
 
     # ------------------------------------------------------------------------------------
     def planar_pieces(self):

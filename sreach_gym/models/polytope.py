@@ -138,6 +138,21 @@ def order_ccw(V) -> np.ndarray:
     return V[np.argsort(ang)]
 
 
+def draw_polygon(ax, V, **kwargs):
+    """Add the closed polygon ``V`` (k, 2) to the axes ``ax`` (``None``: the current axes) as
+    a patch (defaults ``alpha=0.4``; ``kwargs`` go to :class:`matplotlib.patches.Polygon`),
+    extend the data limits to it and return the patch (the one plotting path of the sets)."""
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon as MplPolygon
+
+    ax = plt.gca() if ax is None else ax
+    patch = MplPolygon(V, closed=True, **{"alpha": 0.4, **kwargs})
+    ax.add_patch(patch)
+    ax.update_datalim(V)
+    ax.autoscale_view()
+    return patch
+
+
 def _check_lp_range(A: np.ndarray, b: np.ndarray) -> None:
     """Refuse a half-space ``a x <= b`` (a != 0) at distance beyond the LP solver's range from
     the origin on the wrong side (``b / ||a|| < -1e20``): HiGHS treats such bounds as infinite
@@ -1328,7 +1343,6 @@ class Polytope:
             ``None`` (nothing drawn) when the slice is empty. Never calls ``plt.show``.
         """
         import matplotlib.pyplot as plt
-        from matplotlib.patches import Polygon as _MplPolygon
 
         d = self._check_dims(dims)
         if len(d) != 2:
@@ -1343,13 +1357,7 @@ class Polytope:
         V = S.vertices()
         if V.shape[0] >= 3:
             V = order_ccw(V)
-        opts = {"alpha": 0.4}
-        opts.update(kwargs)
-        patch = _MplPolygon(V, closed=True, **opts)
-        ax.add_patch(patch)
-        ax.update_datalim(V)
-        ax.autoscale_view()
-        return patch
+        return draw_polygon(ax, V, **kwargs)
 
     # ----------------------------------------------------------------------------------------
     # operators

@@ -88,7 +88,8 @@ class SetResult:
         """Draw the projection of the set onto the coordinates ``dims`` (a 2-D slice is drawn
         exactly). Returns the matplotlib patch, or ``None`` when the set is empty."""
         import matplotlib.pyplot as plt
-        from matplotlib.patches import Polygon as _MplPolygon
+
+        from sreach_gym.models.polytope import draw_polygon
 
         d = [int(i) for i in dims]
         n = self.polytope.dim
@@ -106,13 +107,7 @@ class SetResult:
                 V = V[ConvexHull(V).vertices]
             except Exception:  # collinear: draw the segment
                 pass
-        opts = {"alpha": 0.4}
-        opts.update(kwargs)
-        patch = _MplPolygon(V, closed=True, **opts)
-        ax.add_patch(patch)
-        ax.update_datalim(V)
-        ax.autoscale_view()
-        return patch
+        return draw_polygon(ax, V, **kwargs)
 
     def __repr__(self) -> str:
         return (f"SetResult(method={self.method!r}, alpha={self.alpha}, status={self.status!r}, "
