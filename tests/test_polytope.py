@@ -594,3 +594,23 @@ def test_support_uses_cached_vertices_consistently():
     L = rng.standard_normal((50, 3))
     np.testing.assert_allclose(P.support(L), Q.support(L), rtol=1e-8, atol=1e-8)
     np.testing.assert_allclose(P.support(L), np.max(L @ V.T, axis=1), rtol=1e-10)
+
+
+def test_every_planar_shape_plots_through_one_path():
+    """Polytope, Ellipsoid, ConvexShape (obstacles) draw through draw_polygon: same defaults,
+    the data limits cover the shape, kwargs override the defaults."""
+    import matplotlib.pyplot as plt
+
+    from sreach_gym.models import Ellipsoid
+    from sreach_gym.models.obstacle import ConvexShape
+
+    fig, ax = plt.subplots()
+    shapes = [(Polytope.box([-1, -2], [3, 4]).plot(ax), (3.0, 4.0)),
+              (Ellipsoid([1.0, 1.0], np.diag([4.0, 1.0])).plot(ax, facecolor="g"), (3.0, 2.0)),
+              (ConvexShape.box([0.5, 0.25]).plot(ax, center=[10.0, 0.0], alpha=0.9), (10.5, 0.25))]
+    for patch, (xmax, ymax) in shapes:
+        xy = patch.get_xy()
+        assert np.isclose(xy[:, 0].max(), xmax, atol=1e-2) and np.isclose(xy[:, 1].max(), ymax, atol=1e-2)
+    assert [p.get_alpha() for p, _ in shapes] == [0.4, 0.4, 0.9]
+    assert ax.dataLim.x1 >= 10.5 - 1e-9
+    plt.close(fig)
