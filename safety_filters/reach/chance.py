@@ -633,6 +633,26 @@ class LinearRows:
         return int(self.lower.size)
 
 
+def _triplets(M, r0: int, c0: int):
+    """(rows, columns, values) of the nonzeros of ``M`` (dense or scipy-sparse), shifted by
+    (r0, c0)."""
+    if sp.issparse(M):
+        C = M.tocoo()
+        return C.row.astype(np.int64) + r0, C.col.astype(np.int64) + c0, np.asarray(C.data, dtype=float)
+    M = np.asarray(M, dtype=float)
+    r, c = np.nonzero(M)
+    return r + r0, c + c0, M[r, c]
+
+
+def _assemble(placed, shape) -> sp.csc_matrix:
+    """The CSC matrix of ``shape`` holding each ``(M, r0, c0)`` of ``placed`` at (r0, c0)."""
+    trip = [_triplets(M, r0, c0) for M, r0, c0 in placed]
+    if not trip:
+        return sp.csc_matrix(shape)
+    r, c, v = (np.concatenate(t) for t in zip(*trip))
+    return sp.csc_matrix((v, (r, c)), shape=shape)
+
+
 class ChanceLP:
     r"""The chance-constraint LP family: risk allocation with the PWA quantile (5.15).
 
@@ -692,24 +712,26 @@ class ChanceLP:
         self.cols_extra = slice(e0, e0 + int(extra_cols))
         ncol = self.n_cols = e0 + int(extra_cols)
         self.n_x, self.n_d, self.n_extra = nx, nd, int(extra_cols)
-        blocks, lo, hi = self._chance_block(k, nx, ncol)
+        # every block is placed as (matrix, first row, first column) and assembled in one COO
+        # pass (scipy's hstack/vstack cost ~5 ms per LP; the obstacle shield builds one per step)
+        placed, lo, hi = self._chance_block(k, nx)
         self.rows_chance = slice(0, k)
-        pblocks, plo, phi, cost, col_lo, col_hi = self._risk_block(k, ncol)
+        A_risk, plo, phi, cost, col_lo, col_hi = self._risk_block(k, ncol)
         self.rows_pwa = slice(k, k + phi.size)
-        blocks += pblocks
-        lo += [plo]
-        hi += [phi]
+        placed.append((A_risk, k, 0))
+        lo.append(plo)
+        hi.append(phi)
         row = self.rows_pwa.stop
         self.rows_extra = []
         for er in extra_rows:
-            blocks.append(self._linear_block(er, ncol))
+            placed += [(M, row, c0) for M, c0 in ((er.x, 0), (er.d, nx), (er.extra, e0)) if M is not None]
             lo.append(er.lower)
             hi.append(er.upper)
             self.rows_extra.append(slice(row, row + er.n_rows))
             row += er.n_rows
         self.risk_cost = cost
         if budget_row:
-            blocks.append(sp.csr_matrix(cost.reshape(1, -1)))
+            placed.append((cost.reshape(1, -1), row, 0))
             lo.append(np.array([-np.inf]))
             hi.append(np.array([1.0]))
             self.row_budget: Optional[int] = row
@@ -717,7 +739,7 @@ class ChanceLP:
         else:
             self.row_budget = None
         self.n_rows = row
-        self.A = sp.vstack(blocks, format="csc")
+        self.A = _assemble(placed, (row, ncol))
         self.row_lower, self.row_upper = np.concatenate(lo), np.concatenate(hi)
         col_lo[self.cols_x] = -np.inf if x_lower is None else np.asarray(x_lower, float)
         col_hi[self.cols_x] = np.inf if x_upper is None else np.asarray(x_upper, float)
@@ -727,24 +749,25 @@ class ChanceLP:
         self.cost = cost.copy()
 
     # ---------------------------------------------------------------- assembly
-    def _chance_block(self, k, nx, ncol):
-        """Chance rows: c_iᵀd + a_iᵀx + σ_i (ℓ⁺ part on the risk columns) ≤ r_i (− margin)."""
+    def _chance_block(self, k, nx):
+        """Chance rows: c_iᵀd + a_iᵀx + σ_i (ℓ⁺ part on the risk columns) ≤ r_i (− margin);
+        returns the placed blocks and the row bounds."""
         rows, rand, K1 = self.rows, self.random_rows, self.pwa.knots.size
         r0 = self.cols_risk.start
         if self.form == "lambda":  # σ_i ℓ⁺(z_j) on λ_ij                            (5.10a)
             rr = np.repeat(rand, K1)
             cc = np.arange(rand.size * K1)
             vv = np.repeat(rows.sigma[rand], K1) * np.tile(self.knot_values, rand.size)
-            risk = sp.csr_matrix((vv, (rr, cc)), shape=(k, ncol - r0 - self.n_extra))
+            risk = sp.coo_matrix((vv, (rr, cc)), shape=(k, rand.size * K1))
         else:  # σ_i z_i
-            risk = sp.csr_matrix((rows.sigma[rand], (rand, rand.size + np.arange(rand.size))),
+            risk = sp.coo_matrix((rows.sigma[rand], (rand, rand.size + np.arange(rand.size))),
                                  shape=(k, 2 * rand.size))
-        parts = [rows.x_coeffs] if nx else []
-        parts += [rows.coeffs, risk, sp.csr_matrix((k, self.n_extra))]
+        placed = [(rows.x_coeffs, 0, 0)] if nx else []
+        placed += [(rows.coeffs, 0, nx), (risk, 0, r0)]
         static = np.array(rows.rhs, dtype=float)
         static[self.det_rows] = hard_row_rhs(rows.rhs[self.det_rows])
         self.chance_static = static
-        return [sp.hstack(parts, format="csr")], [np.full(k, -np.inf)], [static.copy()]
+        return placed, [np.full(k, -np.inf)], [static.copy()]
 
     def _risk_block(self, k, ncol):
         """Convexity rows (λ form) or chord rows (epigraph form), cost Σδ, risk column bounds."""
@@ -754,26 +777,18 @@ class ChanceLP:
         col_lo, col_hi = np.full(ncol, -np.inf), np.full(ncol, np.inf)
         if self.form == "lambda":
             cc = r0 + np.arange(Lr * K1)
-            A = sp.csr_matrix((np.ones(Lr * K1), (np.repeat(np.arange(Lr), K1), cc)), shape=(Lr, ncol))
+            A = sp.coo_matrix((np.ones(Lr * K1), (np.repeat(np.arange(Lr), K1), cc)), shape=(Lr, ncol))
             lo = hi = np.ones(Lr)
             col_lo[self.cols_lambda] = 0.0
             cost[self.cols_lambda] = np.tile(pwa.knots, Lr)
         else:  # m_j δ_i − z_i ≤ −c_j                                                  (5.10)
             cols_d = self.cols_delta.start + np.arange(Lr)
             rr, cc, vv, hi = pwa_epigraph_rows(pwa, cols_d, self.cols_z.start + np.arange(Lr))
-            A = sp.csr_matrix((vv, (rr, cc)), shape=(hi.size, ncol))
+            A = sp.coo_matrix((vv, (rr, cc)), shape=(hi.size, ncol))
             lo = np.full(hi.size, -np.inf)
             col_lo[self.cols_delta], col_hi[self.cols_delta] = pwa.delta_lb, pwa.max_delta
             cost[self.cols_delta] = 1.0
-        return [A], np.array(lo, float), np.array(hi, float), cost, col_lo, col_hi
-
-    def _linear_block(self, er: LinearRows, ncol):
-        q = er.n_rows
-        parts = [er.x if er.x is not None else sp.csr_matrix((q, self.n_x)),
-                 er.d if er.d is not None else sp.csr_matrix((q, self.n_d)),
-                 sp.csr_matrix((q, self.cols_risk.stop - self.cols_risk.start)),
-                 er.extra if er.extra is not None else sp.csr_matrix((q, self.n_extra))]
-        return sp.hstack(parts, format="csr")
+        return A, np.array(lo, float), np.array(hi, float), cost, col_lo, col_hi
 
     # ---------------------------------------------------------------- data of a solve
     def chance_upper(self, offset=None) -> np.ndarray:
