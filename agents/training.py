@@ -198,9 +198,8 @@ def train(
     shield : None, str or dict
         ``None``: no shield; ``"chance-open"`` / ``"chance-affine"`` or a dict of
         :class:`safety_filters.ShieldWrapper` kwargs (see :func:`agents.envs.make_env`).
-    total_timesteps : int
-    seed : int
-        Seeds the envs (``seed + i``) and the algorithm.
+    total_timesteps, seed : int
+        The budget; the seed of the envs (``seed + i``) and of the algorithm.
     log_dir : str, optional
         Where to write ``progress.csv`` and TensorBoard events (SB3 logger),
         ``episodes.csv`` (:class:`~agents.callbacks.ShieldMetricsCallback`), the Monitor
@@ -218,9 +217,8 @@ def train(
         Passed to ``gym.make``.
     callbacks : BaseCallback or list, optional
         Extra callbacks, run after the built-in :class:`ShieldMetricsCallback`.
-    progress_bar : bool
-        Show a tqdm bar over timesteps (:class:`~agents.callbacks.TqdmProgressCallback`;
-        SB3's own bar would also need ``rich``).
+    progress_bar, verbose
+        A tqdm bar over timesteps (:class:`~agents.callbacks.TqdmProgressCallback`); SB3's verbosity.
     torch_num_threads : int or None
         Torch intra-op threads while training (default 1, much faster for these small
         networks on a few shared cores; ``None`` leaves torch's setting alone).
@@ -228,23 +226,16 @@ def train(
         Where the networks live (:func:`resolve_device`; ``"auto"``: the GPU when torch sees
         one). An explicit CUDA device without CUDA raises ``ValueError``.
     tensorboard : bool
-        Write TensorBoard events (default): to ``log_dir``, or to ``tensorboard_log`` when
-        that is given. ``False`` with a ``tensorboard_log`` is refused.
-    verbose : int
-    intervention_penalty : float
-        λ ≥ 0: the reward learnt from is r − λ·d on every step the shield overrode, d the
-        distance between the box-clipped proposal and the executed input, normalised by the
-        input box's half-width, ‖(u_prop − u_exec)/h‖₂/√m ∈ [0, 2]
-        (:class:`agents.penalties.InterventionPenalty`). Needs a shield.
-    intervention_cost : float
-        c ≥ 0 subtracted from the reward on every step the shield intervened. Needs a shield.
-    cost_limit : float, optional
-        PPO-Lagrangian: d, the allowed probability of a violating episode (default 1 − the
-        ShieldWrapper's default alpha, 0.2; with a shield, 1 − its alpha).
-    lambda_lr : float
-        PPO-Lagrangian: the dual learning rate η (λ ← max(0, λ + η (Ĵ_c − d)) per rollout).
-    lambda_init : float
-        PPO-Lagrangian: the initial λ ≥ 0.
+        Write TensorBoard events (default) to ``log_dir``, or to ``tensorboard_log`` when given
+        (``False`` with a ``tensorboard_log`` is refused).
+    intervention_penalty, intervention_cost : float
+        λ ≥ 0 and c ≥ 0: learn from r − λ·d − c·1[intervened], d = ‖(u_prop − u_exec)/h‖₂/√m ∈
+        [0, 2] between the box-clipped proposal and the executed input, h the input box's
+        half-width (:class:`agents.penalties.InterventionPenalty`). Need a shield.
+    cost_limit, lambda_lr, lambda_init : float
+        PPO-Lagrangian: the allowed probability d of a violating episode (default 1 − the
+        shield's alpha, 0.2 without one), the dual step η of λ ← max(0, λ + η (Ĵ_c − d)) per
+        rollout, and λ's initial value ≥ 0.
     **algo_kwargs
         Passed to the algorithm's constructor, overriding the defaults (PPO: ``n_steps``
         sized to the budget, ``batch_size=64``; SAC: ``learning_starts`` ≤ 500).
@@ -258,29 +249,15 @@ def train(
         ``episodes`` are the learning curve); for PPO-Lagrangian ``model.lagrangian`` the
         :class:`~agents.lagrangian.LagrangeMultiplierCallback` (λ's ``history``).
     """
-    if not isinstance(algo, str) or algo.lower() not in ALGOS:
-        raise ValueError(f"algo: expected one of {sorted(ALGOS)}, got {algo!r}")
-    algo = algo.lower()
-    total_timesteps = int(total_timesteps)
-    if total_timesteps < 1:
-        raise ValueError(f"total_timesteps: expected a positive integer, got {total_timesteps}")
+    algo, total_timesteps = _check_algo(algo), _check_timesteps(total_timesteps)
     settings = shield_settings(shield)
     lagrangian = _lagrangian_settings(algo, settings, cost_limit, lambda_lr, lambda_init)
     tb_dir = _tensorboard_dir(log_dir, algo_kwargs.pop("tensorboard_log", None), tensorboard)
     device = resolve_device(device)
     n_envs = int(n_envs if n_envs is not None else (1 if algo == "sac" else 4))
-    env = make_env(env_id, shield=settings, n_envs=n_envs, seed=seed, vec_env=vec_env, monitor_dir=log_dir,
-                   intervention_penalty=intervention_penalty, intervention_cost=intervention_cost,
-                   **(env_kwargs or {}))
     extra = [] if callbacks is None else ([callbacks] if isinstance(callbacks, BaseCallback) else list(callbacks))
-    dual = None
-    if lagrangian is not None:
-        env = LagrangianCostWrapper(env, lagrangian["lambda_init"])
-        dual = LagrangeMultiplierCallback(lagrangian["cost_limit"], lagrangian["lambda_lr"], wrapper=env)
-        extra.insert(0, dual)
-    if normalize_obs:
-        env = VecNormalize(env, norm_obs=True, norm_reward=False)
-
+    env, dual = _training_env(env_id, settings, n_envs, seed, vec_env, log_dir, intervention_penalty,
+                              intervention_cost, env_kwargs, lagrangian, normalize_obs, extra)
     kwargs = _default_kwargs(algo, total_timesteps, n_envs, settings is not None, learn_executed_action)
     kwargs.update(algo_kwargs)
     metrics = ShieldMetricsCallback(log_dir=log_dir)
@@ -301,9 +278,41 @@ def train(
             total_timesteps=total_timesteps, n_envs=n_envs, vec_env=vec_env, normalize_obs=normalize_obs,
             learn_executed_action=bool(learn_executed_action and algo == "sac" and settings is not None),
             intervention_penalty=float(intervention_penalty), intervention_cost=float(intervention_cost),
-            lagrangian=lagrangian, torch_num_threads=torch_num_threads,
-            device=device, algo_kwargs=algo_kwargs, training_actions="stochastic", tensorboard_log=tb_dir))
+            lagrangian=lagrangian, torch_num_threads=torch_num_threads, device=device, algo_kwargs=algo_kwargs,
+            training_actions="stochastic", tensorboard_log=tb_dir))
     return model
+
+
+def _check_algo(algo) -> str:
+    if not isinstance(algo, str) or algo.lower() not in ALGOS:
+        raise ValueError(f"algo: expected one of {sorted(ALGOS)}, got {algo!r}")
+    return algo.lower()
+
+
+def _check_timesteps(total_timesteps) -> int:
+    n = int(total_timesteps)
+    if n < 1:
+        raise ValueError(f"total_timesteps: expected a positive integer, got {total_timesteps}")
+    return n
+
+
+def _training_env(env_id, settings, n_envs, seed, vec_env, log_dir, intervention_penalty, intervention_cost,
+                  env_kwargs, lagrangian: Optional[Dict[str, Any]], normalize_obs: bool,
+                  callbacks: List[BaseCallback]):
+    """``(env, dual)``: the training VecEnv (:func:`make_env`; for PPO-Lagrangian under
+    :class:`LagrangianCostWrapper`, its :class:`LagrangeMultiplierCallback` ``dual`` put first
+    in ``callbacks``, else ``dual = None``), observation-normalised when asked."""
+    env = make_env(env_id, shield=settings, n_envs=n_envs, seed=seed, vec_env=vec_env, monitor_dir=log_dir,
+                   intervention_penalty=intervention_penalty, intervention_cost=intervention_cost,
+                   **(env_kwargs or {}))
+    dual = None
+    if lagrangian is not None:
+        env = LagrangianCostWrapper(env, lagrangian["lambda_init"])
+        dual = LagrangeMultiplierCallback(lagrangian["cost_limit"], lagrangian["lambda_lr"], wrapper=env)
+        callbacks.insert(0, dual)
+    if normalize_obs:
+        env = VecNormalize(env, norm_obs=True, norm_reward=False)
+    return env, dual
 
 
 def _lagrangian_settings(algo: str, shield: Optional[Dict[str, Any]], cost_limit: Optional[float],

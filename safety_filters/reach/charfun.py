@@ -120,9 +120,40 @@ def box_probability_from_cf(
         raise ValueError("lower, upper: expected lower <= upper")
     if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(std)) and np.all(std >= 0)):
         raise ValueError("mean, std: expected finite numbers (std >= 0)")
+    decided, bounded, tail_err = _coordinates_for_the_grid(lower, upper, mean, std, accuracy, tail_sigmas,
+                                                           log_concave)
+    if decided is not None:
+        return decided
+    grid = _TrapezoidGrid(cf, n, bounded, lower, upper, mean, std, tail_sigmas, max_points)
+    # c = T σ: start where the CF of a Gaussian would have decayed
+    c = 8.0
+    prev, npts = grid(c)
+    if prev is None:
+        raise ValueError(grid.too_large_message(npts))
+    err = np.inf
+    c_first = c
+    while True:
+        c *= 2.0
+        cur, npts2 = grid(c)
+        if cur is None:
+            break
+        err = abs(cur - prev)
+        prev, npts = cur, npts2
+        if err <= accuracy:
+            break
+    if not np.isfinite(err):  # not even one refinement fits: compare with a coarser grid
+        coarse, _ = grid(c_first / 2.0)
+        err = abs(prev - coarse)
+    return CharacteristicFunctionProbability(float(np.clip(prev, 0.0, 1.0)), float(err + tail_err), int(npts))
+
+
+def _coordinates_for_the_grid(lower, upper, mean, std, accuracy, tail_sigmas, log_concave):
+    """``(decided, bounded, tail_err)``: the coordinates the grid must integrate over, after
+    deciding the others — deterministic ones exactly; with a log-concave law, those whose
+    window mean ± t·std is inside (marginalised, error ≤ the tail level each) or misses the
+    interval. ``decided`` is the result when no grid is needed (else ``None``)."""
+    n = lower.size
     bounded = np.isfinite(lower) | np.isfinite(upper)
-    # coordinates decided without the grid: deterministic ones exactly; with a log-concave
-    # law, those whose window mean ± t·std is inside (or misses) the interval
     t_marg = max(tail_sigmas, 1.0 + math.log(20.0 * max(n, 1) / accuracy))
     half = np.where(std > 0, t_marg * std, 0.0) if log_concave else np.where(std > 0, np.inf, 0.0)
     with np.errstate(invalid="ignore"):
@@ -131,78 +162,60 @@ def box_probability_from_cf(
     tail_err = _tail_level(t_marg) * float(np.count_nonzero(inside & (std > 0)))
     if np.any(outside):
         out_err = _tail_level(t_marg) if np.any(outside & (std > 0)) else 0.0
-        return CharacteristicFunctionProbability(0.0, out_err, 0)
+        return CharacteristicFunctionProbability(0.0, out_err, 0), None, 0.0
     bounded = np.flatnonzero(bounded & ~inside)
     if bounded.size == 0:
-        return CharacteristicFunctionProbability(1.0, min(tail_err, 1.0), 0)
+        return CharacteristicFunctionProbability(1.0, min(tail_err, 1.0), 0), bounded, tail_err
     if bounded.size > 3:
         raise ValueError(
             f"lower, upper: at most 3 bounded coordinates are supported by the grid inversion, got {bounded.size}"
         )
-    d = bounded.size
-    a = lower[bounded].copy()
-    b = upper[bounded].copy()
-    mu = mean[bounded]
-    sd = np.maximum(std[bounded], 1e-300)
-    # one-sided boxes: cap the open side far in the tail (mass beyond is below the tail level)
-    a = np.where(np.isfinite(a), a, mu - tail_sigmas * sd)
-    b = np.where(np.isfinite(b), b, mu + tail_sigmas * sd)
-    # period 2π/h must exceed the spread of x plus the box so periodic copies do not overlap
-    half_span = np.maximum(np.abs(a - mu), np.abs(b - mu)) + tail_sigmas * sd
-    h = 2 * np.pi / (2.0 * half_span + (b - a))
-    centre = 0.5 * (a + b)
-    bytes_per_point = 8 * (d + n) + 16 * 3 + 8 * d  # points, t_full, complex values, axes
+    return None, bounded, tail_err
 
-    def grid_size(c) -> float:
-        """Points of the grid of half-width c/σ_i, computed before anything is allocated."""
-        k = np.ceil(c / (sd * h))
-        return float(np.prod(2.0 * k + 1.0))
 
-    def trapezoid(c):
-        # half-width T_i = c / σ_i along each bounded axis
-        if grid_size(c) > max_points:
-            return None, grid_size(c)
-        axes = []
-        for i in range(d):
-            k = int(np.ceil(c / (sd[i] * h[i])))
-            axes.append(np.arange(-k, k + 1) * h[i])
-        grids = np.meshgrid(*axes, indexing="ij")
-        pts = np.stack([g.ravel() for g in grids], axis=1)
-        t_full = np.zeros((pts.shape[0], n))
-        t_full[:, bounded] = pts
-        vals = np.asarray(cf(t_full), dtype=complex)
+class _TrapezoidGrid:
+    """The trapezoid rule of the CF inversion over the bounded coordinates; ``grid(c)`` (the
+    half-width T_i = c / σ_i per axis) returns ``(p, points)``, or ``(None, points)`` when the
+    grid would exceed ``max_points`` (its size is computed before anything is allocated)."""
+
+    def __init__(self, cf, n, bounded, lower, upper, mean, std, tail_sigmas, max_points):
+        self.cf, self.n, self.bounded, self.max_points = cf, n, bounded, max_points
+        self.d = d = bounded.size
+        mu = mean[bounded]
+        self.sd = sd = np.maximum(std[bounded], 1e-300)
+        # one-sided boxes: cap the open side far in the tail (mass beyond is below the tail level)
+        a = np.where(np.isfinite(lower[bounded]), lower[bounded], mu - tail_sigmas * sd)
+        b = np.where(np.isfinite(upper[bounded]), upper[bounded], mu + tail_sigmas * sd)
+        # period 2π/h must exceed the spread of x plus the box so periodic copies do not overlap
+        half_span = np.maximum(np.abs(a - mu), np.abs(b - mu)) + tail_sigmas * sd
+        self.h = 2 * np.pi / (2.0 * half_span + (b - a))
+        self.a, self.b, self.centre = a, b, 0.5 * (a + b)
+        self.bytes_per_point = 8 * (d + n) + 16 * 3 + 8 * d  # points, t_full, complex values, axes
+
+    def size(self, c) -> float:
+        return float(np.prod(2.0 * np.ceil(c / (self.sd * self.h)) + 1.0))
+
+    def __call__(self, c):
+        size = self.size(c)
+        if size > self.max_points:
+            return None, size
+        d, h, a, b, centre = self.d, self.h, self.a, self.b, self.centre
+        axes = [np.arange(-k, k + 1) * h[i] for i, k in enumerate(np.ceil(c / (self.sd * h)).astype(int))]
+        pts = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+        t_full = np.zeros((pts.shape[0], self.n))
+        t_full[:, self.bounded] = pts
+        vals = np.asarray(self.cf(t_full), dtype=complex)
         for i in range(d):
             # shift to the box centre for a well-conditioned oscillation
             vals = vals * _box_transform(pts[:, i], a[i] - centre[i], b[i] - centre[i]) * np.exp(-1j * pts[:, i] * centre[i])
-        p = float(np.real(np.sum(vals)) * np.prod(h) / (2 * np.pi) ** d)
-        return p, pts.shape[0]
+        return float(np.real(np.sum(vals)) * np.prod(h) / (2 * np.pi) ** d), pts.shape[0]
 
-    # c = T σ: start where the CF of a Gaussian would have decayed
-    c = 8.0
-    prev, npts = trapezoid(c)
-    if prev is None:
-        raise ValueError(
-            f"max_points: the characteristic-function grid would need {npts:.3g} points "
-            f"(about {npts * bytes_per_point / 2**30:.3g} GiB) for {d} bounded coordinates with "
-            f"box widths {np.array2string(b - a, precision=3)} and standard deviations "
-            f"{np.array2string(sd, precision=3)} (about width / std points each), more than "
-            f"max_points = {max_points}; use method='monte-carlo' (or 'genz' for a Gaussian law)"
-        )
-    err = np.inf
-    c_first = c
-    while True:
-        c *= 2.0
-        cur, npts2 = trapezoid(c)
-        if cur is None:
-            break
-        err = abs(cur - prev)
-        prev, npts = cur, npts2
-        if err <= accuracy:
-            break
-    if not np.isfinite(err):  # not even one refinement fits: compare with a coarser grid
-        coarse, _ = trapezoid(c_first / 2.0)
-        err = abs(prev - coarse)
-    return CharacteristicFunctionProbability(float(np.clip(prev, 0.0, 1.0)), float(err + tail_err), int(npts))
+    def too_large_message(self, npts) -> str:
+        return (f"max_points: the characteristic-function grid would need {npts:.3g} points "
+                f"(about {npts * self.bytes_per_point / 2**30:.3g} GiB) for {self.d} bounded coordinates with "
+                f"box widths {np.array2string(self.b - self.a, precision=3)} and standard deviations "
+                f"{np.array2string(self.sd, precision=3)} (about width / std points each), more than "
+                f"max_points = {self.max_points}; use method='monte-carlo' (or 'genz' for a Gaussian law)")
 
 
 # --------------------------------------------------------------------------------------------

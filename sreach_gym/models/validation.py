@@ -287,18 +287,7 @@ def psd_factor(
         symmetric or not PSD (``strict``) or when a result overflows float64.
     """
     if factor:
-        L = as_matrix(M, name)
-        n = L.shape[0]
-        sd = row_norms(L)
-        check_finite(sd, name, "the covariance")
-        live = sd > 0
-        if not np.any(live):
-            return np.zeros((n, n)), np.zeros((n, 0)), False
-        S, dropped = _equilibrated(L[live] / sd[live, None], sd, live, eigenvalue_tol)
-        with np.errstate(over="ignore"):
-            out = S @ S.T
-        check_finite(out, name, "the covariance")
-        return 0.5 * (out + out.T), S, dropped
+        return _psd_from_factor(as_matrix(M, name), name, eigenvalue_tol)
     M = as_matrix(M, name)
     n = M.shape[0]
     if M.shape != (n, n):
@@ -309,40 +298,10 @@ def psd_factor(
     sd = np.sqrt(np.abs(diag))
     with np.errstate(over="ignore", invalid="ignore"):
         if strict:
-            asym = np.abs(M - M.T)
-            bad = asym > symmetry_tol * np.outer(sd, sd)
-            if np.any(bad):
-                i, j = (int(v) for v in np.argwhere(bad)[0])
-                raise ValueError(
-                    f"{name}: expected a symmetric matrix, but |{name}[{i},{j}] - {name}[{j},{i}]| = "
-                    f"{asym[i, j]:.3g} exceeds {symmetry_tol:g} * sqrt({name}[{i},{i}] {name}[{j},{j}])"
-                )
+            _check_symmetric(M, sd, name, symmetry_tol)
         M = 0.5 * M + 0.5 * M.T
-    neg_tol = eigenvalue_tol * max(1.0, float(np.max(diag)))
     live = diag > 0
-    zero = ~live
-    changed = False
-    if np.any(zero):
-        if strict and np.any(diag[zero] < -neg_tol):
-            i = int(np.flatnonzero(zero & (diag < -neg_tol))[0])
-            raise ValueError(
-                f"{name}: expected a positive semidefinite matrix, but {name}[{i},{i}] = "
-                f"{diag[i]:.6g} is a negative variance"
-            )
-        # rows of zero variance must vanish (Cauchy-Schwarz: M_ij^2 <= M_ii M_jj)
-        off = np.abs(M[zero])
-        limit = (math.sqrt(neg_tol) * np.sqrt(np.where(live, diag, neg_tol)))[None, :]
-        if strict and np.any(off > limit):
-            i, j = (int(v) for v in np.argwhere(off > limit)[0])
-            i = int(np.flatnonzero(zero)[i])
-            raise ValueError(
-                f"{name}: expected a positive semidefinite matrix, but {name}[{i},{i}] = {diag[i]:.3g} "
-                f"(zero variance) while {name}[{i},{j}] = {M[i, j]:.3g} is not 0"
-            )
-        changed = bool(np.any(M[zero] != 0))
-        M = M.copy()
-        M[zero] = 0.0
-        M[:, zero] = 0.0
+    M, changed = _zero_variance_rows(M, diag, live, eigenvalue_tol * max(1.0, float(np.max(diag))), strict, name)
     if not np.any(live):
         return M, np.zeros((n, 0)), changed
     idx = np.flatnonzero(live)
@@ -370,3 +329,60 @@ def psd_factor(
     check_finite(M, name, "the matrix")
     check_finite(S, name, "its factor")
     return M, S, changed
+
+
+def _psd_from_factor(L, name: str, eigenvalue_tol: float):
+    """:func:`psd_factor` of ``L Lᵀ`` from ``L`` (symmetric and PSD by construction; only the
+    rank is decided, on the rows scaled to unit norm)."""
+    n = L.shape[0]
+    sd = row_norms(L)
+    check_finite(sd, name, "the covariance")
+    live = sd > 0
+    if not np.any(live):
+        return np.zeros((n, n)), np.zeros((n, 0)), False
+    S, dropped = _equilibrated(L[live] / sd[live, None], sd, live, eigenvalue_tol)
+    with np.errstate(over="ignore"):
+        out = S @ S.T
+    check_finite(out, name, "the covariance")
+    return 0.5 * (out + out.T), S, dropped
+
+
+def _check_symmetric(M, sd, name: str, symmetry_tol: float) -> None:
+    """Refuse ``|M_ij - M_ji| > symmetry_tol * sqrt(M_ii M_jj)`` (each pair at its own scale)."""
+    asym = np.abs(M - M.T)
+    bad = asym > symmetry_tol * np.outer(sd, sd)
+    if np.any(bad):
+        i, j = (int(v) for v in np.argwhere(bad)[0])
+        raise ValueError(
+            f"{name}: expected a symmetric matrix, but |{name}[{i},{j}] - {name}[{j},{i}]| = "
+            f"{asym[i, j]:.3g} exceeds {symmetry_tol:g} * sqrt({name}[{i},{i}] {name}[{j},{j}])"
+        )
+
+
+def _zero_variance_rows(M, diag, live, neg_tol: float, strict: bool, name: str):
+    """``(M, changed)`` with the rows and columns of zero variance set to 0; refuses (when
+    ``strict``) a negative variance below ``-neg_tol`` or a non-zero entry in such a row beyond
+    the Cauchy–Schwarz bound M_ij² ≤ M_ii M_jj (with M_ii ≤ neg_tol)."""
+    zero = ~live
+    if not np.any(zero):
+        return M, False
+    if strict and np.any(diag[zero] < -neg_tol):
+        i = int(np.flatnonzero(zero & (diag < -neg_tol))[0])
+        raise ValueError(
+            f"{name}: expected a positive semidefinite matrix, but {name}[{i},{i}] = "
+            f"{diag[i]:.6g} is a negative variance"
+        )
+    off = np.abs(M[zero])
+    limit = (math.sqrt(neg_tol) * np.sqrt(np.where(live, diag, neg_tol)))[None, :]
+    if strict and np.any(off > limit):
+        i, j = (int(v) for v in np.argwhere(off > limit)[0])
+        i = int(np.flatnonzero(zero)[i])
+        raise ValueError(
+            f"{name}: expected a positive semidefinite matrix, but {name}[{i},{i}] = {diag[i]:.3g} "
+            f"(zero variance) while {name}[{i},{j}] = {M[i, j]:.3g} is not 0"
+        )
+    changed = bool(np.any(M[zero] != 0))
+    M = M.copy()
+    M[zero] = 0.0
+    M[:, zero] = 0.0
+    return M, changed
