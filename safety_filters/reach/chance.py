@@ -411,28 +411,36 @@ def open_loop_risk_lower_bound(problem, x0) -> float:
     over the input box (interval arithmetic; 0 when 𝒰 is not a bounded box).
     """
     data = as_data(problem)
-    if data.input_box is None or not (np.all(np.isfinite(data.input_lower)) and np.all(np.isfinite(data.input_upper))):
+    parts = data.memo("open-loop-risk-lower-bound", lambda: _risk_lower_bound_parts(data))
+    if parts is None:
         return 0.0
+    i, j, c, s_pair, rows, box_gain, s_single = parts
     base = data.h - data.x0_offset(x0)  # margin at U = 0
+    total = 0.0
+    if i.size:
+        W = base[i] + base[j] / c  # g_j = −c g_i: margin_i + margin_j / c is independent of U
+        ok = s_pair > 0
+        total += float(np.sum(2.0 * ndtr(-W[ok] / (2.0 * s_pair[ok]))))
+        total += float(np.sum(W[~ok] < 0))  # deterministic pairs: both hold only if W >= 0
+    if rows.size:
+        total += float(np.sum(gaussian_tail(base[rows] + box_gain, s_single)))
+    return total
+
+
+def _risk_lower_bound_parts(data):
+    """The x0-independent parts of :func:`open_loop_risk_lower_bound` (kept with the data):
+    paired rows (i, j), their ratio c and σ_i; unpaired rows, their largest input gain over
+    the box max_U −(G H U)_i and σ_i. ``None`` when 𝒰 is not a bounded box."""
+    if data.input_box is None or not (np.all(np.isfinite(data.input_lower)) and np.all(np.isfinite(data.input_upper))):
+        return None
     sig = data.sigma_open
     pairs, single = _opposite_pairs(data)
-    total = 0.0
-    if pairs.size:
-        i, j = pairs[:, 0], pairs[:, 1]
-        # g_j = −c g_i: margin_i + margin_j / c is independent of U
-        c = np.linalg.norm(data.row_coeffs[j], axis=1) / np.linalg.norm(data.row_coeffs[i], axis=1)
-        W = base[i] + base[j] / c
-        s = sig[i]
-        ok = s > 0
-        total += float(np.sum(2.0 * ndtr(-W[ok] / (2.0 * s[ok]))))
-        det = ~ok  # deterministic pairs: both hold only if W >= 0
-        total += float(np.sum(W[det] < 0))
+    i, j = pairs[:, 0], pairs[:, 1]
+    c = np.linalg.norm(data.row_coeffs[j], axis=1) / np.linalg.norm(data.row_coeffs[i], axis=1) if i.size else np.zeros(0)
     rows = np.flatnonzero(single)
-    if rows.size:
-        GH = data.GH[rows]
-        best = base[rows] + np.maximum(-GH * data.input_lower, -GH * data.input_upper).sum(axis=1)
-        total += float(np.sum(gaussian_tail(best, sig[rows])))
-    return total
+    GH = data.GH[rows]
+    box_gain = np.maximum(-GH * data.input_lower, -GH * data.input_upper).sum(axis=1)
+    return i, j, c, sig[i], rows, box_gain, sig[rows]
 
 
 # ============================================================================================

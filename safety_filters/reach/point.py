@@ -55,17 +55,27 @@ POINT_METHODS: Dict[str, Callable[..., PointResult]] = {
 _FIXED = ("problem", "x0")
 
 
-def _option_names(fn):
-    """(names, takes_var_kwargs) of the keyword options of a method function."""
+def _signature_options(fn):
     params = inspect.signature(fn).parameters
     names = [n for n, p in params.items() if n not in _FIXED
              and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
     return names, any(p.kind is p.VAR_KEYWORD for p in params.values())
 
 
-def check_options(method: str, fn, options) -> None:
+#: (names, takes **kwargs) of the built-in methods, read once from their signatures (a
+#: static table like POINT_METHODS; inspect.signature costs ~0.15 ms per call)
+_BUILTIN_OPTIONS = {fn: _signature_options(fn) for fn in POINT_METHODS.values()}
+
+
+def _option_names(fn):
+    """(names, takes_var_kwargs) of the keyword options of a method function."""
+    opts = _BUILTIN_OPTIONS.get(fn)
+    return opts if opts is not None else _signature_options(fn)
+
+
+def check_options(method: str, fn, options, names=None) -> None:
     """``TypeError`` naming the valid options when ``options`` has a name ``fn`` does not take."""
-    names, var_kw = _option_names(fn)
+    names, var_kw = _option_names(fn) if names is None else names
     unknown = sorted(set(options) - set(names))
     if unknown and not var_kw:
         raise TypeError(f"{method}: unknown option(s) {unknown}; valid options: {sorted(names)}")
@@ -109,7 +119,7 @@ def sreach_point(problem: ReachProblem, x0, method: Union[str, Callable] = "chan
         raise ValueError(f"method: expected one of {sorted(POINT_METHODS)} or a callable, got {method!r}")
     x0 = as_vector(x0, "x0", dim=problem.state_dim)
     names, var_kw = _option_names(fn)
-    check_options(name, fn, options)
+    check_options(name, fn, options, (names, var_kw))
     for key, value in (("rng", rng), ("verbose", verbose)):
         if key in names or var_kw:
             options[key] = value
