@@ -152,7 +152,7 @@ def timing_obstacles(episodes):
     return dict(median=float(np.median(ms)), p95=float(np.percentile(ms, 95)), sps=steps / t_env)
 
 
-def obstacle_soundness(episodes, reset_budget, contact_episodes=None):
+def obstacle_soundness(episodes, reset_budget, contact_episodes=None, model_episodes=None, policies=None):
     """The default scene (model = env: the certificate is about it), the contact-rich scene
     (``contacts=True``: outside the model) and the linear-model MC, side by side."""
     from safety_filters.shields.obstacles import ObstacleShield, simulate_model_exact
@@ -162,14 +162,17 @@ def obstacle_soundness(episodes, reset_budget, contact_episodes=None):
           f"{'contact eps':>11s} {'interv.':>8s} {'ep s':>6s} ok")
     base = gym.make("sreach_gym/StochasticObstacles-v0").unwrapped
     base.reset(seed=0)
-    for pname, pol in OBSTACLE_POLICIES.items():
-        sh = ObstacleShield(base.problem, base.obstacle_models, base.safe_separation, 0.8, reset_budget=reset_budget)
-        viol, cert, _ = simulate_model_exact(sh, base.state, base.obstacle_states, pol,
-                                             np.random.default_rng(3), episodes=episodes)
-        lo, hi = binomial_interval(viol, episodes)
-        ok = lo <= 1 - cert + 1e-12
-        print(f"{'linear model':16s} {pname:11s} {episodes:8d} {viol / episodes:7.4f} [{lo:.4f}, {hi:.4f}] "
-              f"{1 - cert:10.4f} {'-':>11s} {'-':>8s} {'-':>6s} {'PASS' if ok else 'FAIL'}", flush=True)
+    for pname in policies or OBSTACLE_POLICIES:
+        pol = OBSTACLE_POLICIES[pname]
+        M = episodes if model_episodes is None else model_episodes
+        if M > 0:
+            sh = ObstacleShield(base.problem, base.obstacle_models, base.safe_separation, 0.8, reset_budget=reset_budget)
+            viol, cert, _ = simulate_model_exact(sh, base.state, base.obstacle_states, pol,
+                                                 np.random.default_rng(3), episodes=M)
+            lo, hi = binomial_interval(viol, M)
+            ok = lo <= 1 - cert + 1e-12
+            print(f"{'linear model':16s} {pname:11s} {M:8d} {viol / M:7.4f} [{lo:.4f}, {hi:.4f}] "
+                  f"{1 - cert:10.4f} {'-':>11s} {'-':>8s} {'-':>6s} {'PASS' if ok else 'FAIL'}", flush=True)
         for world, kw, E in (("pymunk default", {}, episodes),
                              ("pymunk contacts", {"contacts": True}, episodes if contact_episodes is None else contact_episodes)):
             if E <= 0:
@@ -215,6 +218,10 @@ def main():
     ap.add_argument("--obstacle-episodes", type=int, default=300)
     ap.add_argument("--obstacle-contact-episodes", type=int, default=None,
                     help="episodes on the contact-rich scene (default: --obstacle-episodes)")
+    ap.add_argument("--obstacle-policies", nargs="*", choices=list(OBSTACLE_POLICIES),
+                    help="obstacle policies, in this order (default: all)")
+    ap.add_argument("--obstacle-model-episodes", type=int, default=None,
+                    help="episodes of the linear-model simulation (default: --obstacle-episodes; 0 skips it)")
     args = ap.parse_args()
 
     if not args.soundness_only:
@@ -236,7 +243,8 @@ def main():
     if args.timing_only:
         return
     if args.obstacle_episodes > 0:
-        obstacle_soundness(args.obstacle_episodes, "alpha", args.obstacle_contact_episodes)
+        obstacle_soundness(args.obstacle_episodes, "alpha", args.obstacle_contact_episodes,
+                           args.obstacle_model_episodes, args.obstacle_policies)
     cases = [
         ("sreach_gym/CwhRendezvous-v0", {}, "chance-open", args.episodes),
         ("sreach_gym/Anesthesia-v0", {}, "chance-open", args.episodes),
