@@ -289,3 +289,49 @@ def test_case1_ellipsoid_keeps_a_narrow_axis():
     np.testing.assert_allclose(E.support([[1, 0], [0, 1]]), [1e4, np.sqrt(1e-5)], rtol=1e-12)
     assert E.contains([0.0, 0.9 * np.sqrt(1e-5)]) and not E.contains([0.0, 1.1 * np.sqrt(1e-5)])
     assert E.volume() == pytest.approx(np.pi * 1e4 * np.sqrt(1e-5), rel=1e-12)
+
+
+# ----------------------------------------------------------------------------------------
+# found by benchmarks/fuzz_long.py (10^4 cases per entry point)
+# ----------------------------------------------------------------------------------------
+def test_fuzz_found_polytope_of_tiny_rows_decides_its_unbounded_support():
+    """Rows of ~1e-301 (rescaled by powers of two) once left HiGHS' dual simplex "Unknown" on an
+    unbounded support LP, with and without presolve; the primal simplex decides it."""
+    A = np.array([[3.14288112e-301, 9.18694846e-301], [7.85715245e-301, -5.36872275e-301],
+                  [7.02881977e-301, -2.92654640e-301], [1.74424658e-301, 6.61816680e-302],
+                  [-7.34917122e-301, 8.54288976e-301], [-5.62564968e-301, 8.21711350e-301]])
+    b = np.array([7.12615550e-301, 9.22194519e-301, 5.62917050e-301, -4.90467784e-301,
+                  4.87763005e-301, -2.93686922e-301])
+    lo, hi = Polytope(A, b).bounding_box()
+    assert np.all(np.isneginf(lo)) and np.all(np.isfinite(hi))
+    np.testing.assert_allclose(hi, [-1.38891124, -1.81186021], rtol=1e-6)
+
+
+def test_fuzz_found_tube_row_sigmas_do_not_overflow():
+    """σ_i of a row with several entries ~1e200 (their squares overflow) is computed at the
+    row's own scale; one beyond float64 is refused by name."""
+    big = LinearSystem(np.eye(1), np.eye(1), disturbance=Gaussian(np.zeros(3), np.eye(3)),
+                       F=np.full((1, 3), 1e200), input_set=Polytope.box([-1.0], [1.0]))
+    tube = TargetTube.viability(Polytope.box([-1e201], [1e201]), 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        data = ReachProblem(big, tube).compile()
+    np.testing.assert_allclose(data.sigma_open[:2], np.sqrt(3.0) * 1e200, rtol=1e-12)
+    huge = LinearSystem(np.eye(1), np.eye(1), disturbance=Gaussian(np.zeros(3), np.eye(3)),
+                        F=np.full((1, 3), 1.5e308), input_set=Polytope.box([-1.0], [1.0]))
+    with pytest.raises(ValueError, match="^problem: the tube rows' standard deviations overflow"):
+        ReachProblem(huge, TargetTube.viability(Polytope.box([-1.0], [1.0]), 2)).compile()
+
+
+def test_fuzz_found_shield_refuses_an_overflowing_integer_action():
+    import gymnasium as gym
+
+    import sreach_gym  # noqa: F401
+    from safety_filters import ShieldWrapper
+
+    env = ShieldWrapper(gym.make("sreach_gym/ChainOfIntegrators-v0", dim=2), method="chance-open")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="^action: a number does not fit in float64"):
+        env.step([10**400])
+    with pytest.raises(TypeError, match="^action: "):
+        env.step([None])

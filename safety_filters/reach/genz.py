@@ -1064,9 +1064,12 @@ class GaussianPolytopeIntegrator:
         alive = np.ones(K, dtype=bool)
         if self._det.size:
             Gd = self.G[self._det]
-            b = h[:, self._det] - mean @ Gd.T
-            with np.errstate(invalid="ignore"):
+            with np.errstate(over="ignore", invalid="ignore"):  # ±inf margins decide the row
+                b = h[:, self._det] - mean @ Gd.T
                 tol = _DET_B_TOL * (np.abs(h[:, self._det]) + np.abs(mean) @ np.abs(Gd).T)
+            if np.any(np.isnan(b)):
+                raise ValueError("mean: G·mean overflows float64 on a deterministic row (the mean is too "
+                                 "large for the polytope's scale)")
             alive &= ~np.any(b < -np.where(np.isfinite(tol), tol, 0.0), axis=1)
         return alive
 

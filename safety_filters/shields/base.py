@@ -111,7 +111,7 @@ import numpy as np
 
 from sreach_gym.models import ReachProblem
 from sreach_gym.models.highs import SolveStatus
-from sreach_gym.models.validation import check_probability
+from sreach_gym.models.validation import as_real_array, check_probability
 
 from .plans import OpenLoopPlan, Plan
 
@@ -345,11 +345,9 @@ class Shield:
         return x
 
     def check_proposal(self, u_rl) -> np.ndarray:
-        """The proposal as (m,) float64; ``ValueError`` on NaN/inf or a wrong size."""
-        arr = np.asarray(u_rl)
-        if np.iscomplexobj(arr):
-            raise TypeError(f"action: expected {self.m} real number(s), got a complex array")
-        u = np.asarray(arr, dtype=np.float64)
+        """The proposal as (m,) float64; ``ValueError`` on NaN/inf, an overflowing integer or a
+        wrong size, ``TypeError`` on complex or non-numeric input (:func:`as_real_array`)."""
+        u = as_real_array(u_rl, "action", "action")
         if u.size != self.m:
             raise ValueError(f"action: expected {self.m} number(s), got shape {np.shape(u_rl)}")
         u = u.reshape(self.m)

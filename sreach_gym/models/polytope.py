@@ -73,14 +73,23 @@ class _LP:
         retried once from scratch on numerical trouble (:func:`~sreach_gym.models.highs.run`)."""
         self.h.changeColsCost(self.n, np.arange(self.n, dtype=np.int32), np.asarray(c, float))
         res = self._result(run(self.h, retry=True))
-        if res is None:  # HiGHS' simplex without presolve may end "Unknown" on unbounded LPs
-            self.h.setOptionValue("presolve", "on")
+        # HiGHS' dual simplex may end "Unknown" on unbounded LPs (also with presolve; seen on
+        # rows rescaled from ~1e-301): presolve, then the primal simplex decide them
+        for fallback in ({"presolve": "on"}, {"simplex_strategy": 4}):
+            if res is not None:
+                break
+            saved = {k: self.h.getOptionValue(k)[1] for k in fallback}
             try:
+                for k, v in fallback.items():
+                    self.h.setOptionValue(k, v)
+                self.h.clearSolver()
                 res = self._result(run(self.h, retry=False))
             finally:
-                self.h.setOptionValue("presolve", "off")
+                for k, v in saved.items():
+                    self.h.setOptionValue(k, v)
         if res is None:
-            raise RuntimeError("HiGHS failed on a polytope LP (status undecided after a retry and presolve)")
+            raise RuntimeError("HiGHS failed on a polytope LP (status undecided by the dual simplex, presolve "
+                               "and the primal simplex)")
         return res
 
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from .system import LinearSystem
 from .tube import TargetTube
-from .validation import as_vector
+from .validation import as_vector, check_finite, row_norms
 
 __all__ = ["ReachProblem", "ProblemData"]
 
@@ -231,16 +231,20 @@ class ProblemData:
         self.S_w_pinv = np.linalg.pinv(S_w) if self.r else np.zeros((0, p))
         self.mu_W = np.tile(mu_w, N)
         self.S_W = np.kron(np.eye(N), S_w)
-        self.Gc = self.GE @ self.mu_W
-        # E S_W block column by block column (S_W is block diagonal)
+        # E S_W block column by block column (S_W is block diagonal); an overflow is refused
         r = self.r
         XS = np.zeros((self.E.shape[0], r * N))
         GXS = np.zeros((self.L, r * N))
-        for s in range(N):
-            XS[:, r * s : r * (s + 1)] = self.E[:, p * s : p * (s + 1)] @ S_w
-            GXS[:, r * s : r * (s + 1)] = self.GE[:, p * s : p * (s + 1)] @ S_w
+        with np.errstate(over="ignore", invalid="ignore"):
+            self.Gc = self.GE @ self.mu_W
+            for s in range(N):
+                XS[:, r * s : r * (s + 1)] = self.E[:, p * s : p * (s + 1)] @ S_w
+                GXS[:, r * s : r * (s + 1)] = self.GE[:, p * s : p * (s + 1)] @ S_w
+        for arr, what in ((self.Gc, "the tube rows' disturbance mean G E mu_W"),
+                          (GXS, "the tube rows' disturbance factor G E S_W")):
+            check_finite(arr, "problem", what)
         self.XS, self.GXS = XS, GXS
-        self.sigma_open = np.linalg.norm(GXS, axis=1)
+        self.sigma_open = check_finite(row_norms(GXS), "problem", "the tube rows' standard deviations")
         self.random_rows = self.sigma_open > 0
         _readonly(self.mu_W, self.S_W, self.Gc, XS, GXS, self.sigma_open, self.random_rows)
 
