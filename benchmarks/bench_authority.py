@@ -16,8 +16,9 @@ Tables
    interval against the certified risk 1 − mean reset certificate, median shield ms/step.
    Targets: CWH ≤ 5 % at 2 %, ≤ 25 % at 10 %; ChainOfIntegrators ≤ 5 % at 10 %.
 2. *Default shields*: per env, the method ``ShieldWrapper`` picks, the certificate of the reset
-   plan itself (``1 − shield/plan_risk``, what the start allows) from the tube centre and over
-   the default starts (mean, min), the one-time synthesis, reset and step times.
+   plan itself (``1 − shield/plan_risk``, what the start allows) from the tube centre (the
+   obstacle env: its first seeded start) and over the default starts (mean, min), the one-time
+   synthesis, reset and step times.
 3. *Dubins (N = 50) soundness*: the default (fixed-gain affine) shield against facet-push,
    bang-bang and follow-then-push, ``--dubins-episodes`` each: PASS when the violation rate's
    CP lower end is ≤ 1 − mean certificate.
@@ -46,6 +47,8 @@ ENVS = {
     "Anesthesia-v0": {},
     "DubinsTube-v0": {},
 }
+#: the default-shield table also covers the obstacle env (its plan certificate from the starts)
+DEFAULT_TABLE_ENVS = {**ENVS, "StochasticObstacles-v0": {}}
 
 
 def run(env, policy, episodes, seed, desc):
@@ -84,7 +87,7 @@ def default_shields(n_starts):
     print("\n2. Default shields: method picked per env; certificate of the reset plan (1 - plan risk)")
     print(f"{'env':24s} {'method':14s} {'centre':>7s} {'mean':>7s} {'min':>7s} {'synth s':>8s} {'reset ms':>9s} "
           f"{'step ms':>8s}")
-    for env_id, kw in ENVS.items():
+    for env_id, kw in DEFAULT_TABLE_ENVS.items():
         t0 = time.perf_counter()
         env = ShieldWrapper(gym.make(f"sreach_gym/{env_id}", **kw))
         sh = env.shield
@@ -93,7 +96,10 @@ def default_shields(n_starts):
             t1 = time.perf_counter()
             sh.fixed_gain()
             synth = time.perf_counter() - t1
-        centre = sh.reset(env.unwrapped.problem.tube[0].chebyshev_center()[0])
+        if hasattr(env.unwrapped, "obstacle_states"):  # the plan also depends on the obstacles
+            centre = env.reset(seed=0)[1]  # the default start of the robot, obstacles drawn
+        else:
+            centre = sh.reset(env.unwrapped.problem.tube[0].chebyshev_center()[0])
         certs, resets, steps = [], [], []
         rng = np.random.default_rng(0)
         for ep in range(n_starts):

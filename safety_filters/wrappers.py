@@ -57,11 +57,17 @@ import numpy as np
 from .shields import SHIELD_METHODS, shield_for_env
 from .shields.registry import choose_method
 
-__all__ = ["ShieldWrapper", "UncertifiedStartWarning", "executed_actions"]
+__all__ = ["ShieldWrapper", "UncertifiedStartWarning", "ModelMismatchWarning", "executed_actions"]
 
 
 class UncertifiedStartWarning(UserWarning):
     """A reset whose certificate is below alpha (its guarantee is that smaller certificate)."""
+
+
+class ModelMismatchWarning(UserWarning):
+    """The env says it does not move as the shield's model (``env.unwrapped.model_exact`` is
+    False, e.g. the obstacle env's ``contacts=True`` scene): the certificate is about the
+    model, not about that env."""
 
 
 def _action_wrappers_below(env: gym.Env):
@@ -135,6 +141,13 @@ class ShieldWrapper(gym.Wrapper):
         self.shield = shield_for_env(env, method, alpha=alpha, norm=norm, weights=weights, reset_budget=reset_budget,
                                      **shield_kwargs)
         self._warned_uncertified = False
+        #: whether the env moves exactly as the shield's model (envs that know they do not say
+        #: so through ``model_exact``); reported at every reset as ``shield/model_exact``
+        self.model_exact = bool(getattr(env.unwrapped, "model_exact", True))
+        if not self.model_exact:
+            warnings.warn(f"ShieldWrapper({self.shield.method}): {type(env.unwrapped).__name__} does not move as "
+                          "the shield's model (model_exact is False, e.g. obstacle contacts): its certificates are "
+                          "about the model, not about this env", ModelMismatchWarning, stacklevel=2)
         self.executed_action_in_info = bool(executed_action_in_info)
         self.keep_out_alpha = float(keep_out_alpha)
         self.keep_out_steps = int(keep_out_steps)
@@ -153,6 +166,7 @@ class ShieldWrapper(gym.Wrapper):
         info = dict(info)
         self.shield.sync(self.env)
         info.update(self.shield.reset(base.state))
+        info["shield/model_exact"] = self.model_exact
         if not info["shield/certified"]:
             info["shield/uncertified"] = (f"the start is not certified at alpha = {self.shield.alpha}: the "
                                           f"certificate is {info['shield/reset_certificate']:.4g}")

@@ -1,6 +1,8 @@
 """Issue [J]: no false certificate through any door — the shield/solver seams (each case
 fails on the code before the fix and passes after)."""
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -86,3 +88,17 @@ def test_complex_and_nan_actions_are_refused():
         env.step(np.array([0.1 + 1j, 0.0]))
     with pytest.raises(ValueError, match="finite"):
         env.step(np.array([np.nan, 0.0]))
+
+
+def test_an_env_outside_the_model_is_flagged():
+    """The obstacle env's contact-rich scene is not the shield's model: the wrapper warns and
+    every reset says so; the default scene is model-exact."""
+    from safety_filters import ModelMismatchWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ModelMismatchWarning)
+        exact = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0"), method="chance-open")
+    assert exact.env.unwrapped.model_exact and exact.reset(seed=0)[1]["shield/model_exact"] is True
+    with pytest.warns(ModelMismatchWarning, match="not about this env"):
+        walled = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0", contacts=True), method="chance-open")
+    assert walled.reset(seed=0)[1]["shield/model_exact"] is False

@@ -232,6 +232,13 @@ class StochasticObstaclesEnv(ReachEnv):
         self._effort_scale = self.effort_weight / (2.0 * math.sqrt(2.0))
 
     # ------------------------------------------------------------------ construction
+    @property
+    def model_exact(self) -> bool:
+        """Whether the scene moves exactly as the linear Gaussian models of ``problem`` and
+        ``obstacle_models`` (the default scene); ``False`` with ``contacts=True`` (walls and
+        obstacle contacts are outside them). ``ShieldWrapper`` warns on ``False``."""
+        return not self.contacts
+
     def _init_obstacles(self) -> None:
         """Arrays for stepping the obstacles: A and F (shared, or one per obstacle) and the
         factors L_j that turn standard normals into the accelerations a_j = μ_j + L_j z."""
