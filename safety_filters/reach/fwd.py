@@ -31,7 +31,7 @@ from typing import Optional
 import numpy as np
 
 from sreach_gym.models import AffineController, Gaussian, LinearSystem, Polytope, ReachProblem, TargetTube
-from sreach_gym.models.validation import as_generator, as_vector, check_finite, check_probability
+from sreach_gym.models.validation import as_generator, as_vector, check_finite, check_probability, satisfies
 from sreach_gym.models.random_vectors import RandomVector, concatenate
 
 from .charfun import box_probability_from_cf
@@ -200,7 +200,7 @@ def _probability(rv, G, h, method, accuracy, rng, failure_probability, box=None)
         for start in range(0, n, chunk):
             kk = min(chunk, n - start)
             x = rv.sample(kk, gen)
-            hits += int(np.count_nonzero(np.all(x @ G.T <= h, axis=1)))
+            hits += int(np.count_nonzero(satisfies(x, G, h)))  # membership without overflow
         return ForwardProbability(hits / n, accuracy, "monte-carlo", n)
     if method == "char-fn":
         if box is None:

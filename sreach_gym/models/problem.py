@@ -212,9 +212,13 @@ class ProblemData:
             a = self.G[rows, n * t : n * (t + 1)]
             self.row_coeffs[rows] = a
             blk = slice(n * t, n * (t + 1))
-            GA[rows] = a @ self.Abar[blk]
-            GH[rows] = a @ self.H[blk]
-            GE[rows] = a @ self.E[blk]
+            with np.errstate(over="ignore", invalid="ignore"):
+                GA[rows] = a @ self.Abar[blk]
+                GH[rows] = a @ self.H[blk]
+                GE[rows] = a @ self.E[blk]
+        for arr, what in ((GA, "G Abar (the tube rows seen from x0)"), (GH, "G H (the tube rows' input gains)"),
+                          (GE, "G E (the tube rows' disturbance gains)")):
+            check_finite(arr, "problem", what)
         self.GA, self.GH, self.GE = GA, GH, GE
         _readonly(self.row_coeffs, GA, GH, GE)
 
