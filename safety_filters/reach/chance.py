@@ -241,7 +241,8 @@ def gaussian_tail(margin, sigma, det_tol: float = 0.0):
     pos = sigma > 0
     if np.any(pos):
         out = np.array(out, dtype=float)
-        out[pos] = ndtr(-margin[pos] / sigma[pos])
+        with np.errstate(over="ignore"):  # a z-score beyond float64 is ±inf: its tail is exact
+            out[pos] = ndtr(-margin[pos] / sigma[pos])
     return out
 
 

@@ -291,8 +291,11 @@ class ProblemData:
 
     # ---------------------------------------------------------------- open-loop quantities
     def x0_offset(self, x0) -> np.ndarray:
-        """G(Ā x0 + E μ_W): the part of G μ_X that does not depend on the inputs."""
-        return self.GA @ np.asarray(x0, dtype=float) + self.Gc
+        """G(Ā x0 + E μ_W): the part of G μ_X that does not depend on the inputs (``ValueError``
+        naming ``x0`` when it overflows float64)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = self.GA @ np.asarray(x0, dtype=float) + self.Gc
+        return check_finite(out, "x0", "G (Abar x0 + E mu_W), the tube rows' mean at x0,")
 
     def open_loop_margins(self, x0, U) -> np.ndarray:
         """h − G μ_X for the open-loop input sequence U."""
