@@ -261,7 +261,8 @@ def pwa_risk(margin, sigma, pwa: PWAQuantile, det_tol: float = 0.0):
     pos = sigma > 0
     if np.any(pos):
         out = np.array(out, dtype=float)
-        z = margin[pos] / sigma[pos]
+        with np.errstate(over="ignore"):  # a z-score beyond float64 is ±inf (see below)
+            z = margin[pos] / sigma[pos]
         d = np.atleast_1d(pwa.inverse(z))
         exact = ndtr(-z)
         out[pos] = np.where(np.isfinite(d), np.maximum(d, exact), exact)
