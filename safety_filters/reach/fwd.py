@@ -200,7 +200,11 @@ def _probability(rv, G, h, method, accuracy, rng, failure_probability, box=None)
         for start in range(0, n, chunk):
             kk = min(chunk, n - start)
             x = rv.sample(kk, gen)
-            hits += int(np.count_nonzero(satisfies(x, G, h)))  # membership without overflow
+            with np.errstate(over="ignore", invalid="ignore"):
+                gx = x @ G.T
+            # plain products when finite; the overflow-free membership only when they are not
+            inside = np.all(gx <= h, axis=1) if np.all(np.isfinite(gx)) else satisfies(x, G, h)
+            hits += int(np.count_nonzero(inside))
         return ForwardProbability(hits / n, accuracy, "monte-carlo", n)
     if method == "char-fn":
         if box is None:
