@@ -405,3 +405,68 @@ def test_certify_action_one_shot_does_not_touch_the_episode():
     # the plan's own input at a certified state is executed unchanged
     u2, info2 = sh.certify_action(np.array([-0.75, -0.75, 0.0, 0.0]), np.zeros(2), t=0)
     assert info2["shield/certified"]
+
+
+def test_plan_blend_keeps_kind_and_fields():
+    from safety_filters.shields.obstacles import ObstaclePlan
+    from safety_filters.shields.plans import AffinePlan, OpenLoopPlan
+
+    a, b = OpenLoopPlan([0.0, 1.0, 2.0, 3.0], 2), OpenLoopPlan([1.0, 1.0, 0.0, 3.0], 2)
+    np.testing.assert_allclose(a.blend(b, 0.25).U, [0.25, 1.0, 1.5, 3.0])
+    normals = np.ones((2, 1, 2))
+    o = ObstaclePlan([0.0, 0.0, 0.0, 0.0], 2, 0, normals).blend(b, 0.5)
+    assert isinstance(o, ObstaclePlan) and o.normals is normals
+    M = np.zeros((2, 2))
+    M[1, 0] = 0.3
+    f = AffinePlan(M, [0.0, 2.0], 1, 1).blend(AffinePlan(M, [4.0, 0.0], 1, 1), 0.5)
+    np.testing.assert_allclose(f.d, [2.0, 1.0])
+    assert f.M is not None and np.array_equal(f.M, M)
+    with pytest.raises(ValueError, match="blend"):
+        a.blend(OpenLoopPlan([0.0, 1.0], 2), 0.5)
+
+
+def test_blend_step_turns_a_failed_lp_plan_into_a_verified_partial_projection():
+    """Step 4 of the semantics: the segment from the fallback toward a plan whose exact risk
+    exceeds the budget yields a plan of exact risk ≤ b strictly away from the fallback."""
+    env = gym.make("sreach_gym/CwhRendezvous-v0")
+    sh = ChanceOpenShield(env.unwrapped.problem, 0.8)
+    env.reset(seed=2)
+    sh.reset(env.unwrapped.state)
+    t, x, fb = sh.t, sh.x, sh.plan
+    far = type(fb)(np.tile(sh.u_hi, sh.N), sh.m, 0)  # full input: far outside the budget
+    b = sh.budget
+    assert sh.risk(t, x, far) > b >= sh.fb_risk
+    plan, risk = sh._blend(t, x, fb, (far, sh.risk(t, x, far)), b, sh.fb_risk)
+    assert risk <= b and risk == pytest.approx(sh.risk(t, x, plan))
+    theta = np.max(np.abs(plan.U - fb.U)) / np.max(np.abs(far.U - fb.U))
+    lo, hi = 0.0, 1.0  # the largest admissible θ by bisection (40 exact risks)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if sh.risk(t, x, fb.blend(far, mid)) <= b else (lo, mid)
+    assert 0.0 < lo and 0.95 * lo <= theta <= lo  # within 5 % of the best point of the segment
+    # the executed step reports the partial projection
+    hits = 0
+    for ep in range(20):
+        env.reset(seed=ep)
+        sh.reset(env.unwrapped.state)
+        for _ in range(sh.N):
+            u, info = sh.filter(sh.u_hi)
+            hits += info["shield/status"] == "projected-blend"
+            assert info["shield/plan_risk"] <= info["shield/step_budget"]
+            env.step(u)
+            sh.observe(env.unwrapped.state)
+    assert hits > 0
+
+
+def test_open_loop_risk_equals_boole_risk():
+    from safety_filters.reach.chance import open_loop_risk
+
+    P = gym.make("sreach_gym/CwhRendezvous-v0").unwrapped.problem
+    rng = np.random.default_rng(0)
+    lo, hi = P.compile().input_lower, P.compile().input_upper
+    for _ in range(20):
+        x0 = rng.uniform(-1.0, 1.0, P.state_dim)
+        U = rng.uniform(1.5 * lo, 1.5 * hi)  # some inputs outside U: deterministic input rows count
+        assert open_loop_risk(P, x0, U) == pytest.approx(boole_risk(P, x0, U).total, rel=1e-12, abs=1e-15)
+    with pytest.raises(ValueError, match="controller"):
+        open_loop_risk(P, np.zeros(P.state_dim), np.zeros(3))

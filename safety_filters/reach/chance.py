@@ -71,6 +71,7 @@ __all__ = [
     "pwa_risk",
     "BooleRisk",
     "boole_risk",
+    "open_loop_risk",
     "affine_moments",
     "affine_sigmas",
     "open_loop_risk_lower_bound",
@@ -237,11 +238,13 @@ def gaussian_tail(margin, sigma, det_tol: float = 0.0):
     """
     margin = np.asarray(margin, dtype=float)
     sigma = np.asarray(sigma, dtype=float)
-    out = np.where(margin >= -det_tol, 0.0, 1.0)
     pos = sigma > 0
-    if np.any(pos):
-        out = np.array(out, dtype=float)
+    if pos.all():  # the common case (every row random): no masks
         with np.errstate(over="ignore"):  # a z-score beyond float64 is ±inf: its tail is exact
+            return ndtr(-margin / sigma)
+    out = np.where(margin >= -det_tol, 0.0, 1.0)
+    if pos.any():
+        with np.errstate(over="ignore"):
             out[pos] = ndtr(-margin[pos] / sigma[pos])
     return out
 
@@ -375,6 +378,21 @@ def boole_risk(problem, x0, controller, sigmas=None) -> BooleRisk:
     inp = gaussian_tail(mom["input_margin"], mom["input_sigma"], det_tol=INPUT_TOL)
     return BooleRisk(state, inp, mom["state_margin"], mom["state_sigma"])
 
+
+
+def open_loop_risk(problem, x0, U) -> float:
+    r"""``boole_risk(problem, x0, U).total`` for an open-loop U, without the intermediate
+    objects (the shields evaluate it several times per step): Σ_i (1 − Φ(margin_i/σ_i)) over
+    the tube rows plus the number of input rows with p_jᵀU > q_j + tolerance (deterministic)."""
+    data = as_data(problem)
+    U = np.asarray(U, dtype=float).reshape(-1)
+    if U.size != data.m * data.N:
+        raise ValueError(f"controller: expected {data.m * data.N} inputs, got {U.size}")
+    margin = data.h - data.x0_offset(x0) - data.GH @ U
+    state = float(np.sum(gaussian_tail(margin, data.sigma_open)))
+    if data.P.shape[0] == 0:
+        return state
+    return state + float(np.count_nonzero(data.q - data.P @ U < -INPUT_TOL))
 
 
 def _opposite_pairs(data):

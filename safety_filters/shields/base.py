@@ -37,7 +37,13 @@ feedback plans (chance-affine), whose future inputs are random.
   3. one LP (ℓ⁺ risk allocation, budget b_t in the LP's conservative units): the closest
      first input — the proposal itself when the LP admits it (then it is *accepted*, with
      the least-risk remainder) — and the least risk among the closest, then the exact risk;
-  4. φ_t.
+  4. when the LP's plan π* fails the exact check (its budget is in conservative units, so
+     its exact risk can exceed b_t), or the LP has no plan (then π* is the candidate of
+     step 2): the plan of the segment (1 − θ)φ_t + θπ* with the
+     largest verified θ (Illinois regula falsi on R_t − b_t, :data:`BLEND_STEPS` exact
+     risks; R_t is convex along the segment while the margins are ≥ 0, so the chord's
+     root is then admissible) — a partial projection instead of a full override;
+  5. φ_t.
 
   Every candidate is **verified** by its exact risk (no tolerance); a plan that fails is
   rejected, so the chosen π_t satisfies R_t(π_t; x_t) ≤ b_t in every branch.
@@ -115,7 +121,10 @@ from sreach_gym.models.validation import as_real_array, check_probability
 
 from .plans import OpenLoopPlan, Plan
 
-__all__ = ["Shield", "ShieldStatus", "check_alpha", "sub_problem"]
+__all__ = ["Shield", "ShieldStatus", "check_alpha", "sub_problem", "BLEND_STEPS"]
+
+#: Exact-risk evaluations of the segment search of step 4 (module docstring).
+BLEND_STEPS = 5
 
 
 class ShieldStatus(str, enum.Enum):
@@ -127,6 +136,8 @@ class ShieldStatus(str, enum.Enum):
     FOLLOWS_PLAN = "accepted-plan"  # the proposal is the previous plan's own input
     ACCEPTED = "accepted"  # the proposal is admissible (a verified plan starts with it)
     PROJECTED = "projected"  # the closest admissible input (verified)
+    PROJECTED_BLEND = "projected-blend"  # the LP's plan failed the exact check: the verified
+    # plan nearest it on the segment from the fallback (module docstring, step 4)
     FALLBACK_INFEASIBLE = "fallback-infeasible"  # no plan in the conservative budget
     FALLBACK_VERIFY = "fallback-verify"  # the solver's plan failed the exact risk check
     FALLBACK_SOLVER = "fallback-solver-failed"  # solver error / unexpected status
@@ -404,37 +415,62 @@ class Shield:
     def _choose(self, u_prop, fb, budget, fb_risk, exhausted):
         """(plan, status, exact risk, solver code): cheapest admissible candidate first."""
         t, x = self.t, self.x
+        direct = None  # (plan, exact risk) of the proposal followed by the fallback's remainder
         if not exhausted:
             if np.max(np.abs(u_prop - fb.first_input())) <= self.match_tol:
                 return fb, ShieldStatus.FOLLOWS_PLAN, fb_risk, ""
             # the proposal followed by the fallback's remainder: exact risk, no LP
             cand = self.refine(t, x, self.clip(fb.with_first(u_prop)))
-            risk = self._verified(t, x, cand, budget)
-            if risk is not None:
-                return cand, ShieldStatus.ACCEPTED, risk, "exact"
+            direct = (cand, self.risk(t, x, cand))
+            if direct[1] <= budget:
+                return cand, ShieldStatus.ACCEPTED, direct[1], "exact"
         # one LP: the closest admissible first input (distance 0 when the proposal is
         # admissible), least risk among the closest
         code, plan = self._safe(self.project, t, x, u_prop, budget, fb)
         if plan is not None:
             plan = self.refine(t, x, self.clip(plan))
-        risk = self._verified(t, x, plan, budget)
-        if risk is not None:
-            same = np.max(np.abs(plan.first_input() - u_prop)) <= self.match_tol
-            return plan, (ShieldStatus.ACCEPTED if same else ShieldStatus.PROJECTED), risk, code
-        if plan is not None:
+            risk = self.risk(t, x, plan)
+            if risk <= budget:
+                same = np.max(np.abs(plan.first_input() - u_prop)) <= self.match_tol
+                return plan, (ShieldStatus.ACCEPTED if same else ShieldStatus.PROJECTED), risk, code
+            target = (plan, risk)
             status = ShieldStatus.FALLBACK_VERIFY
-        elif code is SolveStatus.INFEASIBLE:
-            status = ShieldStatus.FALLBACK_INFEASIBLE
-        else:
-            status = ShieldStatus.FALLBACK_SOLVER
+        else:  # no LP plan: the segment toward the direct candidate still gives authority
+            target = direct
+            status = ShieldStatus.FALLBACK_INFEASIBLE if code is SolveStatus.INFEASIBLE else ShieldStatus.FALLBACK_SOLVER
+        if target is not None:
+            blend = self._blend(t, x, fb, target, budget, fb_risk)
+            if blend is not None:
+                return blend[0], ShieldStatus.PROJECTED_BLEND, blend[1], code
         return fb, status, fb_risk, code
 
-    def _verified(self, t, x, plan, budget) -> Optional[float]:
-        """The exact risk of the clipped plan if it fits the budget (no tolerance), else None."""
-        if plan is None:
-            return None
-        r = self.risk(t, x, self.clip(plan))
-        return r if r <= budget else None
+    def _blend(self, t, x, fb, target, budget, fb_risk):
+        """(plan, exact risk) of (1 − θ)·fb + θ·cand with the largest verified θ ∈ (0, 1)
+        found by :data:`BLEND_STEPS` Illinois (regula falsi) steps on f(θ) = R_t − b (fb is
+        admissible: f(0) ≤ 0; ``target`` = (cand, its exact risk) with f(1) > 0), or None
+        when no θ > 0 was verified."""
+        cand, r_cand = target
+        lo, f_lo = 0.0, float(fb_risk) - budget
+        hi, f_hi = 1.0, float(r_cand) - budget
+        best, side = None, 0
+        for _ in range(BLEND_STEPS):
+            if not (f_hi > 0.0 >= f_lo):
+                break
+            theta = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
+            theta = min(max(theta, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
+            plan = self.clip(fb.blend(cand, theta))
+            r = self.risk(t, x, plan)
+            if r <= budget:
+                lo, f_lo, best = theta, r - budget, (plan, r)
+                if side == -1:  # the same end kept twice: halve the other's value (Illinois)
+                    f_hi *= 0.5
+                side = -1
+            else:
+                hi, f_hi = theta, r - budget
+                if side == 1:
+                    f_lo *= 0.5
+                side = 1
+        return best
 
     @staticmethod
     def _safe(fn, *args):

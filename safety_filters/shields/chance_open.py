@@ -34,6 +34,7 @@ reset plan is still synthesised with ``pwa_accuracy`` (1e-3).
 
 from __future__ import annotations
 
+import numpy as np
 
 from safety_filters.reach import chance_open as _co
 from safety_filters.reach.chance_open import reference_state
@@ -61,6 +62,18 @@ class ChanceOpenShield(Shield):
     method = "chance-open"
 
     def synthesise(self, t, x):
+        """The reset plan. With ``reset_budget="alpha"`` the budget is 1 − α whatever plan
+        certifies it, so the per-step LP's least-risk plan (coarse η, a fraction of the
+        synthesis' cost) is tried first and kept when its exact risk is ≤ 1 − α; otherwise —
+        and always for ``"plan"``, whose budget is the plan's own risk — the chance-open LP
+        (5.15) at ``pwa_accuracy`` gives the max-safety plan."""
+        if self.reset_budget == "alpha":
+            _, U = self._safe(self.step_lp(t).min_risk, self.data(t).GA @ x)
+            if U is not None:
+                plan = self.clip(OpenLoopPlan(U, self.m, t))
+                r = self.risk(t, x, plan)
+                if r <= 1.0 - self.alpha:
+                    return plan, f"per-step LP (eta {self.step_pwa_accuracy:g}) plan, exact risk {r:.6g}"
         res = _co.solve(self.problem.tail_problem(t), x, pwa_accuracy=self.pwa_accuracy)
         if not res.success:
             return None, f"chance-open: {res.status}: {res.message}"
@@ -73,10 +86,33 @@ class ChanceOpenShield(Shield):
 
         def build():
             pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L, 1), 0.5)
+            refs = []
+            nominal = self.nominal()
+            if nominal is not None:  # x̄_t and ū_t of the nominal plan: a reference at every t
+                X, U = nominal
+                refs.append((data.GA @ X[t], U[t * self.m:(t + 1) * self.m]))
             return StepLP(ChanceRows.open_loop(data), pwa, data.input_lower, data.input_upper, self.m, self.norm,
-                          self.weights, reference_offset=data.GA @ reference_state(data))
+                          self.weights, reference_offset=data.GA @ reference_state(data), references=refs)
 
         return data.memo(key, build)
+
+    def nominal(self):
+        """(x̄_0..x̄_N, Ū): mean states and inputs of the max-safety plan from the reference
+        state (T_0's Chebyshev centre) at time 0, or None when it has none — kept with the
+        data. The per-step LPs start from their optimum at (x̄_t, ū_t): T_t's own centre is
+        often too far from the target for any plan (CWH, t ≥ 2), x̄_t is where episodes go."""
+        data = self.data(0)
+
+        def build():
+            x0 = reference_state(data)
+            res = _co.solve(self.problem, x0, pwa_accuracy=self.pwa_accuracy)
+            if not res.success:
+                return None
+            U = np.asarray(res.controller.d, dtype=float)
+            mean = data.Abar @ x0 + data.H @ U + data.E @ data.mu_W  # (2.27)
+            return np.vstack([x0, mean.reshape(data.N, data.n)]), U
+
+        return data.memo(("shield-nominal", self.pwa_accuracy), build)
 
     def project(self, t, x, u, budget, fallback):
         lp, offset = self.step_lp(t), self.data(t).GA @ x

@@ -76,15 +76,6 @@ class ObstaclePlan(OpenLoopPlan):
 
     normals: np.ndarray = None
 
-    def with_first(self, u) -> "ObstaclePlan":
-        U = np.array(self.U)
-        U[: self.m] = u
-        return ObstaclePlan(U, self.m, self.t, self.normals)
-
-    def clip(self, lo, hi) -> "ObstaclePlan":
-        k = self.steps
-        U = np.minimum(np.maximum(self.U, np.tile(lo, k)), np.tile(hi, k))
-        return self if np.array_equal(U, self.U) else ObstaclePlan(U, self.m, self.t, self.normals)
 
 
 class ObstacleShield(Shield):

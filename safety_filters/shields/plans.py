@@ -22,13 +22,13 @@ pickled and compared.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import numpy as np
 
 from sreach_gym.models import AffineController
-from safety_filters.reach.chance import affine_sigmas, boole_risk
+from safety_filters.reach.chance import affine_sigmas, boole_risk, open_loop_risk
 
 __all__ = ["Plan", "OpenLoopPlan", "AffinePlan"]
 
@@ -57,6 +57,11 @@ class Plan:
         raise NotImplementedError
 
     def clip(self, lo, hi) -> "Plan":
+        raise NotImplementedError
+
+    def blend(self, other: "Plan", theta: float) -> "Plan":
+        """(1 − θ)·self + θ·other: the plans' free parts interpolated, everything else (a
+        feedback gain, linearisation normals) kept from ``self``."""
         raise NotImplementedError
 
     def shift(self, data_t, x, u, x_next) -> Optional["Plan"]:
@@ -93,12 +98,18 @@ class OpenLoopPlan(Plan):
     def with_first(self, u) -> "OpenLoopPlan":
         U = np.array(self.U)
         U[: self.m] = u
-        return OpenLoopPlan(U, self.m, self.t)
+        return replace(self, U=U)  # a subclass keeps its own fields (ObstaclePlan's normals)
 
     def clip(self, lo, hi) -> "OpenLoopPlan":
-        k = self.steps
-        U = np.minimum(np.maximum(self.U, np.tile(lo, k)), np.tile(hi, k))
-        return self if np.array_equal(U, self.U) else OpenLoopPlan(U, self.m, self.t)
+        V = self.U.reshape(-1, self.m)
+        if np.all(V >= lo) and np.all(V <= hi):
+            return self
+        return replace(self, U=np.minimum(np.maximum(V, lo), hi).reshape(-1))
+
+    def blend(self, other: "OpenLoopPlan", theta: float) -> "OpenLoopPlan":
+        if other.U.shape != self.U.shape:
+            raise ValueError(f"blend: plans of {self.U.size} and {other.U.size} inputs")
+        return replace(self, U=(1.0 - theta) * self.U + theta * other.U)
 
     def shift(self, data_t=None, x=None, u=None, x_next=None) -> Optional["OpenLoopPlan"]:
         if self.steps <= 1:
@@ -109,7 +120,7 @@ class OpenLoopPlan(Plan):
         return AffineController.open_loop(self.U, self.m, p)
 
     def exact_risk(self, data_t, x) -> float:
-        return boole_risk(data_t, x, self.U).total  # open loop: no input rows at risk
+        return open_loop_risk(data_t, x, self.U)  # open loop: input rows are deterministic
 
 
 @dataclass(frozen=True)
@@ -153,6 +164,13 @@ class AffinePlan(Plan):
     def with_bias(self, d) -> "AffinePlan":
         """The plan with the same gain M (and its σ's) and the bias ``d``."""
         return AffinePlan(self.M, d, self.m, self.p, self.t, self._sigmas)
+
+    def blend(self, other: "AffinePlan", theta: float) -> "AffinePlan":
+        """Biases interpolated; the gain (and its σ's) is self's — the shields blend plans of
+        one fixed gain, where the result is exactly the segment between them."""
+        if other.d.shape != self.d.shape:
+            raise ValueError(f"blend: plans of {self.d.size} and {other.d.size} inputs")
+        return self.with_bias((1.0 - theta) * self.d + theta * other.d)
 
     def clip(self, lo, hi) -> "AffinePlan":
         u = np.minimum(np.maximum(self.d[: self.m], lo), hi)

@@ -10,12 +10,15 @@ two modes:
 1. *admissibility* (:meth:`StepLP.fixed_first`): the first input fixed to the proposal
    (column bounds), minimise Σδ — the least-risk plan that starts with the proposal;
    :meth:`StepLP.min_risk` is the same with u_t free;
-2. *projection* (:meth:`StepLP.project`): minimise ‖u_t − u_rl‖ subject to Σδ ≤ b, then
-   (lexicographically) the least risk among the closest plans: a second solve with the
-   distance capped at its optimum (+1e-9 relative) and cost Σδ. The shields pass the budget in
-   the LP's conservative units (:meth:`StepLP.relaxed_budget`: b plus the fallback's PWA−exact
-   gap), so the fallback itself is feasible; a proposal the LP keeps at distance 0 is accepted
-   unchanged.
+2. *projection* (:meth:`StepLP.project`): minimise ‖u_t − u_rl‖ + ε·s_U·Σδ subject to
+   Σδ ≤ b — one solve: distance first, then the least risk among the closest plans, with
+   ε = :data:`RISK_TIE_BREAK` and s_U the norm of the input box's half-width (so the tie-break
+   trades at most a fraction ε of the box's scale of distance for a unit of risk). The
+   shields pass the budget in the LP's conservative units (:meth:`StepLP.relaxed_budget`: b
+   plus the fallback's PWA−exact gap), so the fallback itself is feasible; a proposal the LP
+   keeps at distance 0 is accepted unchanged. (A lexicographic second solve — least Σδ with
+   the distance capped at its optimum — cost 25–40 % of a shield step and changed no
+   measured authority number, so it was dropped.)
 
 The distance is polyhedral (:func:`norm_rows`): L1, L∞, and for m ≥ 2 the weighted L2 norm
 as max_k d_kᵀW^{1/2}(u − r) over 32 unit directions (within cos(π/32), 0.5 %, of L2; for
@@ -46,7 +49,7 @@ __all__ = ["StepLP", "norm_rows", "L2_DIRECTIONS", "RISK_TIE_BREAK"]
 #: Directions of the polyhedral L2 norm for m = 2 (distance within cos(π/32) ≈ 0.5 % of L2).
 L2_DIRECTIONS = 32
 
-#: Weight of Σδ in the first projection objective (the second solve is lexicographic).
+#: Weight ε of Σδ in the projection objective, relative to the input box's scale (docstring).
 RISK_TIE_BREAK = 1e-6
 
 
@@ -95,66 +98,82 @@ class StepLP:
     form : ChanceLP form
     reference_offset : (k,) array, optional
         The chance rows' offset at the reference state; without it every solve is cold.
+    references : sequence of (offset, u_t) pairs, optional
+        Reference candidates tried in order (the first with an optimum gives the reference
+        basis); ``reference_offset`` alone is the pair (offset, the input box's centre).
     """
 
     def __init__(self, rows: ChanceRows, pwa: PWAQuantile, d_lower, d_upper, m: int, norm: str, weights,
-                 form: str = "lambda", reference_offset=None):
+                 form: str = "lambda", reference_offset=None, references=()):
         D, s_of_row, n_s = norm_rows(m, norm, weights)
         nr = D.shape[0]
         Dm = np.zeros((nr, rows.n_d))
         Dm[:, :m] = -D
         S = np.zeros((nr, n_s))
         S[np.arange(nr), s_of_row] = 1.0
-        # s_k − D_k u_t ≥ −D_k r (lower bounds set per call) and the distance cap Σ s ≤ cap
+        # s_k − D_k u_t ≥ −D_k r (lower bounds set per call)
         dist = LinearRows.make(np.full(nr, -np.inf), np.full(nr, np.inf), d=Dm, extra=S)
-        cap = LinearRows.make([-np.inf], [np.inf], extra=np.ones((1, n_s)))
         self.lp = lp = ChanceLP(rows, pwa, d_lower, d_upper, form=form, budget_row=True, extra_cols=n_s,
-                                extra_rows=[dist, cap])
+                                extra_rows=[dist])
         lp.col_lower[lp.cols_extra] = 0.0
         lp.row_upper[lp.row_budget] = np.inf
         self.m, self.D = m, D
         self.rows_chance = np.arange(lp.rows_chance.start, lp.rows_chance.stop)
         self.rows_dist = np.arange(lp.rows_extra[0].start, lp.rows_extra[0].stop)
-        self.row_cap = lp.rows_extra[1].start
-        self.cols_u = np.arange(lp.cols_d.start, lp.cols_d.start + m)
-        self.all_cols = np.arange(lp.n_cols)
+        # the rows whose bounds change per solve, set in one call: chance rows, budget, distance
+        self._rows_data = np.concatenate([self.rows_chance, [lp.row_budget], self.rows_dist]).astype(np.int32)
+        self._lower_free = np.full(self._rows_data.size, -np.inf)
+        self._upper_free = np.full(self._rows_data.size, np.inf)
+        self.cols_u = np.arange(lp.cols_d.start, lp.cols_d.start + m, dtype=np.int32)
+        self.all_cols = np.arange(lp.n_cols, dtype=np.int32)
         self.d_lower, self.d_upper = np.asarray(d_lower, float), np.asarray(d_upper, float)
-        proj_cost = RISK_TIE_BREAK * lp.risk_cost
+        # s_U: the weighted norm of the input box's half-width (the scale of the distance)
+        half = 0.5 * (self.d_upper[:m] - self.d_lower[:m])
+        half = np.where(np.isfinite(half) & (half > 0), half, 1.0)
+        w = np.asarray(weights, float)
+        scale = {"l1": np.sum(w * half), "linf": np.max(w * half)}.get(norm, np.sqrt(np.sum(w * half ** 2)))
+        proj_cost = RISK_TIE_BREAK * float(scale) * lp.risk_cost
         proj_cost[lp.cols_extra] = 1.0
         self.proj_cost = proj_cost
-        self.reference_offset = None if reference_offset is None else np.asarray(reference_offset, float)
+        self._costs = None  # which cost vector the model holds ("risk" / "projection")
+        centre = 0.5 * (self.d_lower[:m] + self.d_upper[:m])
+        centre = np.where(np.isfinite(centre), centre, 0.0)
+        refs = [(np.asarray(o, float), np.asarray(u, float)) for o, u in references]
+        if reference_offset is not None:
+            refs.append((np.asarray(reference_offset, float), centre))
+        self.references = refs
         self._model = None  # the HiGHS model, built on first use
 
     @property
     def model(self):
         """The HiGHS model (built on first use; every solve starts from its reference basis:
-        the optimum at the reference offset with u_t fixed to the input box's centre, or cold
-        when there is no reference offset)."""
+        the least-risk optimum at the first reference (offset, u_t) that has one, or cold when
+        none has)."""
         if self._model is None:
             model = self.lp.model()
-            if self.reference_offset is None:
-                model.cold_starts()
-            else:
-                u = 0.5 * (self.d_lower[: self.m] + self.d_upper[: self.m])
-                u = np.where(np.isfinite(u), u, 0.0)
-                model.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(self.reference_offset))
+            model.cold_starts()
+            for offset, u in self.references:
+                model.set_row_bounds(self.rows_chance, -np.inf, self.lp.chance_upper(offset))
                 model.set_col_bounds(self.cols_u, u, u)
-                model.set_reference()
+                if model.set_reference():
+                    break
             self._model = model
+            self._costs = "risk"
         return self._model
 
-    def _mode(self, model, offset, *, u_lower, u_upper, budget=np.inf, r=None, cost=None):
+    def _mode(self, model, offset, *, u_lower, u_upper, budget=np.inf, r=None, cost="risk"):
         """Set the data of one solve: tube offset, u_t's bounds, budget, proposal, costs."""
-        lp = self.lp
-        model.set_row_bounds(self.rows_chance, -np.inf, lp.chance_upper(offset))
+        lp, k = self.lp, self.rows_chance.size
+        lower, upper = self._lower_free.copy(), self._upper_free.copy()
+        upper[:k] = lp.chance_upper(offset)
+        upper[k] = float(budget)
+        if r is not None:
+            lower[k + 1:] = -(self.D @ r)
+        model.set_row_bounds(self._rows_data, lower, upper)
         model.set_col_bounds(self.cols_u, u_lower, u_upper)
-        model.set_row_bounds([lp.row_budget], -np.inf, float(budget))
-        if r is None:
-            model.set_row_bounds(self.rows_dist, -np.inf, np.inf)
-        else:
-            model.set_row_bounds(self.rows_dist, -(self.D @ r), np.inf)
-        model.set_row_bounds([self.row_cap], -np.inf, np.inf)
-        model.set_costs(self.all_cols, lp.risk_cost if cost is None else cost)
+        if cost != self._costs:
+            model.set_costs(self.all_cols, lp.risk_cost if cost == "risk" else self.proj_cost)
+            self._costs = cost
 
     def _d(self, sol) -> np.ndarray:
         return np.array(sol.x[self.lp.cols_d])
@@ -187,21 +206,13 @@ class StepLP:
         return float(budget) + max(0.0, cons - exact)
 
     def project(self, offset, r, budget) -> Tuple[SolveStatus, Optional[np.ndarray]]:
-        """argmin ‖u_t − r‖ s.t. Σδ ≤ budget, then the least Σδ among the closest; (status, d)."""
-        model, lp = self.model, self.lp
+        """argmin ‖u_t − r‖ + ε·s_U·Σδ s.t. Σδ ≤ budget (module docstring); (status, d or None)."""
+        model = self.model
         with model.lock:
             self._mode(model, offset, u_lower=self.d_lower[: self.m], u_upper=self.d_upper[: self.m],
-                       budget=budget, r=r, cost=self.proj_cost)
+                       budget=budget, r=r, cost="projection")
             sol = model.solve()
-            if not sol.ok:
-                return sol.status, None
-            d = self._d(sol)
-            dist = float(np.sum(sol.x[lp.cols_extra]))
-            # lexicographic second stage: least risk among the (numerically) closest plans
-            model.set_row_bounds([self.row_cap], -np.inf, dist * (1 + 1e-9) + 1e-12)
-            model.set_costs(self.all_cols, lp.risk_cost)
-            sol2 = model.solve(warm=True)  # continues from the (deterministic) first stage
-        return SolveStatus.OPTIMAL, (self._d(sol2) if sol2.ok else d)
+        return sol.status, (self._d(sol) if sol.ok else None)
 
     def min_risk(self, offset) -> Tuple[SolveStatus, Optional[np.ndarray]]:
         """min Σδ over every plan (no budget, u_t free); (status, d or None)."""

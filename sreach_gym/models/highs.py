@@ -245,7 +245,9 @@ class LPModel:
     def _inf(v):
         import highspy
 
-        v = np.asarray(v, dtype=float)
+        v = np.ascontiguousarray(v, dtype=float)
+        if highspy.kHighsInf == math.inf:  # HiGHS' infinity is IEEE's: nothing to map
+            return v
         return np.where(np.isposinf(v), highspy.kHighsInf, np.where(np.isneginf(v), -highspy.kHighsInf, v))
 
     def set_row_bounds(self, rows, lower, upper) -> None:
