@@ -62,18 +62,10 @@ class ChanceOpenShield(Shield):
     method = "chance-open"
 
     def synthesise(self, t, x):
-        """The reset plan. With ``reset_budget="alpha"`` the budget is 1 − α whatever plan
-        certifies it, so the per-step LP's least-risk plan (coarse η, a fraction of the
-        synthesis' cost) is tried first and kept when its exact risk is ≤ 1 − α; otherwise —
-        and always for ``"plan"``, whose budget is the plan's own risk — the chance-open LP
-        (5.15) at ``pwa_accuracy`` gives the max-safety plan."""
-        if self.reset_budget == "alpha":
-            _, U = self._safe(self.step_lp(t).min_risk, self.data(t).GA @ x)
-            if U is not None:
-                plan = self.clip(OpenLoopPlan(U, self.m, t))
-                r = self.risk(t, x, plan)
-                if r <= 1.0 - self.alpha:
-                    return plan, f"per-step LP (eta {self.step_pwa_accuracy:g}) plan, exact risk {r:.6g}"
+        # The max-safety plan at pwa_accuracy. (The per-step LP's coarser least-risk plan
+        # certifies α as well at 60 % of the cost, but its first inputs sit on the box's
+        # faces more often: on CWH a noisy plan follower (10 %) was overridden on 23 % of
+        # steps instead of 12 %, with interventions from t = 0 — authority is worth 1.3 ms.)
         res = _co.solve(self.problem.tail_problem(t), x, pwa_accuracy=self.pwa_accuracy)
         if not res.success:
             return None, f"chance-open: {res.status}: {res.message}"
