@@ -470,3 +470,13 @@ def test_open_loop_risk_equals_boole_risk():
         assert open_loop_risk(P, x0, U) == pytest.approx(boole_risk(P, x0, U).total, rel=1e-12, abs=1e-15)
     with pytest.raises(ValueError, match="controller"):
         open_loop_risk(P, np.zeros(P.state_dim), np.zeros(3))
+
+
+def test_every_step_lp_starts_from_a_reference_basis():
+    """T_t's Chebyshev centre is too far from the CWH target for any plan at t >= 2; the
+    nominal trajectory gives every per-step LP a reference basis (no cold starts)."""
+    env = gym.make("sreach_gym/CwhRendezvous-v0")
+    sh = ChanceOpenShield(env.unwrapped.problem, 0.8)
+    X, U = sh.nominal()
+    assert X.shape == (sh.N + 1, env.unwrapped.problem.state_dim) and U.shape == (sh.N * sh.m,)
+    assert all(sh.step_lp(t).model.reference is not None for t in range(sh.N))

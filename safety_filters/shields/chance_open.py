@@ -14,17 +14,18 @@ its budget row Σδ ≤ b — no second formulation of the chance constraints:
     z_i \ge m_j\delta_i + c_j,\quad \delta_{lb}\le\delta_i\le 0.5,\quad
     \textstyle\sum_i \delta_i \le b_t,\quad U \in \mathcal U^{N-t},
 
-(Boole (5.7), ℓ⁺ ≥ Φ⁻¹(1−·) (5.2)). Per step, at most two solves on models built once per
-(env, start time):
+(Boole (5.7), ℓ⁺ ≥ Φ⁻¹(1−·) (5.2)). Per step at most one solve, on models built once per
+(env, start time) (the order of :mod:`.base`):
 
-1. *admissibility* (the fast path): u_t fixed to the proposal (column bounds), minimise Σδ.
-   If the exact Boole risk of the resulting plan is ≤ b_t the proposal is applied
-   unchanged (``intervened = False``). A proposal equal to the fallback's first input needs
-   no solve at all.
-2. *projection*: minimise ‖u_t − u_rl‖ subject to the LP above, then the least Σδ among
-   the closest plans (:mod:`.step_lp`: polyhedral L1, L∞ and L2 norms).
+1. a proposal equal to the fallback's first input, or one whose exact risk with the
+   fallback's remainder fits b_t, is applied unchanged with no LP;
+2. otherwise *projection*: minimise ‖u_t − u_rl‖ (+ a tie-break on Σδ) subject to the LP
+   above (:mod:`.step_lp`: polyhedral L1, L∞ and L2 norms) — distance 0, i.e. accepted,
+   when some re-optimised remainder admits the proposal;
+3. a projection whose exact risk exceeds b_t is pulled back along the segment toward the
+   fallback (``projected-blend``).
 
-Both candidates are verified with the exact risk (:mod:`.base`); a solver's tolerance can
+Every candidate is verified with the exact risk (:mod:`.base`); a solver's tolerance can
 therefore never weaken the certificate, only cost a fallback.
 
 Size: the per-step LPs use ``step_pwa_accuracy`` (default 3e-2, 14 PWA pieces) instead of
