@@ -37,6 +37,9 @@ CONFIGS = {
     "unshielded": {},
     "shielded (default shield)": {"shield": "auto"},
     "shield-aware (penalty 1.0)": {"shield": "auto", "intervention_penalty": 1.0},
+    # the shield is the expensive part of an env step: SB3's answer is to step the 4 envs in
+    # worker processes (the same numbers for the same seeds, the cores shared)
+    "shielded, vec_env='subproc'": {"shield": "auto", "vec_env": "subproc"},
 }
 
 def run(kw, timesteps: int) -> float:

@@ -480,3 +480,25 @@ def test_every_step_lp_starts_from_a_reference_basis():
     X, U = sh.nominal()
     assert X.shape == (sh.N + 1, env.unwrapped.problem.state_dim) and U.shape == (sh.N * sh.m,)
     assert all(sh.step_lp(t).model.reference is not None for t in range(sh.N))
+
+
+def test_step_lp_modes_agree_with_their_definitions():
+    """fixed_first keeps u_t and is no riskier (in the LP's units) than the reset plan that
+    starts with the same input; min_risk is no riskier than fixed_first; project at a huge
+    budget returns the proposal itself (distance 0)."""
+    env = gym.make("sreach_gym/CwhRendezvous-v0")
+    sh = ChanceOpenShield(env.unwrapped.problem, 0.8)
+    env.reset(seed=4)
+    sh.reset(env.unwrapped.state)
+    lp, off = sh.step_lp(0), sh.data(0).GA @ sh.x
+    u0 = sh.plan.first_input()
+    _, d = lp.fixed_first(off, u0)
+    np.testing.assert_allclose(d[: sh.m], u0)
+    cons_d, _ = lp.risks(off, d)
+    cons_plan, _ = lp.risks(off, sh.plan.U)
+    assert cons_d <= cons_plan + 1e-7
+    _, d_min = lp.min_risk(off)
+    assert lp.risks(off, d_min)[0] <= cons_d + 1e-7
+    r = 0.5 * (sh.u_lo + sh.u_hi) + 0.1 * (sh.u_hi - sh.u_lo)
+    _, d_proj = lp.project(off, r, 10.0)
+    np.testing.assert_allclose(d_proj[: sh.m], r, atol=1e-7)
