@@ -38,7 +38,8 @@ CONFIGS = {
     "shielded (default shield)": {"shield": "auto"},
     "shield-aware (penalty 1.0)": {"shield": "auto", "intervention_penalty": 1.0},
     # the shield is the expensive part of an env step: SB3's answer is to step the 4 envs in
-    # worker processes (the same numbers for the same seeds, the cores shared)
+    # worker processes (the same numbers for the same seeds, the cores shared). Measured on 2
+    # cores at 4096 steps: 0.14× — worker start-up and pipes cost more than the shared cores give
     "shielded, vec_env='subproc'": {"shield": "auto", "vec_env": "subproc"},
 }
 
