@@ -62,6 +62,11 @@ ENV_ID = DEFAULT_ENV
 #: toward the dock, enough to learn to stay where the shield accepts, not so much that the
 #: agent gives up return (λ = 3 learnt no fewer overrides and a lower return).
 AWARE_PENALTY = 1.0
+#: c of the shield-aware PPO: a cost per intervention, whatever its size. The shield's partial
+#: projections make many interventions small, which λ alone barely charges: with c = 0 the
+#: agent was overridden on 9 % of steps and safe in 0.855 with its shield removed, with
+#: c = 0.1 on 4 % and 0.932 (return 1.605 → 1.638).
+AWARE_COST = 0.1
 
 
 @dataclass(frozen=True)
@@ -95,8 +100,8 @@ class RowSpec:
 #: The trainings and the table, in order. Add a row (or a training) by appending a spec.
 TRAININGS: List[TrainSpec] = [
     TrainSpec("ppo_unshielded", "PPO, no shield", None),
-    TrainSpec("ppo_aware", f"shield-aware PPO (penalty {AWARE_PENALTY:g}), behind the shield", "shield",
-              (("intervention_penalty", AWARE_PENALTY),), budget=0.5),
+    TrainSpec("ppo_aware", f"shield-aware PPO (penalty {AWARE_PENALTY:g}, cost {AWARE_COST:g}), behind the shield", "shield",
+              (("intervention_penalty", AWARE_PENALTY), ("intervention_cost", AWARE_COST)), budget=0.5),
     TrainSpec("ppo_lagrangian", "PPO-Lagrangian, no shield", None, algo="ppo-lagrangian"),
     TrainSpec("ppo_shielded", "PPO, behind the shield (no penalty)", "shield", optional=True),
 ]

@@ -27,7 +27,7 @@ lagrangian/lambda. It trains unshielded unless --shield is given explicitly.
 Examples:
 
     sreach-train --env sreach_gym/CwhRendezvous-v0 --algo ppo --timesteps 20000 --log-dir results/train/ppo
-    sreach-train --intervention-penalty 1.0 --log-dir results/train/ppo_aware
+    sreach-train --intervention-penalty 1.0 --intervention-cost 0.1 --log-dir results/train/ppo_aware
     sreach-train --algo ppo-lagrangian --cost-limit 0.2 --log-dir results/train/ppo_lagrangian
 """
 
