@@ -1,5 +1,5 @@
 """Training throughput behind the shield (issue [H], item 6): PPO steps/s unshielded vs behind the
-default shield vs shield-aware (intervention penalty), same process, same seeds.
+default shield vs shield-aware (the demo's λ = 1, c = 0.1), same process, same seeds.
 
 Usage::
 
@@ -36,7 +36,7 @@ ENV = "sreach_gym/CwhRendezvous-v0"
 CONFIGS = {
     "unshielded": {},
     "shielded (default shield)": {"shield": "auto"},
-    "shield-aware (penalty 1.0)": {"shield": "auto", "intervention_penalty": 1.0},
+    "shield-aware (λ 1, c 0.1)": {"shield": "auto", "intervention_penalty": 1.0, "intervention_cost": 0.1},
     # the shield is the expensive part of an env step: SB3's answer is to step the 4 envs in
     # worker processes (the same numbers for the same seeds, the cores shared). Measured on 2
     # cores at 4096 steps: 0.14× — worker start-up and pipes cost more than the shared cores give
