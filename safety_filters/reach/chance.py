@@ -388,8 +388,7 @@ def open_loop_risk(problem, x0, U) -> float:
     U = np.asarray(U, dtype=float).reshape(-1)
     if U.size != data.m * data.N:
         raise ValueError(f"controller: expected {data.m * data.N} inputs, got {U.size}")
-    margin = data.h - data.x0_offset(x0) - data.GH @ U
-    state = float(np.sum(gaussian_tail(margin, data.sigma_open)))
+    state = float(np.sum(gaussian_tail(data.open_loop_margins(x0, U), data.sigma_open)))
     if data.P.shape[0] == 0:
         return state
     return state + float(np.count_nonzero(data.q - data.P @ U < -INPUT_TOL))

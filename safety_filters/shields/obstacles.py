@@ -77,7 +77,6 @@ class ObstaclePlan(OpenLoopPlan):
     normals: np.ndarray = None
 
 
-
 class ObstacleShield(Shield):
     """Risk-budget shield for a robot among linear-Gaussian obstacles (module docstring).
 
