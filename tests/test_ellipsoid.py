@@ -223,3 +223,25 @@ def test_bounding_box_and_plot():
     with pytest.raises(ValueError, match="dims"):
         E.plot(ax, dims=(0, 0))
     plt.close(fig)
+
+
+def test_affine_image_of_lower_rank_is_built_from_its_factor():
+    """A rank-1 shape mapped into R^3: round-off makes the correlation matrix of M Q Mᵀ
+    slightly indefinite (this case: the Ellipsoid constructor refuses M Q Mᵀ); the image is
+    built from the factor M S instead, exactly PSD, and keeps the support identity (a
+    hypothesis case of test_affine_map_support_identity found it)."""
+    rng = np.random.default_rng(634)
+    v = rng.standard_normal((2, 1)) * 10 ** rng.uniform(-2, 2)
+    Q = v @ v.T
+    E = Ellipsoid(rng.standard_normal(2), Q)
+    rng.integers(1, 4)
+    M = rng.standard_normal((3, 2))
+    with pytest.raises(ValueError, match="positive semidefinite"):
+        Ellipsoid(M @ E.center, M @ E.shape @ M.T)
+    F = E.affine_map(M)
+    L = np.random.default_rng(0).standard_normal((5, 3))
+    np.testing.assert_allclose(F.support(L), E.support(L @ M), rtol=1e-8, atol=1e-8)
+    A = np.array([[1.0, 0.0], [2.0, 3.0]])
+    np.testing.assert_allclose(Ellipsoid.from_factor([0.0, 0.0], A).shape, A @ A.T, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="factor"):
+        Ellipsoid.from_factor([0.0, 0.0], np.ones((3, 2)))

@@ -56,6 +56,26 @@ class Ellipsoid:
             raise ValueError("center: expected a non-empty vector (an ellipsoid in R^n, n >= 1)")
         Q = as_matrix(shape, "shape", shape=(n, n))
         Q, S, _ = psd_factor(Q, "shape")
+        self._setup(c, Q, S)
+
+    @classmethod
+    def from_factor(cls, center, factor) -> "Ellipsoid":
+        r""":math:`\mathcal{E}(c, L L^T)` from a factor L (n × k): PSD by construction, so the
+        round-off of :math:`L L^T` is never mistaken for an indefinite shape (the images of
+        :meth:`affine_map` are built this way)."""
+        c = as_vector(center, "center")
+        n = c.shape[0]
+        if n == 0:
+            raise ValueError("center: expected a non-empty vector (an ellipsoid in R^n, n >= 1)")
+        L = as_matrix(factor, "factor", shape=(n, None))
+        Q, S, _ = psd_factor(L, "factor", factor=True)
+        E = cls.__new__(cls)
+        E._setup(c, Q, S)
+        return E
+
+    def _setup(self, c, Q, S) -> None:
+        """The derived data of E(c, Q) from its factor S (S Sᵀ = Q)."""
+        n = c.shape[0]
         # S = D Vt Λ^(1/2) with orthonormal columns Vt on the non-deterministic coordinates
         sd = row_norms(S)
         live = sd > 0
@@ -212,7 +232,7 @@ class Ellipsoid:
         M = as_matrix(M, "M", shape=(None, self._dim))
         p = M.shape[0]
         c = np.zeros(p) if c is None else as_vector(c, "c", dim=p)
-        return Ellipsoid(M @ self._c + c, M @ self._Q @ M.T)
+        return Ellipsoid.from_factor(M @ self._c + c, M @ self._S)  # M Q Mᵀ = (M S)(M S)ᵀ
 
     def translate(self, v) -> "Ellipsoid":
         r""":math:`\mathcal{E} + v = \mathcal{E}(c + v, Q)`."""
