@@ -126,17 +126,20 @@ def test_boole_risk_bounds_monte_carlo(cwh):
 
 
 def test_lp_forms_agree(cwh):
-    """The λ (convex-hull) form and the printed epigraph form of (5.15) have one optimum."""
+    """The λ (convex-hull), the printed epigraph and the incremental forms of (5.15) have one
+    optimum (the incremental form's objective is Σδ minus its constant ``risk_offset``)."""
     vals = []
-    for form in ("lambda", "epigraph"):
+    for form in ("lambda", "epigraph", "incremental"):
         model = chance_open.ChanceOpenModel(cwh, 1e-3, form)
         sol = model.solve(CWH_X0)
         assert sol.status == "optimal"
         parts = model.builder.unpack(sol.x)
-        assert np.isclose(np.sum(parts["delta"]), sol.objective, atol=1e-9)
+        total = sol.objective + model.builder.risk_offset
+        assert np.isclose(np.sum(parts["delta"]), total, atol=1e-9)
         assert np.all(parts["z"] >= quantile(parts["delta"]) - 1e-9)  # z ≥ ℓ⁺(δ) ≥ Φ⁻¹(1−δ)
-        vals.append(sol.objective)
-    assert abs(vals[0] - vals[1]) < 1e-9
+        vals.append(total)
+    assert model.builder.risk_offset > 0 and model.builder.n_rows < chance_open.ChanceOpenModel(cwh, 1e-3).builder.n_rows
+    assert max(vals) - min(vals) < 1e-9
 
 
 def test_lp_builder_with_x0_as_variable(cwh):

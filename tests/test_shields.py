@@ -1,6 +1,7 @@
 """Shields: soundness (Monte Carlo vs. the reset certificate), outputs in U, no NaN, fast path,
 SB3 VecEnvs, pickling. The full >= 2000-episode runs are in ``benchmarks/bench_shields.py``."""
 
+import dataclasses
 import pickle
 
 import gymnasium as gym
@@ -458,6 +459,29 @@ def test_blend_step_turns_a_failed_lp_plan_into_a_verified_partial_projection():
     assert hits > 0
 
 
+@pytest.mark.parametrize("env_id,kw,method", [
+    ("sreach_gym/CwhRendezvous-v0", {}, "chance-open"),
+    ("sreach_gym/DubinsTube-v0", {"horizon": 8, "max_episode_steps": 8}, "chance-affine"),
+    ("sreach_gym/StochasticObstacles-v0", {}, None),
+], ids=["cwh-open", "dubins8-affine", "obstacles"])
+def test_segment_risk_is_the_exact_risk_of_the_blended_plan(env_id, kw, method):
+    """The segment search evaluates R_t on interpolated rows (risk_blocks); at every θ that is
+    the exact risk of the blended plan, and at θ = 0, 1 the exact risks of the two ends —
+    including input rows outside U (counted as failures) and the obstacle rows."""
+    env = ShieldWrapper(gym.make(env_id, **kw), alpha=0.8, **({} if method is None else {"method": method}))
+    env.reset(seed=3)
+    sh = env.shield
+    t, x, fb = sh.t, sh.x, sh.plan
+    # open-loop plans: every input at twice the box's upper end (input rows violated too)
+    far = dataclasses.replace(fb, U=np.tile(2.0 * sh.u_hi, sh.N)) if hasattr(fb, "U") else fb.with_first(sh.u_hi)
+    seg = sh._segment(sh.risk_blocks(t, x, fb), sh.risk_blocks(t, x, far))
+    for theta in (0.0, 0.3, 0.7, 1.0):
+        exact = sh.risk(t, x, fb.blend(far, theta))
+        assert seg(theta) == pytest.approx(exact, rel=1e-10, abs=1e-14)
+    assert seg(0.0) == pytest.approx(sh.fb_risk, rel=1e-10, abs=1e-14)
+    assert seg(1.0) > seg(0.0)
+
+
 def test_open_loop_risk_equals_boole_risk():
     from safety_filters.reach.chance import open_loop_risk
 
@@ -502,3 +526,43 @@ def test_step_lp_modes_agree_with_their_definitions():
     r = 0.5 * (sh.u_lo + sh.u_hi) + 0.1 * (sh.u_hi - sh.u_lo)
     _, d_proj = lp.project(off, r, 10.0)
     np.testing.assert_allclose(d_proj[: sh.m], r, atol=1e-7)
+
+
+@pytest.mark.parametrize("env_id,kw,method", [
+    ("sreach_gym/CwhRendezvous-v0", {}, "chance-open"),
+    ("sreach_gym/DubinsTube-v0", {"horizon": 8, "max_episode_steps": 8}, "chance-affine"),
+], ids=["cwh-open", "dubins8-affine"])
+def test_step_lp_forms_project_to_the_same_distance(env_id, kw, method):
+    """The shields' incremental-form step LPs (the default: half the rows) and the λ form
+    admit the same proposals at the same distance and the same least risk — the two are one
+    feasible set in (d, δ); only ties may pick different optima."""
+    from safety_filters.shields.step_lp import StepLP
+
+    env = ShieldWrapper(gym.make(env_id, **kw), method=method, alpha=0.8)
+    env.reset(seed=2)
+    sh = env.shield
+    t, x = 1, None
+    env.step(sh.plan.first_input())
+    x = sh.x
+    lp = sh.step_lp(t) if method == "chance-open" else sh.step_lp(t, sh.plan.M)
+    offset = sh.data(t).GA @ x if method == "chance-open" else sh._offset(t, x)
+    assert lp.lp.form == "incremental"
+    lam = StepLP(lp.lp.rows, lp.lp.pwa, lp.d_lower, lp.d_upper, sh.m, sh.norm, sh.weights, form="lambda")
+    assert lp.lp.n_rows < lam.lp.n_rows
+    rng = np.random.default_rng(0)
+    fb_d = sh.plan.U if method == "chance-open" else sh.plan.d
+    budget = lp.relaxed_budget(offset, sh.budget, fb_d)
+    checked = 0
+    for _ in range(12):
+        r = rng.uniform(sh.u_lo, sh.u_hi)
+        (c1, d1), (c2, d2) = lp.project(offset, r, budget), lam.project(offset, r, budget)
+        assert (d1 is None) == (d2 is None), (c1, c2)
+        if d1 is None:
+            continue
+        dist = [float(np.max(lp.D @ (d[: sh.m] - r))) for d in (d1, d2)]
+        assert dist[0] == pytest.approx(dist[1], abs=1e-7)
+        assert lp.risks(offset, d1)[0] <= budget + 1e-7
+        checked += 1
+    assert checked >= 6
+    (_, a), (_, b) = lp.min_risk(offset), lam.min_risk(offset)
+    assert lp.risks(offset, a)[0] == pytest.approx(lam.risks(offset, b)[0], abs=1e-7)

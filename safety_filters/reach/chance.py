@@ -701,6 +701,17 @@ class ChanceLP:
     ``form="epigraph"`` — (5.15) as printed: columns δ (in [δ_lb, max_delta]) and z, rows
     m_j δ_i − z_i ≤ −c_j per chord.
 
+    ``form="incremental"`` — the same interpolant by increments: δ_i = z_0 + Σ_j y_ij with
+    0 ≤ y_ij ≤ z_j − z_{j−1} and ℓ⁺ replaced by ℓ⁺(z_0) + Σ_j s_j y_ij (s_j the chords'
+    slopes). Because ℓ⁺ is convex, any y gives a value ≥ ℓ⁺(δ_i) (equality when the pieces
+    fill in order, which an optimum can always do), so the feasible (d, δ) are those of the
+    λ form — without its convexity rows: about half the rows, boxed risk columns (the dual
+    simplex flips their bounds in bulk). The constant Σ z_0 of Σδ is :attr:`risk_offset`
+    (the budget row's bound is b − risk_offset). The shields' step LPs use it: measured on
+    Dubins N = 50 (599 → 301 rows) the projection LP's median dual-simplex iterations fell
+    from 79–93 to 41–47 and its run from 6.4–9.8 ms to 3.3–4.2 ms; on CWH 33 → 13
+    iterations, 25–30 % less time; the same optimal values to 1e-12 (tested).
+
     Parameters
     ----------
     rows : ChanceRows
@@ -717,21 +728,24 @@ class ChanceLP:
 
     def __init__(self, rows: ChanceRows, pwa: PWAQuantile, d_lower, d_upper, *, x_lower=None, x_upper=None,
                  form: str = "lambda", budget_row: bool = False, extra_cols: int = 0, extra_rows=()):
-        if form not in ("lambda", "epigraph"):
-            raise ValueError(f"form: expected 'lambda' or 'epigraph', got {form!r}")
+        if form not in ("lambda", "epigraph", "incremental"):
+            raise ValueError(f"form: expected 'lambda', 'epigraph' or 'incremental', got {form!r}")
         self.rows, self.pwa, self.form = rows, pwa, form
         k, nd, nx = rows.n_rows, rows.n_d, rows.n_x
         rand = np.flatnonzero(rows.sigma > 0)
         self.random_rows, self.det_rows = rand, np.flatnonzero(~(rows.sigma > 0))
         Lr, K1 = rand.size, pwa.knots.size
         self.knot_values = np.asarray(pwa(pwa.knots), dtype=float)  # ℓ⁺(z_j) (margin included)
+        self.chord_slopes = np.diff(self.knot_values) / np.diff(pwa.knots)  # s_j of the interpolant
         self.cols_x = slice(0, nx)
         self.cols_d = slice(nx, nx + nd)
         r0 = nx + nd
-        n_risk = Lr * K1 if form == "lambda" else 2 * Lr
+        n_risk = {"lambda": Lr * K1, "incremental": Lr * (K1 - 1)}.get(form, 2 * Lr)
         self.cols_risk = slice(r0, r0 + n_risk)
-        if form == "lambda":
-            self.cols_lambda, self.cols_delta, self.cols_z = slice(r0, r0 + Lr * K1), None, None
+        #: Σδ minus the objective (and the budget row's activity): Σ z_0 in the incremental form
+        self.risk_offset = float(Lr * pwa.knots[0]) if form == "incremental" else 0.0
+        if form in ("lambda", "incremental"):
+            self.cols_lambda, self.cols_delta, self.cols_z = slice(r0, r0 + n_risk), None, None
         else:
             self.cols_lambda = None
             self.cols_delta, self.cols_z = slice(r0, r0 + Lr), slice(r0 + Lr, r0 + 2 * Lr)
@@ -760,7 +774,7 @@ class ChanceLP:
         if budget_row:
             placed.append((cost.reshape(1, -1), row, 0))
             lo.append(np.array([-np.inf]))
-            hi.append(np.array([1.0]))
+            hi.append(np.array([1.0 - self.risk_offset]))
             self.row_budget: Optional[int] = row
             row += 1
         else:
@@ -786,6 +800,12 @@ class ChanceLP:
             cc = np.arange(rand.size * K1)
             vv = np.repeat(rows.sigma[rand], K1) * np.tile(self.knot_values, rand.size)
             risk = sp.coo_matrix((vv, (rr, cc)), shape=(k, rand.size * K1))
+        elif self.form == "incremental":  # σ_i s_j on y_ij (σ_i ℓ⁺(z_0) moves to the bound)
+            K = K1 - 1
+            rr = np.repeat(rand, K)
+            cc = np.arange(rand.size * K)
+            vv = np.repeat(rows.sigma[rand], K) * np.tile(self.chord_slopes, rand.size)
+            risk = sp.coo_matrix((vv, (rr, cc)), shape=(k, rand.size * K))
         else:  # σ_i z_i
             risk = sp.coo_matrix((rows.sigma[rand], (rand, rand.size + np.arange(rand.size))),
                                  shape=(k, 2 * rand.size))
@@ -793,6 +813,8 @@ class ChanceLP:
         placed += [(rows.coeffs, 0, nx), (risk, 0, r0)]
         static = np.array(rows.rhs, dtype=float)
         static[self.det_rows] = hard_row_rhs(rows.rhs[self.det_rows])
+        if self.form == "incremental":
+            static[rand] -= rows.sigma[rand] * self.knot_values[0]
         self.chance_static = static
         return placed, [np.full(k, -np.inf)], [static.copy()]
 
@@ -808,6 +830,12 @@ class ChanceLP:
             lo = hi = np.ones(Lr)
             col_lo[self.cols_lambda] = 0.0
             cost[self.cols_lambda] = np.tile(pwa.knots, Lr)
+        elif self.form == "incremental":
+            A = sp.coo_matrix((0, ncol))
+            lo = hi = np.zeros(0)
+            col_lo[self.cols_lambda] = 0.0
+            col_hi[self.cols_lambda] = np.tile(np.diff(pwa.knots), Lr)
+            cost[self.cols_lambda] = 1.0
         else:  # m_j δ_i − z_i ≤ −c_j                                                  (5.10)
             cols_d = self.cols_delta.start + np.arange(Lr)
             rr, cc, vv, hi = pwa_epigraph_rows(pwa, cols_d, self.cols_z.start + np.arange(Lr))
@@ -837,6 +865,9 @@ class ChanceLP:
         if self.form == "lambda":
             lam = v[self.cols_lambda].reshape(self.random_rows.size, self.pwa.knots.size)
             delta, z = lam @ self.pwa.knots, lam @ self.knot_values
+        elif self.form == "incremental":
+            y = v[self.cols_lambda].reshape(self.random_rows.size, self.pwa.knots.size - 1)
+            delta, z = self.pwa.knots[0] + y.sum(axis=1), self.knot_values[0] + y @ self.chord_slopes
         else:
             delta, z = v[self.cols_delta], v[self.cols_z]
         return {"x": v[self.cols_x], "d": v[self.cols_d], "delta": delta, "z": z, "extra": v[self.cols_extra]}

@@ -41,8 +41,10 @@ feedback plans (chance-affine), whose future inputs are random.
      its exact risk can exceed b_t), or the LP has no plan (then π* is the candidate of
      step 2): the plan of the segment (1 − θ)φ_t + θπ* with the
      largest verified θ (Illinois regula falsi on R_t − b_t, :data:`BLEND_STEPS` exact
-     risks; R_t is convex along the segment while the margins are ≥ 0, so the chord's
-     root is then admissible) — a partial projection instead of a full override;
+     risks on the rows' interpolated margins — margins are affine in a plan's free part —
+     then the chosen plan's own exact risk; R_t is convex along the segment while the
+     margins are ≥ 0, so the chord's root is then admissible) — a partial projection
+     instead of a full override;
   5. φ_t.
 
   Every candidate is **verified** by its exact risk (no tolerance); a plan that fails is
@@ -114,6 +116,7 @@ import time
 from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
+from scipy.special import ndtr
 
 from sreach_gym.models import ReachProblem
 from sreach_gym.models.highs import SolveStatus
@@ -300,6 +303,10 @@ class Shield:
         """R_t(π; x), the exact Boole risk of a plan (:meth:`Plan.exact_risk`)."""
         return float(plan.exact_risk(self.data(t), x))
 
+    def risk_blocks(self, t: int, x, plan: Plan):
+        """The rows of :meth:`risk` as (margin, σ, tolerance) blocks (:meth:`Plan.risk_blocks`)."""
+        return plan.risk_blocks(self.data(t), x)
+
     def shift(self, t: int, plan: Plan, x, u, x_next) -> Optional[Plan]:
         """The remainder of ``plan`` from t+1 (:meth:`Plan.shift`)."""
         return plan.shift(self.data(t), x, u, x_next)
@@ -448,20 +455,28 @@ class Shield:
         """(plan, exact risk) of (1 − θ)·fb + θ·cand with the largest verified θ ∈ (0, 1)
         found by :data:`BLEND_STEPS` Illinois (regula falsi) steps on f(θ) = R_t − b (fb is
         admissible: f(0) ≤ 0; ``target`` = (cand, its exact risk) with f(1) > 0), or None
-        when no θ > 0 was verified."""
-        cand, r_cand = target
+        when no θ > 0 was verified.
+
+        The plans' margins are affine in their free parts and their σ's are shared, so along
+        the segment every row's margin is (1 − θ)·m_fb + θ·m_cand (:meth:`risk_blocks`): the
+        search evaluates R_t on those rows without building plans; the plan it returns is
+        built and verified by :meth:`risk` like every other candidate (a θ whose plan fails by
+        round-off gives way to the next smaller one the search kept)."""
+        cand, _ = target
+        end = fb.blend(cand, 1.0)  # cand with fb's fixed parts (gain, linearisation normals)
+        seg = self._segment(self.risk_blocks(t, x, fb), self.risk_blocks(t, x, end))
         lo, f_lo = 0.0, float(fb_risk) - budget
-        hi, f_hi = 1.0, float(r_cand) - budget
-        best, side = None, 0
+        hi, f_hi = 1.0, seg(1.0) - budget
+        kept, side = [], 0
         for _ in range(BLEND_STEPS):
             if not (f_hi > 0.0 >= f_lo):
                 break
             theta = (lo * f_hi - hi * f_lo) / (f_hi - f_lo)
             theta = min(max(theta, lo + 1e-3 * (hi - lo)), hi - 1e-3 * (hi - lo))
-            plan = self.clip(fb.blend(cand, theta))
-            r = self.risk(t, x, plan)
+            r = seg(theta)
             if r <= budget:
-                lo, f_lo, best = theta, r - budget, (plan, r)
+                lo, f_lo = theta, r - budget
+                kept.append(theta)
                 if side == -1:  # the same end kept twice: halve the other's value (Illinois)
                     f_hi *= 0.5
                 side = -1
@@ -470,7 +485,35 @@ class Shield:
                 if side == 1:
                     f_lo *= 0.5
                 side = 1
-        return best
+        for theta in reversed(kept):  # largest first; the exact check decides
+            plan = self.clip(fb.blend(cand, theta))
+            r = self.risk(t, x, plan)
+            if r <= budget:
+                return plan, r
+        return None
+
+    @staticmethod
+    def _segment(blocks_a, blocks_b):
+        """θ ↦ Σ exact tails of the rows (1 − θ)·a + θ·b (same σ's): R_t along a segment, the
+        sum :func:`~safety_filters.reach.chance.gaussian_tail` makes (σ = 0 rows count 1 when
+        their margin is below −tolerance), on all blocks' rows at once."""
+        for (ma, sa, _), (mb, sb, _) in zip(blocks_a, blocks_b):
+            if ma.shape != mb.shape or not np.array_equal(sa, sb):
+                raise ValueError("blend: the plans' rows differ (a segment needs one gain and one set of rows)")
+        a = np.concatenate([b[0] for b in blocks_a])
+        dm = np.concatenate([b[0] for b in blocks_b]) - a
+        sig = np.concatenate([b[1] for b in blocks_a])
+        tol = np.concatenate([np.full(b[0].shape, float(b[2])) for b in blocks_a])
+        rnd = sig > 0
+        a_r, dm_r, s_r = a[rnd], dm[rnd], sig[rnd]
+        a_d, dm_d, tol_d = a[~rnd], dm[~rnd], -tol[~rnd]
+
+        def risk(theta: float) -> float:
+            with np.errstate(over="ignore"):
+                r = float(np.sum(ndtr(-(a_r + theta * dm_r) / s_r)))
+            return r + float(np.count_nonzero(a_d + theta * dm_d < tol_d))
+
+        return risk
 
     @staticmethod
     def _safe(fn, *args):

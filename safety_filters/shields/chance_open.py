@@ -29,8 +29,9 @@ Every candidate is verified with the exact risk (:mod:`.base`); a solver's toler
 therefore never weaken the certificate, only cost a fallback.
 
 Size: the per-step LPs use ``step_pwa_accuracy`` (default 3e-2, 14 PWA pieces) instead of
-the certifiers' 1e-3 (76–88 pieces): on CWH a solve drops from 2.5–7 ms to ~0.5 ms. The
-reset plan is still synthesised with ``pwa_accuracy`` (1e-3).
+the certifiers' 1e-3 (76–88 pieces), in the incremental form of the PWA epigraph (no
+convexity rows, :mod:`.step_lp`): on CWH a solve drops from 2.5–7 ms to ~0.5 ms. The reset
+plan is still synthesised with ``pwa_accuracy`` (1e-3).
 """
 
 from __future__ import annotations

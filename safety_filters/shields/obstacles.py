@@ -201,6 +201,10 @@ class ObstacleShield(Shield):
         margin, sig = self._rows(t, x, plan.U, plan.normals)
         return tube + float(np.sum(gaussian_tail(margin.ravel(), sig.ravel())))
 
+    def risk_blocks(self, t, x, plan):
+        margin, sig = self._rows(t, x, plan.U, plan.normals)
+        return super().risk_blocks(t, x, plan) + [(margin.ravel(), sig.ravel(), 0.0)]
+
     def trivial_plan(self, t, x):
         U = np.tile(np.clip(np.zeros(self.m), self.u_lo, self.u_hi), self.N - t)
         return ObstaclePlan(U, self.m, t, self._normals_about(t, x, U))

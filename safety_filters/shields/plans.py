@@ -28,7 +28,7 @@ from typing import Optional
 import numpy as np
 
 from sreach_gym.models import AffineController
-from safety_filters.reach.chance import affine_sigmas, boole_risk, open_loop_risk
+from safety_filters.reach.chance import INPUT_TOL, affine_moments, affine_sigmas, boole_risk, open_loop_risk
 
 __all__ = ["Plan", "OpenLoopPlan", "AffinePlan"]
 
@@ -73,6 +73,15 @@ class Plan:
     def exact_risk(self, data_t, x) -> float:
         """R_t(π; x): exact Boole risk from x under the tail data ``data_t`` (states + inputs)."""
         return boole_risk(data_t, x, self.controller(data_t.p)).total
+
+    def risk_blocks(self, data_t, x):
+        """The rows behind :meth:`exact_risk` as blocks (margin, σ, tolerance of the σ = 0 rows):
+        R_t = Σ over blocks of Σ :func:`~safety_filters.reach.chance.gaussian_tail`. The margins
+        are affine in the plan's free part (U, or d with the gain kept) and the σ's do not
+        depend on it, so along a segment of plans they interpolate linearly (the shields'
+        segment search, :meth:`Shield._blend <safety_filters.shields.base.Shield._blend>`)."""
+        mom = affine_moments(data_t, x, self.controller(data_t.p))
+        return [(mom["state_margin"], mom["state_sigma"], 0.0), (mom["input_margin"], mom["input_sigma"], INPUT_TOL)]
 
 
 @dataclass(frozen=True)
@@ -121,6 +130,10 @@ class OpenLoopPlan(Plan):
 
     def exact_risk(self, data_t, x) -> float:
         return open_loop_risk(data_t, x, self.U)  # open loop: input rows are deterministic
+
+    def risk_blocks(self, data_t, x):
+        return [(data_t.open_loop_margins(x, self.U), data_t.sigma_open, 0.0),
+                (data_t.q - data_t.P @ self.U, np.zeros(data_t.P.shape[0]), INPUT_TOL)]
 
 
 @dataclass(frozen=True)
@@ -198,9 +211,16 @@ class AffinePlan(Plan):
         for k, v in state.items():
             object.__setattr__(self, k, v)
 
-    def exact_risk(self, data_t, x) -> float:
+    def _gain_sigmas(self, data_t):
         sig = self._sigmas
         if sig is None or sig[0] is not data_t:  # σ's belong to one tail data (one time t)
             sig = (data_t, affine_sigmas(data_t, self.M))
             object.__setattr__(self, "_sigmas", sig)
-        return boole_risk(data_t, x, self, sig[1]).total
+        return sig[1]
+
+    def exact_risk(self, data_t, x) -> float:
+        return boole_risk(data_t, x, self, self._gain_sigmas(data_t)).total
+
+    def risk_blocks(self, data_t, x):
+        mom = affine_moments(data_t, x, self, self._gain_sigmas(data_t))
+        return [(mom["state_margin"], mom["state_sigma"], 0.0), (mom["input_margin"], mom["input_sigma"], INPUT_TOL)]

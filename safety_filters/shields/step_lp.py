@@ -27,6 +27,11 @@ CWH (m = 2): HiGHS' QP solver with a 2×2 Hessian on u_t did not return within 6
 (set up once, warm-started) took 476 ms median and failed to reach "solved" on 193 of 250
 steps (the PWA epigraph rows are badly scaled for ADMM).
 
+The LP is :class:`~safety_filters.reach.chance.ChanceLP`'s ``form="incremental"`` (the PWA
+epigraph by boxed increments, no convexity rows): half the rows of the λ form, half the dual
+simplex iterations on Dubins N = 50 (measured there: 3.3–4.2 ms per projection instead of
+6.4–9.8 ms), the same feasible set in (d, δ).
+
 Every solve starts from a *reference basis* — the optimum at a reference state (the
 Chebyshev centre of T_t, the input box's centre as proposal, no budget), or a cold start
 when that reference LP has no optimum — never from the previous solve: a shield's choices
@@ -95,7 +100,7 @@ class StepLP:
     pwa : PWAQuantile
     d_lower, d_upper : column bounds of d (u_t's are the input box)
     norm, weights : the distance of the projection
-    form : ChanceLP form
+    form : ChanceLP form (default ``"incremental"``, module docstring)
     reference_offset : (k,) array, optional
         The chance rows' offset at the reference state; without it every solve is cold.
     references : sequence of (offset, u_t) pairs, optional
@@ -104,7 +109,7 @@ class StepLP:
     """
 
     def __init__(self, rows: ChanceRows, pwa: PWAQuantile, d_lower, d_upper, m: int, norm: str, weights,
-                 form: str = "lambda", reference_offset=None, references=()):
+                 form: str = "incremental", reference_offset=None, references=()):
         D, s_of_row, n_s = norm_rows(m, norm, weights)
         nr = D.shape[0]
         Dm = np.zeros((nr, rows.n_d))
@@ -166,7 +171,7 @@ class StepLP:
         lp, k = self.lp, self.rows_chance.size
         lower, upper = self._lower_free.copy(), self._upper_free.copy()
         upper[:k] = lp.chance_upper(offset)
-        upper[k] = float(budget)
+        upper[k] = float(budget) - lp.risk_offset  # Σδ ≤ b (the incremental form's constant Σ z_0 aside)
         if r is not None:
             lower[k + 1:] = -(self.D @ r)
         model.set_row_bounds(self._rows_data, lower, upper)
