@@ -15,7 +15,7 @@ from scipy.stats import chi2
 from sreach_gym.models.ellipsoid import Ellipsoid
 from sreach_gym.models.polytope import Polytope
 
-SETTINGS = settings(max_examples=30, deadline=None)
+SETTINGS = settings(max_examples=30, deadline=None, derandomize=True, database=None)
 
 
 @st.composite

@@ -15,7 +15,7 @@ from scipy.spatial import Delaunay
 from sreach_gym.models.ellipsoid import Ellipsoid
 from sreach_gym.models.polytope import Polytope
 
-SETTINGS = settings(max_examples=30, deadline=None)
+SETTINGS = settings(max_examples=30, deadline=None, derandomize=True, database=None)
 
 
 # --------------------------------------------------------------------------------------------
@@ -363,7 +363,7 @@ def test_minkowski_and_pontryagin_of_boxes(bx, seed):
     assert P.minkowski_sum(Q, directions=np.eye(lo.size)).equals(S, tol=1e-7)
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=15, deadline=None, derandomize=True, database=None)
 @given(random_polytopes(min_dim=2, max_dim=3), random_polytopes(min_dim=2, max_dim=3))
 def test_minkowski_then_pontryagin_contains_original(V1, V2):
     if V1.shape[1] != V2.shape[1]:

@@ -679,7 +679,7 @@ _BASES = {
 
 
 @pytest.mark.parametrize("name", sorted(_BASES))
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True, database=None)
 @given(maps=_two_maps(3), t_seed=st.integers(0, 2**16))
 def test_affine_composition_property(name, maps, t_seed):
     """affine(F1, c1).affine(F2, c2) == affine(F2 F1, F2 c1 + c2) (mean, cov, CF, samples)."""
