@@ -65,7 +65,8 @@ AWARE_PENALTY = 1.0
 #: c of the shield-aware PPO: a cost per intervention, whatever its size. The shield's partial
 #: projections make many interventions small, which λ alone barely charges: with c = 0 the
 #: agent was overridden on 9 % of steps and safe in 0.855 with its shield removed, with
-#: c = 0.1 on 4 % and 0.932 (return 1.605 → 1.638).
+#: c = 0.1 on 4 % and 0.932 (return 1.605 → 1.638). Since the step LPs' incremental form
+#: (same optima, other ties) the one-seed demo reads 7 % and 0.869 (return 1.626).
 AWARE_COST = 0.1
 
 
