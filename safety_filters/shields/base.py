@@ -467,7 +467,9 @@ class Shield:
         seg = self._segment(self.risk_blocks(t, x, fb), self.risk_blocks(t, x, end))
         lo, f_lo = 0.0, float(fb_risk) - budget
         hi, f_hi = 1.0, seg(1.0) - budget
-        kept, side = [], 0
+        # the segment's end may fit where the candidate's own risk did not (round-off, or a
+        # candidate whose fixed parts differ from fb's): then θ = 1 is the first to verify
+        kept, side = ([1.0] if f_hi <= 0.0 else []), 0
         for _ in range(BLEND_STEPS):
             if not (f_hi > 0.0 >= f_lo):
                 break
