@@ -445,6 +445,12 @@ def test_blend_step_turns_a_failed_lp_plan_into_a_verified_partial_projection():
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if sh.risk(t, x, fb.blend(far, mid)) <= b else (lo, mid)
     assert 0.0 < lo and 0.95 * lo <= theta <= lo  # within 5 % of the best point of the segment
+    # a segment end that fits with fb's fixed parts is taken whole (θ = 1), whatever risk the
+    # candidate was reported with (an obstacle candidate's own rows can differ from fb's)
+    near = fb.blend(far, 0.5 * lo)
+    plan1, risk1 = sh._blend(t, x, fb, (near, b + 1.0), b, sh.fb_risk)
+    np.testing.assert_array_equal(plan1.U, near.U)
+    assert risk1 <= b
     # the executed step reports the partial projection
     hits = 0
     for ep in range(20):
