@@ -710,7 +710,7 @@ class ChanceLP:
     (the budget row's bound is b − risk_offset). The shields' step LPs use it: measured on
     Dubins N = 50 (599 → 301 rows) the projection LP's median dual-simplex iterations fell
     from 79–93 to 41–47 and its run from 6.4–9.8 ms to 3.3–4.2 ms; on CWH 33 → 13
-    iterations, 25–30 % less time; the same optimal values to 1e-12 (tested).
+    iterations, 25–30 % less time; the same optimal values (measured to 1e-12, tested to 1e-9).
 
     Parameters
     ----------
