@@ -116,11 +116,11 @@ import time
 from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
-from scipy.special import ndtr
 
 from sreach_gym.models import ReachProblem
 from sreach_gym.models.highs import SolveStatus
 from sreach_gym.models.validation import as_real_array, check_probability
+from safety_filters.reach.chance import gaussian_tail
 
 from .plans import OpenLoopPlan, Plan
 
@@ -496,24 +496,17 @@ class Shield:
 
     @staticmethod
     def _segment(blocks_a, blocks_b):
-        """θ ↦ Σ exact tails of the rows (1 − θ)·a + θ·b (same σ's): R_t along a segment, the
-        sum :func:`~safety_filters.reach.chance.gaussian_tail` makes (σ = 0 rows count 1 when
-        their margin is below −tolerance), on all blocks' rows at once."""
-        for (ma, sa, _), (mb, sb, _) in zip(blocks_a, blocks_b):
+        """θ ↦ R_t on the rows (1 − θ)·a + θ·b (same σ's): the exact tails of
+        :func:`~safety_filters.reach.chance.gaussian_tail`, block by block."""
+        parts = []
+        for (ma, sa, tol), (mb, sb, _) in zip(blocks_a, blocks_b):
             if ma.shape != mb.shape or not np.array_equal(sa, sb):
                 raise ValueError("blend: the plans' rows differ (a segment needs one gain and one set of rows)")
-        a = np.concatenate([b[0] for b in blocks_a])
-        dm = np.concatenate([b[0] for b in blocks_b]) - a
-        sig = np.concatenate([b[1] for b in blocks_a])
-        tol = np.concatenate([np.full(b[0].shape, float(b[2])) for b in blocks_a])
-        rnd = sig > 0
-        a_r, dm_r, s_r = a[rnd], dm[rnd], sig[rnd]
-        a_d, dm_d, tol_d = a[~rnd], dm[~rnd], -tol[~rnd]
+            if ma.size:
+                parts.append((ma, mb - ma, sa, tol))
 
         def risk(theta: float) -> float:
-            with np.errstate(over="ignore"):
-                r = float(np.sum(ndtr(-(a_r + theta * dm_r) / s_r)))
-            return r + float(np.count_nonzero(a_d + theta * dm_d < tol_d))
+            return float(sum(np.sum(gaussian_tail(ma + theta * dm, sa, tol)) for ma, dm, sa, tol in parts))
 
         return risk
 

@@ -39,6 +39,12 @@ def _frozen(a) -> np.ndarray:
     return a
 
 
+def _moment_blocks(mom):
+    """The risk blocks of :func:`~safety_filters.reach.chance.affine_moments`' rows: tube rows
+    (σ = 0 rows exact), input rows (σ = 0 rows within :data:`INPUT_TOL`), as in ``boole_risk``."""
+    return [(mom["state_margin"], mom["state_sigma"], 0.0), (mom["input_margin"], mom["input_sigma"], INPUT_TOL)]
+
+
 class Plan:
     """Interface of a plan for the remaining horizon from time ``t`` (see the module docstring)."""
 
@@ -80,8 +86,7 @@ class Plan:
         are affine in the plan's free part (U, or d with the gain kept) and the σ's do not
         depend on it, so along a segment of plans they interpolate linearly (the shields'
         segment search, :meth:`Shield._blend <safety_filters.shields.base.Shield._blend>`)."""
-        mom = affine_moments(data_t, x, self.controller(data_t.p))
-        return [(mom["state_margin"], mom["state_sigma"], 0.0), (mom["input_margin"], mom["input_sigma"], INPUT_TOL)]
+        return _moment_blocks(affine_moments(data_t, x, self.controller(data_t.p)))
 
 
 @dataclass(frozen=True)
@@ -222,5 +227,4 @@ class AffinePlan(Plan):
         return boole_risk(data_t, x, self, self._gain_sigmas(data_t)).total
 
     def risk_blocks(self, data_t, x):
-        mom = affine_moments(data_t, x, self, self._gain_sigmas(data_t))
-        return [(mom["state_margin"], mom["state_sigma"], 0.0), (mom["input_margin"], mom["input_sigma"], INPUT_TOL)]
+        return _moment_blocks(affine_moments(data_t, x, self, self._gain_sigmas(data_t)))
