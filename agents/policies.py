@@ -16,8 +16,8 @@ from typing import Callable, Dict
 import numpy as np
 
 __all__ = ["random_policy", "constant_policy", "adversarial_policy", "follow_then_push_policy",
-           "corner_hopping_policy", "bang_bang_policy", "noisy_plan_follower", "STRESS_POLICIES",
-           "ADVERSARIAL_POLICIES"]
+           "corner_hopping_policy", "bang_bang_policy", "noisy_plan_follower", "chase_obstacle_policy",
+           "STRESS_POLICIES", "ADVERSARIAL_POLICIES"]
 
 
 def random_policy(env, rng: np.random.Generator) -> np.ndarray:
@@ -97,6 +97,16 @@ def noisy_plan_follower(noise: float) -> Callable:
 
     policy.__name__ = f"noisy_plan_follower({noise:g})"
     return policy
+
+
+def chase_obstacle_policy(env, rng: np.random.Generator) -> np.ndarray:
+    """Obstacle env: full thrust toward the nearest obstacle's observed position (needs
+    ``env.unwrapped.obstacle_states``); the input box is taken to be a box around 0."""
+    base = env.unwrapped
+    x, X = base.state, np.asarray(base.obstacle_states, dtype=float)
+    d = X[np.argmin(np.linalg.norm(X[:, :2] - x[:2], axis=1)), :2] - x[:2]
+    hi = np.asarray(env.action_space.high, dtype=float)
+    return np.clip(float(np.min(hi)) * d / max(float(np.linalg.norm(d)), 1e-9), env.action_space.low, hi)
 
 
 #: name → policy, the three agents of the shield soundness checks.

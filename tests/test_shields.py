@@ -12,10 +12,13 @@ import sreach_gym  # noqa: F401
 from safety_filters import ShieldWrapper
 from safety_filters.reach.chance import boole_risk
 from safety_filters.shields import ChanceOpenShield, sub_problem
-from sreach_gym.models import binomial_interval
 
+from agents.policies import ADVERSARIAL_POLICIES
 from agents.policies import STRESS_POLICIES as POLICIES
-from agents.policies import adversarial_policy, random_policy
+from agents.policies import chase_obstacle_policy, random_policy
+from soundness import (assert_can_fail, assert_shield_sound, run_shielded, run_unshielded, shield_failures,
+                       terminal_ceiling_problem)
+from sreach_gym.envs.base import ReachEnv
 
 
 def run_episodes(env, policy, episodes, seed):
@@ -37,30 +40,117 @@ def run_episodes(env, policy, episodes, seed):
     return viol, float(np.mean(certs)), steps
 
 
-CASES = [
-    ("sreach_gym/CwhRendezvous-v0", {}),
-    ("sreach_gym/Anesthesia-v0", {}),
-    ("sreach_gym/ChainOfIntegrators-v0", {"dim": 2}),
-    ("sreach_gym/DubinsTube-v0", {"horizon": 8, "max_episode_steps": 8}),
+# ----------------------------------------------------------------------------- soundness
+#: (id, env id, env kwargs, method, policy, episodes, alpha). alpha = 0.5: the larger the
+#: budget, the fewer episodes a given power needs (the effect of a 25 % overspend is 0.25 b_0
+#: against a standard deviation of about sqrt(b_0 (1 - b_0))). Episodes are sized so that the
+#: budget-martingale check catches a 25 % overspend with probability >= 0.9 (asserted per run
+#: from its own standard error; measured at seed 7: the power column of the summary, printed
+#: on failure). Measured with main's shields (E[Y_tau] vs b_0 = 0.5, violation rate, power):
+#:   cwh random 0.49 / 0.44 / 0.99, cwh facet-push 0.51 / 0.40 / 0.99, anesthesia
+#:   reach-avoid random 0.53 / 0.49 / 1.00 (episode check power 0.95), chain facet-push
+#:   0.52 / 0.41 / 1.00, dubins-8 random 0.55 / 0.48 / 1.00 (episode check 0.87), dubins-8
+#:   affine follow-then-push 0.53 / 0.51 / 0.99 (episode check 1.00), chain affine facet-push
+#:   0.48 / 0.37 / 1.00.
+def _gym(env_id, **kw):
+    return lambda: gym.make(env_id, **kw)
+
+
+def _terminal_ceiling():
+    return ReachEnv(terminal_ceiling_problem())
+
+
+SOUNDNESS = [  # (id, bare env factory, method, policy, episodes)
+    ("terminal-ceiling-open-constant", _terminal_ceiling, "chance-open", "constant", 1500),
+    ("cwh-open-random", _gym("sreach_gym/CwhRendezvous-v0"), "chance-open", "random", 700),
+    ("cwh-open-facet-push", _gym("sreach_gym/CwhRendezvous-v0"), "chance-open", "adversarial", 800),
+    ("anesthesia-reach-avoid-open-random", _gym("sreach_gym/Anesthesia-v0", tube="reach-avoid"), "chance-open",
+     "random", 500),
+    ("chain2-open-facet-push", _gym("sreach_gym/ChainOfIntegrators-v0", dim=2), "chance-open", "adversarial", 700),
+    ("dubins8-open-random", _gym("sreach_gym/DubinsTube-v0", horizon=8, max_episode_steps=8), "chance-open",
+     "random", 500),
+    ("dubins8-affine-follow-then-push", _gym("sreach_gym/DubinsTube-v0", horizon=8, max_episode_steps=8),
+     "chance-affine", "follow-then-push", 500),
+    ("chain2-affine-facet-push", _gym("sreach_gym/ChainOfIntegrators-v0", dim=2), "chance-affine", "adversarial",
+     700),
 ]
+_ALL_POLICIES = {**POLICIES, **ADVERSARIAL_POLICIES}
+_FAST_CCP = {"ccp_options": {"iter_max": 10}}  # soundness never depends on the CCP's quality
 
 
-@pytest.mark.parametrize("env_id,kw", CASES, ids=[c[0].split("/")[1] for c in CASES])
-@pytest.mark.parametrize("policy", list(POLICIES))
-def test_soundness_chance_open(env_id, kw, policy):
-    env = ShieldWrapper(gym.make(env_id, **kw), method="chance-open", alpha=0.8)
-    E = 300
-    viol, cert, _ = run_episodes(env, POLICIES[policy], E, seed=7)
-    lo, hi = binomial_interval(viol, E)
-    # the violation rate may not exceed the certified risk (beyond sampling error)
-    assert lo <= 1.0 - cert + 1e-12, (viol, E, cert)
+#: alpha per case (default 0.5): the terminal-ceiling case at 0.8, where a wrong σ moves the
+#: risk of a row at its budget (at a row risk of 0.5 the margin is 0 and σ does not matter)
+_ALPHA = {"terminal-ceiling-open-constant": 0.8}
 
 
-def test_reset_alpha_budget_sound():
-    env = ShieldWrapper(gym.make("sreach_gym/ChainOfIntegrators-v0", dim=2), alpha=0.8, reset_budget="alpha")
-    viol, cert, _ = run_episodes(env, adversarial_policy, 300, seed=3)
-    assert cert == pytest.approx(0.8)
-    assert binomial_interval(viol, 300)[0] <= 0.2
+def _shielded(make, method, alpha=0.5, **options):
+    extra = _FAST_CCP if method == "chance-affine" else {}
+    return ShieldWrapper(make(), method=method, alpha=alpha, **extra, **options)
+
+
+@pytest.mark.shield_soundness
+@pytest.mark.parametrize("case", SOUNDNESS, ids=[c[0] for c in SOUNDNESS])
+def test_shield_soundness(case):
+    """P{episode leaves the tube} <= 1 - certificate, and the budget martingale E[Y_tau] <= b_0
+    (tests/soundness.py), for an agent that violates beyond the claim without the shield; the
+    run must have power >= 0.9 against a shield overspending its budget by 25 %."""
+    name, make, method, policy, E = case
+    run = run_shielded(_shielded(make, method, _ALPHA.get(name, 0.5)), _ALL_POLICIES[policy], E, seed=7, label=name)
+    assert_shield_sound(run)
+    twin = run_unshielded(make(), _ALL_POLICIES[policy], E, seed=7)
+    assert_can_fail(twin, E, run.claimed_risk)
+
+
+#: A robot among three obstacles placed around its start (pymunk, default scene: model = env).
+_NEAR_OBSTACLES = {"horizon": 10, "max_episode_steps": 10, "obstacle_starts": [[15, 2], [13, -4], [6, 5]]}
+
+
+@pytest.mark.shield_soundness
+def test_obstacle_shield_soundness():
+    """The obstacle shield against an agent that chases the nearest obstacle at full thrust
+    (unshielded: every episode touches one). Its budget is a supermartingale (the
+    re-linearisation only lowers row risks), so E[Y_tau] <= b_0 holds with slack; measured:
+    rate 0.43 vs 0.5, E[Y_tau] 0.55 ± 0.07 at 100 episodes (Y's spread is large here: a
+    touching step carries the risk of the remaining rows) — 600 episodes give power >= 0.9."""
+    env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0", **_NEAR_OBSTACLES), alpha=0.5)
+    run = run_shielded(env, chase_obstacle_policy, 600, seed=7, label="obstacles-chase")
+    assert_shield_sound(run)
+    twin = run_unshielded(gym.make("sreach_gym/StochasticObstacles-v0", **_NEAR_OBSTACLES), chase_obstacle_policy,
+                          200, seed=7)
+    assert_can_fail(twin, 200, run.claimed_risk)
+
+
+class _OverspendingShield(ChanceOpenShield):
+    """A broken shield: it reports the certificate 1 - b_0 but gives itself 1.25 b_0."""
+
+    def reset(self, x0, t=0):
+        info = super().reset(x0, t)
+        self.budget *= 1.25
+        return info
+
+
+class _UncarriedShield(ChanceOpenShield):
+    """A broken shield: every step gets the whole reset budget again (slack not carried)."""
+
+    def observe(self, x_next):
+        info = super().observe(x_next)
+        self.budget = max(self.budget, self.reset_risk)
+        info["shield/budget"] = self.budget
+        return info
+
+
+@pytest.mark.parametrize("broken", [_OverspendingShield, _UncarriedShield], ids=["overspend-25pct", "uncarried"])
+def test_a_broken_shield_fails_the_soundness_checks(broken):
+    """The soundness checks can fail: shields that overspend (1.25 b_0 at reset; the whole
+    reset budget at every step) claiming the same certificate fail them, and the same run
+    with the real shield passes."""
+    env = _shielded(_gym("sreach_gym/ChainOfIntegrators-v0", dim=2), "chance-open")
+    good = run_shielded(env, random_policy, 300, seed=3, label="chain2 random")
+    assert_shield_sound(good)
+    env.shield = broken(env.unwrapped.problem, 0.5)
+    bad = run_shielded(env, random_policy, 300, seed=3, label=f"chain2 random, {broken.__name__}")
+    assert bad.claimed_risk == pytest.approx(good.claimed_risk)
+    assert shield_failures(bad), bad.summary()
 
 
 def test_own_plan_is_never_changed():
@@ -178,15 +268,6 @@ def test_pickle_and_dummy_vec_env():
 
 
 # ----------------------------------------------------------------------------- chance-affine
-def test_soundness_chance_affine_chain():
-    # a short CCP at reset keeps the test fast; soundness never depends on the CCP's quality
-    env = ShieldWrapper(gym.make("sreach_gym/ChainOfIntegrators-v0", dim=2), method="chance-affine",
-                        alpha=0.8, reset_budget="alpha", ccp_options={"iter_max": 10})
-    E = 300
-    viol, cert, _ = run_episodes(env, adversarial_policy, E, seed=5)
-    assert binomial_interval(viol, E)[0] <= 1.0 - cert + 1e-12
-
-
 def test_chance_affine_own_plan_and_budget():
     from safety_filters.shields import ChanceAffineShield
     from sreach_gym.models import AffineController
@@ -273,24 +354,6 @@ def test_executed_action_callback_sac():
 
 
 # ----------------------------------------------------------------------------- obstacles
-def _chase(x, X, t, rng):
-    """Adversarial: accelerate at full thrust toward the nearest obstacle."""
-    d = X[np.argmin(np.linalg.norm(X[:, :2] - x[:2], axis=1)), :2] - x[:2]
-    return 2.0 * d / max(np.linalg.norm(d), 1e-9)
-
-
-def test_obstacle_shield_model_exact_soundness():
-    from safety_filters.shields.obstacles import ObstacleShield, simulate_model_exact
-
-    base = gym.make("sreach_gym/StochasticObstacles-v0", horizon=15, max_episode_steps=15).unwrapped
-    base.reset(seed=0)
-    sh = ObstacleShield(base.problem, base.obstacle_models, base.safe_separation, 0.8, reset_budget="alpha")
-    E = 60
-    viol, cert, _ = simulate_model_exact(sh, base.state, base.obstacle_states, _chase,
-                                         np.random.default_rng(0), episodes=E)
-    assert binomial_interval(viol, E)[0] <= 1.0 - cert + 1e-12
-
-
 def test_obstacle_wrapper_outputs():
     env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0", horizon=12, max_episode_steps=12),
                         reset_budget="alpha")

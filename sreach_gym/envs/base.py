@@ -283,6 +283,11 @@ class ReachEnv(LazyRendererMixin, gym.Env):
 
     def _init_rendering(self, plot_dims, axis_labels, render_size) -> None:
         n = self._n
+        #: a 1-D state is drawn against time (the tube sets as intervals at each step)
+        self._time_plot = n == 1 and plot_dims is None
+        if self._time_plot:
+            plot_dims = (0, 0)
+            axis_labels = axis_labels if axis_labels is not None else ("t", "x[0]")
         d = tuple(int(i) for i in (self.plot_dims if plot_dims is None else plot_dims))
         if len(d) != 2 or not all(0 <= i < n for i in d):
             raise ValueError(f"plot_dims: expected two state indices in [0, {n}), got {plot_dims!r}")
@@ -568,7 +573,12 @@ class ReachEnv(LazyRendererMixin, gym.Env):
 
     def _build_renderer(self) -> FrameRenderer:
         d = self.plot_dims
-        polys = [polygon_2d(T, d) for T in self.problem.tube]
+        if self._time_plot:  # T_k as the rectangle [k − 0.4, k + 0.4] × T_k
+            polys = [None if (V := polygon_2d(T, d)) is None else
+                     np.column_stack([k + np.array([-0.4, 0.4, 0.4, -0.4]), V[[0, 0, 2, 2], 1]])
+                     for k, T in enumerate(self.problem.tube)]
+        else:
+            polys = [polygon_2d(T, d) for T in self.problem.tube]
         self._tube_polygons = polys
         pts = [P for P in polys if P is not None]
         if pts:
@@ -623,6 +633,8 @@ class ReachEnv(LazyRendererMixin, gym.Env):
             self._renderer = self._build_renderer()
         d = list(self.plot_dims)
         traj = self._traj[: self._t + 1, d] if self._x is not None else np.zeros((0, 2))
+        if self._time_plot and self._x is not None:
+            traj = np.column_stack([np.arange(self._t + 1, dtype=float), traj[:, 0]])
         return self._renderer.frame(
             traj,
             title=self._render_title(),
