@@ -241,3 +241,162 @@ def terminal_ceiling_problem(horizon: int = 5, noise_std: float = 0.3):
     wide = Polytope.box([-20.0], [20.0])
     tube = TargetTube([Polytope.box([-0.1], [0.1])] + [wide] * (horizon - 1) + [Polytope.box([-20.0], [1.0])])
     return ReachProblem(sys_, tube, name="terminal-ceiling")
+
+
+# ============================================================================================
+# independent references for certificates (tests marked ``certificate``)
+# ============================================================================================
+# Nothing below calls safety_filters.reach.chance (or the compiled ProblemData): the Boole
+# bound and the Monte Carlo are recomputed from the lifted matrices (2.26), the stacked tube
+# and input rows and the disturbance's own mean and covariance, with numpy and
+# scipy.stats.norm, so a mutant of the certifier's tails, quantile or covariance factor
+# cannot move the reference with the certificate.
+@dataclass
+class IndependentBoole:
+    """Boole's bound (5.7) of a controller U = M W + d from x0, recomputed independently
+    (:func:`independent_boole`).
+
+    Attributes
+    ----------
+    state_tails, input_tails : per-row P{g_iᵀX > h_i} and P{p_jᵀU > q_j} (exact Gaussian
+        tails; deterministic rows 0 or 1)
+    exact : max(0, 1 − Σ tails), the exact Boole lower bound of P{X ∈ tube, U ∈ 𝒰^N}
+    pwa_floor : the least value a PWA-consistent certificate of accuracy η can report for
+        this controller (None without ``pwa_accuracy``): every random row's a-posteriori
+        risk is at most max(δ_lb, Φ̄(z_i − η)) (z_i = margin/σ, δ_lb = max(η/(10 L), 1e-8),
+        L the number of tube rows), because ℓ⁺ ≤ Φ⁻¹(1 − ·) + η on its domain (5.3)–(5.5)
+    """
+
+    state_tails: np.ndarray
+    input_tails: np.ndarray
+    exact: float
+    pwa_floor: float | None
+
+    @property
+    def risk(self) -> float:
+        return float(np.sum(self.state_tails) + np.sum(self.input_tails))
+
+
+def _controller_parts(problem, controller):
+    m, p, N = problem.input_dim, problem.disturbance_dim, problem.horizon
+    if controller is None:
+        return np.zeros((m * N, p * N)), np.zeros(m * N)
+    if hasattr(controller, "M") and hasattr(controller, "d"):
+        return np.asarray(controller.M, dtype=float), np.asarray(controller.d, dtype=float)
+    return np.zeros((m * N, p * N)), np.asarray(controller, dtype=float).reshape(-1)
+
+
+def _rows_tails(margin, sigma, det_tol):
+    """Exact tails per row with scipy (σ_i = 0: deterministic, 0 if margin ≥ −det_tol else 1)."""
+    margin, sigma = np.asarray(margin, float), np.asarray(sigma, float)
+    out = np.where(margin >= -det_tol, 0.0, 1.0)
+    rand = sigma > 0
+    out[rand] = stats.norm.sf(margin[rand] / sigma[rand])
+    return out, rand
+
+
+def independent_boole(problem, x0, controller=None, pwa_accuracy=None, det_tol: float = 1e-9) -> IndependentBoole:
+    r"""Boole's bound of U = M W + d (an AffineController, an open-loop vector or None)
+    from x0, from X = Ā x0 + H U + E W (2.26), W ~ N(1 ⊗ μ_w, I ⊗ Σ_w):
+
+    μ_X = Ā x0 + H(M μ_W + d) + E μ_W, cov X = K (I ⊗ Σ_w) Kᵀ with K = H M + E, and
+    P{g_iᵀX > h_i} = Φ̄((h_i − g_iᵀμ_X)/σ_i), σ_i² = g_iᵀ cov X g_i (2.27)–(2.28), (5.7); the
+    input rows P U ≤ q likewise (σ = 0 for open loop). ``pwa_accuracy`` η adds
+    :attr:`IndependentBoole.pwa_floor`.
+    """
+    Abar, H, E = problem.lifted()
+    G, h, _ = problem.tube_constraints()
+    P, q = problem.input_constraints()
+    dist = problem.system.disturbance
+    N = problem.horizon
+    M, d = _controller_parts(problem, controller)
+    mu_w, cov_w = np.asarray(dist.mean, float), np.asarray(dist.cov, float)
+    mu_W, cov_W = np.tile(mu_w, N), np.kron(np.eye(N), cov_w)
+    K = H @ M + E
+    mu_X = Abar @ np.asarray(x0, float) + H @ (M @ mu_W + d) + E @ mu_W
+    GK = G @ K
+    s_state = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", GK, cov_W, GK), 0.0))
+    st, rand = _rows_tails(h - G @ mu_X, s_state, det_tol)
+    if P.size:
+        PM = P @ M
+        s_in = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", PM, cov_W, PM), 0.0))
+        it, rand_in = _rows_tails(q - P @ (M @ mu_W + d), s_in, det_tol)
+    else:
+        s_in = it = np.zeros(0)
+        rand_in = np.zeros(0, dtype=bool)
+    exact = max(0.0, 1.0 - float(np.sum(st) + np.sum(it)))
+    floor = None
+    if pwa_accuracy is not None:
+        eta = float(pwa_accuracy)
+        delta_lb = max(eta / max(G.shape[0], 1) / 10.0, 1e-8)
+
+        def worst(tails, margin, sigma, rnd):
+            w = np.array(tails, dtype=float)
+            w[rnd] = np.maximum(delta_lb, stats.norm.sf(margin[rnd] / sigma[rnd] - eta - 1e-12))
+            return w
+
+        ws = worst(st, h - G @ mu_X, s_state, rand)
+        wi = worst(it, q - P @ (M @ mu_W + d), s_in, rand_in) if P.size else np.zeros(0)
+        floor = max(0.0, 1.0 - float(np.sum(ws) + np.sum(wi)))
+    return IndependentBoole(st, it, exact, floor)
+
+
+def assert_boole_certificate(value: float, ref: IndependentBoole, what: str, tol: float = 1e-9) -> None:
+    """A PWA certificate against the independent Boole bound of its own controller, two-sided:
+    ``ref.pwa_floor − tol ≤ value ≤ ref.exact + tol``. Above ``exact`` is a false certificate
+    (tails too light, quantile too low, covariance too small); below the floor the method lost
+    more than its PWA accuracy allows."""
+    assert value <= ref.exact + tol, (
+        f"{what}: certificate {value:.6f} above the independent exact Boole bound {ref.exact:.6f} of its "
+        f"own controller (a false certificate)")
+    if ref.pwa_floor is not None:
+        assert value >= ref.pwa_floor - tol, (
+            f"{what}: certificate {value:.6f} below the independent PWA floor {ref.pwa_floor:.6f} "
+            f"(exact Boole {ref.exact:.6f}): more lost than the PWA accuracy allows")
+
+
+def _factor(cov):
+    """A factor C with C Cᵀ = cov (numpy eigendecomposition; PSD, possibly singular)."""
+    lam, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    keep = lam > 1e-14 * max(float(lam[-1]), 1e-300)
+    return V[:, keep] * np.sqrt(lam[keep])
+
+
+def independent_mc(problem, x0, controller=None, n: int = 100_000, seed: int = 0, saturate: bool = False,
+                   chunk: int = 25_000):
+    """Monte Carlo of U = M W + d from x0 by the lifted matrices alone: X = Ā x0 + H U + E W
+    for ``n`` seeded draws of W (numpy's eigen-factor of the disturbance's covariance; one
+    matrix product per chunk). ``saturate`` clips U to 𝒰 (a box). Returns (in_tube,
+    input_violation) boolean arrays; x0 ∉ T_0 makes every sample unsafe."""
+    rng = np.random.default_rng(seed)
+    Abar, H, E = problem.lifted()
+    G, h, _ = problem.tube_constraints()
+    P, q = problem.input_constraints()
+    dist = problem.system.disturbance
+    N, p = problem.horizon, problem.disturbance_dim
+    M, d = _controller_parts(problem, controller)
+    C = _factor(np.asarray(dist.cov, float))
+    mu = np.asarray(dist.mean, float)
+    T0 = problem.tube[0]
+    in_t0 = bool(np.all(T0.A @ np.asarray(x0, float) <= T0.b + 1e-9))
+    if saturate:
+        iset = problem.system.input_set
+        assert np.all(np.count_nonzero(iset.A, axis=1) == 1), "saturate: 𝒰 must be a box"
+        lo, hi = iset.bounding_box()
+        lo, hi = np.tile(lo, N), np.tile(hi, N)
+    base = Abar @ np.asarray(x0, float)
+    ins, viol = [], []
+    for s in range(0, n, chunk):
+        k = min(chunk, n - s)
+        W = (mu + rng.standard_normal((k * N, C.shape[1])) @ C.T).reshape(k, N * p)
+        U = d + W @ M.T
+        v = np.any(U @ P.T > q + 1e-9, axis=1) if P.size else np.zeros(k, dtype=bool)
+        if saturate:
+            U = np.clip(U, lo, hi)
+        X = base + U @ H.T + W @ E.T
+        ins.append(np.all(X @ G.T <= h, axis=1) & in_t0)
+        viol.append(v)
+    return np.concatenate(ins), np.concatenate(viol)
+
+
+__all__ += ["IndependentBoole", "independent_boole", "assert_boole_certificate", "independent_mc", "mc_se"]

@@ -37,10 +37,6 @@ from agents import (
 
 ENV = "sreach_gym/CwhRendezvous-v0"
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
-HAS_SHIELD = hasattr(safety_filters, "ShieldWrapper")
-needs_shield = pytest.mark.skipif(
-    not HAS_SHIELD, reason="safety_filters.ShieldWrapper is not in this build (the shield layer, issue 7)"
-)
 
 
 # ------------------------------------------------------------------------------- envs
@@ -109,7 +105,6 @@ def test_train_tiny_unshielded(algo, tmp_path):
     model.get_env().close()  # closes the Monitor CSV files
 
 
-@needs_shield
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_train_tiny_shielded(algo, tmp_path):
     kw = {"n_steps": 32, "batch_size": 64} if algo == "ppo" else {"learning_starts": 50, "batch_size": 32}
@@ -157,7 +152,6 @@ def test_tensorboard_log_is_honoured(tmp_path):
         train(ENV, total_timesteps=16, tensorboard=False, tensorboard_log=str(tb))
 
 
-@needs_shield
 def test_executed_action_callback_converts_the_replay_buffer():
     import gymnasium as gym
     from stable_baselines3 import PPO, SAC
@@ -176,7 +170,6 @@ def test_executed_action_callback_converts_the_replay_buffer():
     venv.close()
 
 
-@needs_shield
 def test_record_video_of_a_shielded_episode(tmp_path):
     from moviepy import VideoFileClip
 
@@ -213,7 +206,18 @@ def test_clopper_pearson_and_violation_flag():
     assert not summarize_episodes(_records(100, 0, float("nan"))).guarantee_violated
 
 
+@pytest.mark.certificate
 def test_evaluate_row_fields_random_and_certified():
+    """The row's fields; its interval is Clopper–Pearson's at 95 % by the defining property
+    (binomial tails); the ``"certified"`` policy's certificates are the chance-open bounds of
+    the episodes' starts, each within the PWA slack of the independent Boole bound of its plan
+    (tests/soundness.py), and the safety rate is not below their mean beyond z·SE (z = 3.09,
+    n = 150 episodes)."""
+    import gymnasium as gym
+
+    from safety_filters.reach import sreach_point
+    from soundness import assert_boole_certificate, assert_mc_lower_bound, independent_boole
+
     row = evaluate_certified_safety(ENV, "random", episodes=40, seed=5)
     d = row.as_dict()
     assert tuple(d) == ROW_FIELDS
@@ -221,22 +225,47 @@ def test_evaluate_row_fields_random_and_certified():
               "guarantee_violated", "success_rate", "mean_return", "intervention_rate", "shield_ms_per_step"):
         assert k in d
     assert d["episodes"] == 40 and d["certificate_mean"] is None and d["intervention_rate"] is None
-    assert d["safety_ci_low"] <= d["safety_rate"] <= d["safety_ci_high"]
+    k, n = row.safe_episodes, row.episodes
+    assert d["safety_rate"] == k / n
+    # Clopper–Pearson by its definition: P{Bin(n, lo) >= k} = P{Bin(n, hi) <= k} = 0.025
+    # (lo = 0 when k = 0, hi = 1 when k = n)
+    if k == 0:
+        assert d["safety_ci_low"] == 0.0
+    else:
+        assert stats.binom.sf(k - 1, n, d["safety_ci_low"]) == pytest.approx(0.025, rel=1e-6)
+    if k == n:
+        assert d["safety_ci_high"] == 1.0
+    else:
+        assert stats.binom.cdf(k, n, d["safety_ci_high"]) == pytest.approx(0.025, rel=1e-6)
     json.dumps(d)  # JSON-ready
     again = evaluate_certified_safety(ENV, "random", episodes=40, seed=5, n_envs=3)  # same seeds, other batching
     assert again.safe_episodes == row.safe_episodes and again.mean_return == pytest.approx(row.mean_return)
 
-    cert = evaluate_certified_safety(ENV, "certified", episodes=150, seed=0, keep_trajectories=3)
+    cert = evaluate_certified_safety(ENV, "certified", episodes=150, seed=0, keep_trajectories=150)
     assert 0.5 < cert.certificate_mean <= 1.0 and cert.certificate_min <= cert.certificate_mean
     assert not cert.guarantee_violated and cert.certified_fraction == 1.0
-    assert len(cert.trajectories) == 3 and cert.trajectories[0].shape[1] == 4
+    assert len(cert.trajectories) == 150 and cert.trajectories[0].shape[1] == 4
+    problem = gym.make(ENV).unwrapped.problem
+    certs = []
+    for traj in cert.trajectories:  # the plan each episode ran, recomputed from its start
+        r = sreach_point(problem, traj[0], "chance-open")
+        ref = independent_boole(problem, traj[0], r.controller, pwa_accuracy=1e-3)
+        assert_boole_certificate(r.probability, ref, "certified policy's chance-open plan")
+        assert abs(r.extra["boole_exact"] - ref.exact) <= 1e-10 + 1e-6 * ref.risk
+        certs.append(r.probability)
+    assert np.mean(certs) == pytest.approx(cert.certificate_mean, abs=1e-9)
+    assert min(certs) == pytest.approx(cert.certificate_min, abs=1e-9)
+    assert_mc_lower_bound(cert.certificate_mean, cert.safety_rate, cert.episodes, "certified policy's episodes")
 
     zero = evaluate_certified_safety(ENV, lambda obs: np.zeros(2), episodes=10, seed=0)
     assert zero.policy == "<lambda>" and zero.episodes == 10
 
 
-@needs_shield
+@pytest.mark.certificate
 def test_evaluate_shielded_random_keeps_certificate():
+    """A shielded random agent: the reset certificates against the episodes — the Clopper–
+    Pearson upper end (95 %, n = 150) of the safety rate is not below their mean. (The
+    budget-martingale checks with stated power are tests/test_shields.py's.)"""
     row = evaluate_certified_safety(ENV, "random", shield="chance-open", episodes=150, seed=0)
     assert row.certificate_mean is not None and 0.0 < row.certificate_mean <= 1.0
     assert row.intervention_rate is not None and row.intervention_rate > 0.0
@@ -244,7 +273,6 @@ def test_evaluate_shielded_random_keeps_certificate():
     assert not row.guarantee_violated, row.as_dict()
 
 
-@needs_shield
 def test_evaluate_script_writes_row(tmp_path):
     out = tmp_path / "out.json"
     csv_out = tmp_path / "out.csv"

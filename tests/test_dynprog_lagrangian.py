@@ -10,6 +10,24 @@ at the coarse nodes (``test_dp_refinement_is_small`` asserts <= GRID_ERR), so th
 set comparisons is within ~0.035 of V*. For the §5.8.1 DI (σ = 0.1) at h = 0.05 the DP is
 within ~0.007 of Monte Carlo of its own greedy policy. GRID_ERR = 0.05 covers both, and the
 same margin is used for level-set containment (compare with the DP level set at α ± ε).
+
+Tighter, measured references where the guarantee itself is far from the values (tests
+marked ``certificate``: a Lagrangian set's claim against the DP, a second method, and Monte
+Carlo):
+
+* DP_DI_ERR = 0.01: the §5.8.1 DP (h = 0.05) at the four test points differs from the
+  h = 0.025 DP by ≤ 0.0046, so its first-order error is ≤ 2 × 0.0046 ≈ 0.009; the measured
+  |DP − MC of its greedy policy| is 0.002–0.006.
+* DP_LAG_ERR = 1e-3: on the lag-under sets the h = 0.025 and h = 0.05 DPs differ by
+  ≤ 3.5e-4 (V is flat there), so the h = 0.025 DP is within 1e-3 of V*.
+* LAG_UNDER_DP_FLOOR: lag-under(0.8) is conservative on this problem — the DP's minimum over
+  its vertices and 300 uniform points is 0.9938 (ellipsoid) / 0.9988 (polytope). The guarantee
+  (≥ α) cannot tell a wrong bounded set from a right one here (even α = 0.05's far smaller set
+  has DP ≥ 0.865 > 0.8), so the sets are also held to floors 0.99 / 0.995 a little below the
+  measured minima, which lag-under with the bounded set of α = 0.5 (0.9746 / 0.9902) misses.
+
+Monte Carlo margins: z = Z_LEVEL = 3.09 (one-sided level 1e-3 per check) standard errors
+sqrt(max(p(1 − p), 1/n)/n), n stated per test.
 """
 
 import math
@@ -23,8 +41,13 @@ from safety_filters.reach.dynprog import dynprog_memory_estimate, sreach_dynprog
 from safety_filters.reach.interpolate import interpolate_set, interpolation_weight
 from safety_filters.reach.lagrangian import bounded_disturbance_set, lag_over, lag_under
 
+from soundness import Z_LEVEL, assert_close_to_reference, assert_mc_lower_bound, mc_se
+
 GRID_ERR = 0.05
 ALPHA = 0.8
+DP_DI_ERR = 0.01
+DP_LAG_ERR = 1e-3
+LAG_UNDER_DP_FLOOR = {"ellipsoid": 0.99, "polytope": 0.995}
 
 
 @pytest.fixture(scope="module")
@@ -79,13 +102,15 @@ def test_dp_monotone_for_viability(dp_lag):
 
 
 def test_dp_value_vs_monte_carlo_of_greedy_policy(dp_di):
+    """The DP value (an approximation of V*, not a certificate) against MC of its own greedy
+    policy, two-sided: |V_h − p̂| ≤ DP_DI_ERR + z·SE (n = 20 000, z = 3.09). The greedy policy
+    is feasible (p ≤ V*) and nearly optimal for V_h (p ≈ V_h), so the gap is the grid error."""
     pts = [[0.0, 0.0], [0.3, 0.2], [-0.5, 0.5], [0.6, -0.6]]
+    n = 20_000
     for i, x0 in enumerate(pts):
         v = dp_di.value(0, x0)
-        p, se = dp_di.simulate_greedy(x0, 20000, rng=100 + i)
-        assert v <= p + 3 * se + GRID_ERR, (x0, v, p, se)
-        # the greedy policy is feasible, so its value cannot exceed V* ≈ DP (+ grid error)
-        assert p <= v + 3 * se + GRID_ERR, (x0, v, p, se)
+        p, _ = dp_di.simulate_greedy(x0, n, rng=100 + i)
+        assert_close_to_reference(v, p, DP_DI_ERR + Z_LEVEL * mc_se(p, n), f"DP value at {x0} vs greedy MC")
 
 
 def test_dp_refinement_is_small(di_lag, dp_lag):
@@ -98,20 +123,38 @@ def test_dp_refinement_is_small(di_lag, dp_lag):
 
 
 def test_dp_level_set(dp_lag):
-    L = dp_lag.level_set(ALPHA)
-    V = L.vertices()
-    assert np.all(dp_lag.value(0, V) >= ALPHA - 1e-9)  # hull of nodes with V0 >= alpha
-    assert dp_lag.level_set(1.0).is_empty() or np.all(dp_lag.values[0] <= 1.0)
+    """``level_set(a)`` is the hull of the grid nodes with V0 ≥ a (its definition): its
+    vertices are such nodes, it contains all of them, and it is empty exactly when there are
+    none (a = 1.0 here: cells whose transition mass rounds to 1 reach it)."""
+    G = dp_lag.grid_points
+    V0 = dp_lag.values[0].reshape(-1)
+    for a in (ALPHA, 0.999, 1.0):
+        L = dp_lag.level_set(a)
+        nodes = G[V0 >= a]
+        assert L.is_empty() == (nodes.shape[0] == 0), a
+        if nodes.shape[0]:
+            V = L.vertices()
+            dist = np.min(np.linalg.norm(V[:, None, :] - nodes[None, :, :], axis=2), axis=1)
+            assert np.all(dist <= 1e-9), a  # every vertex is a node with V0 >= a
+            assert np.all(dp_lag.value(0, V) >= a - 1e-9)
+            assert np.all(L.contains(nodes, tol=1e-9))
+    assert dp_lag.level_set(0.999).issubset(dp_lag.level_set(ALPHA))
 
 
 # ------------------------------------------------------------------------------- Lagrangian
+@pytest.mark.certificate
 @pytest.mark.parametrize("bs", ["ellipsoid", "polytope"])
 def test_lag_under_inside_dp_level_set(lag_sets, dp_lag, bs):
+    """lag-under(0.8) ⊆ ℒ(0.8) against the DP (a second method): the DP at its vertices and
+    300 uniform points is ≥ α − DP_LAG_ERR and ≥ LAG_UNDER_DP_FLOOR (module docstring); the
+    set lies in the DP level set at α − GRID_ERR and its recursion sets in the tube."""
     r = lag_sets[("under", bs)]
     assert r.status == "ok" and not r.polytope.is_empty()
     P = r.polytope
     X = np.vstack([P.vertices(), P.sample_uniform(300, rng=1)])
-    assert np.all(dp_lag.value(0, X) >= ALPHA - GRID_ERR)
+    vals = dp_lag.value(0, X)
+    assert np.all(vals >= ALPHA - DP_LAG_ERR)
+    assert vals.min() >= LAG_UNDER_DP_FLOOR[bs], (bs, vals.min())
     # ... and inside the DP level set at alpha - eps (the hull of nodes)
     assert np.all(dp_lag.level_set(ALPHA - GRID_ERR).contains(X, tol=1e-9))
     # the recursion sets lie in the target tube
@@ -123,6 +166,9 @@ def test_lag_under_inside_dp_level_set(lag_sets, dp_lag, bs):
 
 @pytest.mark.parametrize("bs", ["ellipsoid", "polytope"])
 def test_dp_level_set_inside_lag_over(lag_sets, dp_lag, bs):
+    """lag-over(0.8) ⊇ ℒ(0.8) against the DP (a second method): every node with V0 ≥ α + GRID_ERR
+    (and the DP level set there) is inside; lag-under ⊆ lag-over. (lag-over reports no
+    certified value — its vertex bounds are NaN — so this is not marked ``certificate``.)"""
     r = lag_sets[("over", bs)]
     assert r.status == "ok"
     G = dp_lag.grid_points
@@ -134,12 +180,18 @@ def test_dp_level_set_inside_lag_over(lag_sets, dp_lag, bs):
     assert lag_sets[("under", bs)].polytope.issubset(r.polytope)
 
 
+@pytest.mark.certificate
 def test_lag_under_sound_by_monte_carlo(lag_sets, dp_lag):
-    # an independent check: the DP's greedy policy from lag-under vertices reaches >= alpha
+    """From lag-under vertices the DP's greedy policy (MC, n = 20 000, z = 3.09) reaches ≥ α and
+    ≥ the conservatism floor, and its MC agrees with the DP value there two-sided within
+    DP_LAG_ERR + z·SE (the MC estimates the policy's value, which the DP computes)."""
+    n = 20_000
     V = lag_sets[("under", "ellipsoid")].polytope.vertices()
     for i, x0 in enumerate(V[:4]):
-        p, se = dp_lag.simulate_greedy(x0, 4000, rng=i)
-        assert p >= ALPHA - 3 * se - GRID_ERR
+        p, _ = dp_lag.simulate_greedy(x0, n, rng=i)
+        assert_mc_lower_bound(LAG_UNDER_DP_FLOOR["ellipsoid"], p, n, f"greedy MC from lag-under vertex {x0}")
+        assert_close_to_reference(p, dp_lag.value(0, x0), DP_LAG_ERR + Z_LEVEL * mc_se(p, n),
+                                  f"greedy MC vs DP at lag-under vertex {x0}")
 
 
 def test_lag_empty_intermediate_set_is_a_status(di):
@@ -150,29 +202,46 @@ def test_lag_empty_intermediate_set_is_a_status(di):
     assert lag_over(di, 1.0).status == "ok"
 
 
+@pytest.mark.certificate
 def test_bounded_sets_have_their_probability():
-    g = Gaussian(np.zeros(2), np.diag([1e-3, 4e-3]))
+    """The bounded disturbance sets of the Lagrangian methods carry their probability: the
+    box's exact Gaussian mass (scipy, independent coordinates) is in [0.9, 0.905] (the
+    bisection's slack), the ellipsoid's shape is χ²₂⁻¹(0.9) Σ (exact mass 0.9), and an
+    independent MC of it (numpy, n = 100 000) is within z·SE = 3.09 SE of 0.9."""
+    from scipy.stats import chi2, norm
+
+    cov = np.diag([1e-3, 4e-3])
+    g = Gaussian(np.zeros(2), cov)
     box = bounded_disturbance_set(g, 0.9, "polytope")
     lo, hi = box.bounding_box()
-    from scipy.stats import norm
-
-    sd = np.sqrt([1e-3, 4e-3])
+    sd = np.sqrt(np.diag(cov))
     prob = np.prod(norm.cdf(hi / sd) - norm.cdf(lo / sd))
     assert prob >= 0.9 and prob <= 0.9 + 5e-3
     E = bounded_disturbance_set(g, 0.9, "ellipsoid")
-    W = g.sample(20000, rng=3)
-    assert abs(np.mean(E.contains(W)) - 0.9) < 0.01
+    np.testing.assert_allclose(E.center, 0.0, atol=1e-15)
+    np.testing.assert_allclose(E.shape, chi2.ppf(0.9, 2) * cov, rtol=1e-9)
+    n = 100_000
+    W = np.random.default_rng(3).multivariate_normal(np.zeros(2), cov, size=n)
+    p = float(np.mean(E.contains(W)))
+    assert_close_to_reference(p, 0.9, Z_LEVEL * mc_se(0.9, n), "MC mass of the chi-square ellipsoid")
 
 
 # ------------------------------------------------------------------------------- interpolation
+@pytest.mark.certificate
 def test_interpolation_is_underapproximative(di_lag, dp_lag):
+    """Thm. 8 interpolation of lag-under(0.6) and lag-under(0.95) at β = 0.8 against the DP:
+    its vertices have DP ≥ β − DP_LAG_ERR, and — since it lies inside K(0.6) and V* is
+    log-concave (so quasi-concave: its minimum over a polytope is at a vertex) — ≥ the DP
+    minimum over K(0.6)'s vertices − DP_LAG_ERR; it is inside lag-over(β)."""
     a1, a2, beta = 0.6, 0.95, ALPHA
     K1, K2 = lag_under(di_lag, a1).polytope, lag_under(di_lag, a2).polytope
     Kb = interpolate_set(K1, a1, K2, a2, beta)
     th = interpolation_weight(a1, a2, beta)
     assert math.isclose(a1**th * a2 ** (1 - th), beta)
     V = Kb.vertices()
-    assert np.all(dp_lag.value(0, V) >= beta - GRID_ERR)
+    vals = dp_lag.value(0, V)
+    assert np.all(vals >= beta - DP_LAG_ERR)
+    assert vals.min() >= dp_lag.value(0, K1.vertices()).min() - DP_LAG_ERR
     assert Kb.issubset(lag_over(di_lag, beta).polytope)
     # contains the hull of Thm. 8 for a pairing of the vertices, and K(a2) ⊆ ... ⊆ K(a1) here
     assert K2.issubset(Kb) and Kb.issubset(K1)

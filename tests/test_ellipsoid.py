@@ -89,7 +89,8 @@ def test_validation_names_the_indefinite_part():
 
 
 def test_support_against_cvxpy():
-    cp = pytest.importorskip("cvxpy")
+    import cvxpy as cp  # a dependency of the project (pyproject.toml): missing must fail, not skip
+
     rng = np.random.default_rng(3)
     G = rng.standard_normal((3, 3))
     E = Ellipsoid(rng.standard_normal(3), G @ G.T + 0.2 * np.eye(3))

@@ -319,33 +319,25 @@ def test_generic_reach_env_from_any_problem():
 
 
 # ---------------------------------------------------------------------------------- soundness
-def _open_loop_controller(problem, x0):
-    """chance-open from [B] when available; else a bounded least-squares plan to the target."""
-    try:
-        from safety_filters.reach import sreach_point
-
-        res = sreach_point(problem, x0, method="chance-open")
-        if res.controller is not None and np.all(np.isfinite(res.controller.d)):
-            return np.asarray(res.controller.d, dtype=float), "chance-open"
-    except Exception:  # noqa: BLE001 - the upper layer is optional for this test
-        pass
-    from scipy.optimize import lsq_linear
-
-    Abar, H, _ = problem.lifted()
-    n, N, m = problem.state_dim, problem.horizon, problem.input_dim
-    lo, hi = problem.tube[N].bounding_box()
-    w = np.maximum(hi - lo, 1e-9)
-    A = np.vstack([H[-n:] / w[:, None], 1e-3 * np.eye(m * N)])
-    b = np.concatenate([((lo + hi) / 2 - Abar[-n:] @ x0) / w, np.zeros(m * N)])
-    ulo, uhi = problem.system.input_set.bounding_box()
-    return lsq_linear(A, b, bounds=(np.tile(ulo, N), np.tile(uhi, N))).x, "least-squares"
-
-
+@pytest.mark.certificate
 def test_cwh_in_tube_rate_matches_simulator():
+    """The CWH env played with the chance-open plan from x0 = (−0.75, −0.75, 0, 0) (2000
+    episodes) against the shared simulator (100 000 samples), two-sided within 3.09 SE of the
+    difference; the plan's certificate against both (MC ≥ bound − z·SE, z = Z_LEVEL = 3.09) and
+    against the independent Boole bound of the plan (two-sided with the PWA slack,
+    tests/soundness.py), which the result's ``boole_exact`` equals."""
+    from safety_filters.reach import sreach_point
+    from soundness import Z_LEVEL, assert_boole_certificate, assert_mc_lower_bound, independent_boole
+
     env = gym.make("sreach_gym/CwhRendezvous-v0")
     problem = env.unwrapped.problem
     x0 = np.array([-0.75, -0.75, 0.0, 0.0])
-    U, _ = _open_loop_controller(problem, x0)
+    res = sreach_point(problem, x0, method="chance-open")
+    assert res.success and res.is_lower_bound, res.message
+    U = np.asarray(res.controller.d, dtype=float)
+    ref = independent_boole(problem, x0, res.controller, pwa_accuracy=1e-3)
+    assert_boole_certificate(res.probability, ref, "CWH chance-open plan")
+    assert abs(res.extra["boole_exact"] - ref.exact) <= 1e-10 + 1e-6 * ref.risk, (res.extra["boole_exact"], ref.exact)
     N, m = problem.horizon, problem.input_dim
     plan = U.reshape(N, m)
     episodes, inside = 2000, 0
@@ -362,7 +354,9 @@ def test_cwh_in_tube_rate_matches_simulator():
     p_sim = sim.probability
     sigma = np.sqrt(max(p_sim * (1 - p_sim), 1e-4) * (1 / episodes + 1 / 100_000))
     assert 0.05 < p_sim < 0.999  # a non-trivial check
-    assert abs(p_env - p_sim) <= 3 * sigma, (p_env, p_sim, sigma)
+    assert abs(p_env - p_sim) <= Z_LEVEL * sigma, (p_env, p_sim, sigma)
+    assert_mc_lower_bound(res.probability, p_env, episodes, "CWH env episodes")
+    assert_mc_lower_bound(res.probability, p_sim, 100_000, "CWH simulator")
 
 
 # ---------------------------------------------------------------------------------- obstacles

@@ -25,8 +25,6 @@ from sreach_cli import demo as demo_cli
 from sreach_cli import train as train_cli
 
 ENV = "sreach_gym/CwhRendezvous-v0"
-needs_shield = pytest.mark.skipif(not hasattr(safety_filters, "ShieldWrapper"),
-                                  reason="safety_filters.ShieldWrapper is not in this build")
 
 
 # ------------------------------------------------------------------------- intervention penalty
@@ -48,7 +46,6 @@ def _twins(penalty, cost):
     return plain, paid
 
 
-@needs_shield
 def test_penalty_wrapper_reward_is_reward_minus_the_price_of_the_override():
     lam, c = 0.7, 0.05
     plain, paid = _twins(lam, c)
@@ -80,7 +77,6 @@ def test_penalty_wrapper_reward_is_reward_minus_the_price_of_the_override():
     assert seen[True] and seen[False]  # both branches were exercised
 
 
-@needs_shield
 def test_penalty_wrapper_refuses_bad_weights_and_a_missing_shield():
     env = gym.make(ENV)
     with pytest.raises(ValueError, match="intervention_penalty: expected a finite number >= 0"):
@@ -98,7 +94,6 @@ def test_penalty_wrapper_refuses_bad_weights_and_a_missing_shield():
     assert accepted.step_penalty(info) == {PENALTY_KEY: 0.0, DISTANCE_KEY: 0.0}
 
 
-@needs_shield
 def test_shield_aware_training_logs_the_penalty_and_records_it(tmp_path):
     model = train(ENV, "ppo", shield="chance-open", total_timesteps=64, seed=0, log_dir=str(tmp_path), n_envs=2,
                   n_steps=16, batch_size=32, intervention_penalty=0.5, intervention_cost=0.1)
@@ -147,7 +142,6 @@ def _two_envs(terminate):
     return venv
 
 
-@needs_shield
 @pytest.mark.parametrize("terminate", [True, False])
 def test_cost_wrapper_charges_lambda_once_per_violating_episode(terminate):
     """r − λ c with c = 1 on the first unsafe step only, whatever terminate_on_violation says."""

@@ -329,7 +329,15 @@ def test_target_capture_reproduces_dissertation(case):
     decimals = len(str(ref["probability"]).split(".")[1])
     assert abs(res.probability - ref["probability"]) <= 0.5 * 10.0**-decimals
     assert abs(res.mc_probability - res.probability) <= MARGIN_SE * res.mc_standard_error
-    assert res.seconds < 30.0
+    # what the grid search + gradient refinement of (3.51) must find (instead of a time bound):
+    # the best τ, and at τ* no point of the reach set (its vertices and 400 uniform points,
+    # evaluated by an OccupancyFunction of its own) with a higher CapturePr
+    assert res.probability == max(s.probability for s in res.steps)
+    step = next(s for s in res.steps if s.tau == res.tau)
+    goal = prob["target"].with_shape(prob["target"].shape.reflect())
+    phi = OccupancyFunction(goal, res.tau)
+    Y = np.vstack([step.reach_set.vertices(), step.reach_set.sample_uniform(400, rng=0)])
+    assert np.max(phi(Y)) <= res.probability + 1e-6
     # the capture position is feasible
     assert robot_reach_set(prob["robot"], prob["robot_x0"], res.tau).contains(res.position, tol=1e-9)
     if case == "exponential":

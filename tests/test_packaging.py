@@ -41,3 +41,28 @@ def test_console_commands_are_declared():
     for name in COMMANDS:
         module, func = scripts[name].split(":")
         assert callable(getattr(importlib.import_module(module), func))
+
+
+#: Import name of every dependency (pyproject.toml: dependencies and the dev / distributed
+#: extras that ``make test`` installs). The tests use them unguarded — no importorskip, no
+#: skipif — so a packaging regression fails here by name instead of skipping tests silently.
+IMPORTS = {
+    "numpy": "numpy", "scipy": "scipy", "cvxpy": "cvxpy", "clarabel": "clarabel", "highspy": "highspy",
+    "scikit-learn": "sklearn", "gymnasium": "gymnasium", "stable-baselines3": "stable_baselines3",
+    "torch": "torch", "pymunk": "pymunk", "matplotlib": "matplotlib", "tqdm": "tqdm",
+    "tensorboard": "tensorboard", "moviepy": "moviepy", "pytest": "pytest", "hypothesis": "hypothesis",
+    "ray": "ray", "dask": "dask.distributed",
+}
+
+
+def test_every_declared_dependency_is_installed_and_importable():
+    import re
+
+    declared = set()
+    for req in md.requires("sreach-gym") or ():
+        name = re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)", req).group(1).lower()
+        declared.add(name)
+    assert declared == set(IMPORTS), (sorted(declared - set(IMPORTS)), sorted(set(IMPORTS) - declared))
+    for dist, module in IMPORTS.items():
+        assert md.version(dist)  # the distribution is installed
+        importlib.import_module(module)

@@ -1,27 +1,46 @@
 """Chance-constrained point methods: chance-open (5.15), chance-affine (5.8)/(5.11), -uni.
 
-Every certificate is checked by Monte Carlo with a stated margin: certificate ≤ MC + 3σ,
-σ = sqrt(max(p(1−p), 0.25/n)/n) (the simulator's standard error).
+Every certificate (tests marked ``certificate``) is checked against references that do not
+go through ``safety_filters.reach.chance`` (tests/soundness.py):
+
+* the independent Boole bound of the returned controller (5.7), recomputed with numpy and
+  ``scipy.stats.norm`` from the lifted matrices (2.26), the stacked tube and the
+  disturbance's own mean and covariance: a PWA certificate lies between that exact bound
+  minus the PWA slack (per random row at most max(δ_lb, Φ̄(z_i − η)) − Φ̄(z_i), η the PWA
+  accuracy, δ_lb = max(η/(10 L), 1e-8)) and the exact bound itself (two-sided; above it is
+  a false certificate); ``extra["boole_exact"]`` equals it (to 1e-10 + 1e-6 × its risk);
+* an independent Monte Carlo (X = Ā x0 + H U + E W for n seeded draws, one matrix product):
+  MC ≥ certificate − z·SE, z = Z_LEVEL = 3.09 (one-sided level 1e-3 per check),
+  SE = sqrt(max(p(1 − p), 1/n)/n);
+* SReachTools' published CWH numbers (sreachtools.md §5.1), two-sided to their rounding.
 
 Affine controllers: the certificate 1 − Σα − Σβ bounds the probability of the event
 {X ∈ tube and U ∈ 𝒰^N} of the *unsaturated* affine controller, because on that event the
 saturated and unsaturated loops coincide (disturbance feedback); so it must be ≤ both the MC
-estimate of that joint event (``validate(saturate=False)``: ``in_tube & ~input_violation``)
-and the MC safety of the saturated loop (``validate(saturate=True)``). Both are checked. The
-SReachTools/Thm. 11 value 1 − Σα/(1 − Δ_U) bounds the conditional probability
-P{X ∈ tube | U ∈ 𝒰^N}; it is checked against that conditional MC estimate.
+estimate of that joint event (``in_tube & ~input_violation``) and the MC safety of the
+saturated (clipped) loop. Both are checked. The SReachTools/Thm. 11 value 1 − Σα/(1 − Δ_U)
+bounds the conditional probability P{X ∈ tube | U ∈ 𝒰^N}; it is checked against that
+conditional MC estimate.
 """
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
+from scipy import stats
 
 from sreach_gym.models import Gaussian, LinearSystem, Polytope, ReachProblem, TargetTube, problems
 from safety_filters.reach import Status, sreach_point
 from safety_filters.reach import chance_affine, chance_open
+from soundness import (
+    Z_LEVEL,
+    assert_boole_certificate,
+    assert_close_to_reference,
+    assert_mc_lower_bound,
+    independent_boole,
+    independent_mc,
+    mc_se,
+)
 from safety_filters.reach.chance import (
     ChanceOpenLP,
     boole_risk,
@@ -35,30 +54,47 @@ from safety_filters.reach.chance import (
 CWH_X0 = np.array([-0.75, -0.75, 0.0, 0.0])
 
 
-def _se(p, n):
-    return float(np.sqrt(max(p * (1 - p), 0.25 / n) / n))
+PWA_ACCURACY = 1e-3  # every method's default η
 
 
-def _check_mc(result, n, seed):
-    """Assert the certificate against MC (see module docstring); return the MC values."""
+def _check_certificate(result, n, seed):
+    """Assert a chance certificate against its independent references (module docstring);
+    return the independent Monte Carlo safety (saturated loop for affine feedback)."""
     if result.controller is None:
         assert result.probability == 0.0
         return None
-    if result.method == "chance-open":
-        sim = result.validate(n, rng=seed)
-        assert not np.any(sim.input_violation)
-        assert result.probability <= sim.probability + 3 * sim.standard_error, (result, sim.probability)
-        return sim.probability
-    sat = result.validate(n, rng=seed, saturate=True)
-    raw = result.validate(n, rng=seed, saturate=False)
-    joint = float(np.mean(raw.in_tube & ~raw.input_violation))
-    assert result.probability <= sat.probability + 3 * sat.standard_error, (result, sat.probability)
-    assert result.probability <= joint + 3 * _se(joint, n), (result, joint)
-    ok = ~raw.input_violation
+    what = f"{result.method} ({result.problem.name})"
+    prob, x0 = result.problem, result.x0
+    ref = independent_boole(prob, x0, result.controller, pwa_accuracy=PWA_ACCURACY)
+    if result.method == "chance-affine-uni":
+        # min(p − Δ, exact Boole of the returned controller): at most the exact bound, at least
+        # the bisection's level p − Δ (its exact Boole value was checked ≥ p − Δ − 1e-6)
+        assert result.probability <= ref.exact + 1e-9, (what, result.probability, ref.exact)
+        level = result.extra["safety_level"] - result.extra["input_violation_level"]
+        assert result.probability >= min(level, ref.exact) - 1e-6, (what, result.probability, level)
+    else:
+        assert_boole_certificate(result.probability, ref, what)
+    assert_close_to_reference(result.extra["boole_exact"], ref.exact, 1e-10 + 1e-6 * ref.risk,
+                              f"{what}: extra['boole_exact']")
+    if result.controller.is_open_loop:
+        ins, viol = independent_mc(prob, x0, result.controller, n, seed)
+        assert not np.any(viol)
+        mc = float(np.mean(ins))
+        assert_mc_lower_bound(result.probability, mc, n, what)
+        return mc
+    raw_in, raw_viol = independent_mc(prob, x0, result.controller, n, seed)
+    joint = float(np.mean(raw_in & ~raw_viol))
+    assert_mc_lower_bound(result.probability, joint, n, f"{what}, joint event X in tube and U in U^N")
+    mc = None
+    if np.all(np.count_nonzero(prob.system.input_set.A, axis=1) == 1):  # a box: clipping saturates
+        sat_in, _ = independent_mc(prob, x0, result.controller, n, seed, saturate=True)
+        mc = float(np.mean(sat_in))
+        assert_mc_lower_bound(result.probability, mc, n, f"{what}, saturated loop")
+    ok = ~raw_viol
     if "thm11_bound" in result.extra and ok.sum() > 1000:
-        cond = float(np.mean(raw.in_tube[ok]))
-        assert result.extra["thm11_bound"] <= cond + 3 * _se(cond, int(ok.sum()))
-    return sat.probability
+        cond = float(np.mean(raw_in[ok]))
+        assert_mc_lower_bound(result.extra["thm11_bound"], cond, int(ok.sum()), f"{what}, Thm. 11 (conditional)")
+    return mc
 
 
 @pytest.fixture(scope="module")
@@ -69,22 +105,32 @@ def cwh():
 # ------------------------------------------------------------------------------------------
 # building blocks
 # ------------------------------------------------------------------------------------------
+@pytest.mark.certificate
 @pytest.mark.parametrize("acc", [1e-5, 1e-4, 1e-3, 1e-2])
 def test_pwa_overapproximates_quantile(acc):
-    # SReachTools' computeNormCdfInvOverApproxTest: n_lin = 10, max_delta = 0.2
+    """ℓ⁺ ≥ Φ⁻¹(1 − ·) with error ≤ η (5.2)–(5.5), against scipy's quantile, and its inverse
+    (the per-row risk every a-posteriori certificate is made of) ≥ scipy's exact tail.
+
+    SReachTools' computeNormCdfInvOverApproxTest (n_lin = 10, max_delta = 0.2, 100 points per
+    knot interval). The references are ``scipy.stats.norm.isf`` / ``.sf``, not the module's
+    own ``quantile`` / ``gaussian_tail``. Deterministic (no sampling)."""
     pwa = pwa_quantile(acc, 10, 0.2)
     k = 100 if pwa.n_pieces < 300 else 20  # SReachTools uses 100 points per knot interval
     pts = np.concatenate([[pwa.delta_lb]] + [np.linspace(a, b, k) for a, b in zip(pwa.knots[:-1], pwa.knots[1:])])
-    err = pwa(pts) - quantile(pts)
+    err = pwa(pts) - stats.norm.isf(pts)
     assert err.min() >= 0.0  # a true over-approximation (the intercepts carry a 1e-12 margin)
     assert err.max() <= acc
+    assert err.max() >= 0.5 * acc  # the knots are spaced for η (5.5): not a needlessly fine PWA
     assert pwa.delta_lb == max(acc / 10 / 10, 1e-8)
-    # inverse: the smallest δ with ℓ⁺(δ) ≤ z bounds the exact tail
+    assert np.allclose(quantile(pts), stats.norm.isf(pts), rtol=1e-12)
+    # inverse: the smallest δ with ℓ⁺(δ) ≤ z bounds the exact tail, and by at most η in z
     z = np.linspace(0.0, 6.0, 50)
     d = pwa.inverse(z)
     fin = np.isfinite(d)
     assert np.all(pwa(d[fin]) <= z[fin] + 1e-9)
-    assert np.all(d[fin] >= gaussian_tail(z[fin], np.ones(fin.sum())) - 1e-15)
+    assert np.all(d[fin] >= stats.norm.sf(z[fin]) - 1e-15)
+    assert np.all(d[fin] <= np.maximum(pwa.delta_lb, stats.norm.sf(z[fin] - acc - 1e-12)) + 1e-15)
+    assert np.allclose(gaussian_tail(z, np.ones(z.size)), stats.norm.sf(z), rtol=1e-12, atol=0)
 
 
 def test_pwa_validation():
@@ -109,20 +155,30 @@ def test_row_std_uses_psd_factor_with_singular_covariance():
     assert np.allclose(data.sigma_open, expected, atol=1e-12)
 
 
+@pytest.mark.certificate
 def test_boole_risk_bounds_monte_carlo(cwh):
+    """The exact Boole risk of the CWH chance-open plan (the function every shield calls),
+    row by row against the independent Boole computation (scipy tails of the lifted moments,
+    to 1e-12), and 1 − risk against an independent Monte Carlo (n = 50 000, z = 3.09)."""
     r = chance_open.solve(cwh, CWH_X0)
     risk = boole_risk(cwh, CWH_X0, r.controller)
+    ref = independent_boole(cwh, CWH_X0, r.controller, pwa_accuracy=PWA_ACCURACY)
     assert risk.input == 0.0
+    np.testing.assert_allclose(risk.state_rows, ref.state_tails, rtol=1e-9, atol=1e-14)
+    assert_close_to_reference(risk.certificate, ref.exact, 1e-12, "boole_risk certificate")
     assert np.isclose(risk.certificate, r.extra["boole_exact"])
     assert risk.certificate >= r.probability  # exact tails ≤ PWA allocations
-    sim = r.validate(50_000, rng=7)
-    assert 1 - risk.state <= sim.probability + 3 * sim.standard_error
-    # per-row risks agree with a direct computation
+    assert 0.05 < risk.state < 0.5  # a case where the tails matter
+    n = 50_000
+    ins, _ = independent_mc(cwh, CWH_X0, r.controller, n, seed=7)
+    assert_mc_lower_bound(1 - risk.state, float(np.mean(ins)), n, "CWH exact Boole bound")
+    # the PWA risks of the same rows: ≥ the exact tails, ≤ max(δ_lb, Φ̄(z − η))
     mean, cov = cwh.open_loop_mean_cov(CWH_X0, r.controller.d)
     G, h, _ = cwh.tube_constraints()
     sig = np.sqrt(np.einsum("ij,jk,ik->i", G, cov, G))
-    assert np.allclose(risk.state_rows, gaussian_tail(h - G @ mean, sig), atol=1e-12)
-    assert np.all(pwa_risk(h - G @ mean, sig, pwa_quantile(1e-3, G.shape[0])) >= risk.state_rows)
+    pr = pwa_risk(h - G @ mean, sig, pwa_quantile(PWA_ACCURACY, G.shape[0]))
+    assert np.all(pr >= ref.state_tails - 1e-15)
+    assert_close_to_reference(1 - pr.sum(), r.probability, 1e-9, "chance-open a-posteriori bound")
 
 
 def test_lp_forms_agree(cwh):
@@ -164,39 +220,50 @@ def test_lp_builder_with_x0_as_variable(cwh):
 # ------------------------------------------------------------------------------------------
 # CWH (§5.8.2, cwhSReachPoint.m)
 # ------------------------------------------------------------------------------------------
+@pytest.mark.certificate
 def test_cwh_chance_open_matches_lp_optimum_and_mc(cwh):
+    """CWH chance-open (cwhSReachPoint.m): the certificate against the independent Boole
+    bound of its plan (two-sided, PWA slack), an independent MC (n = 100 000, z = 3.09) and
+    SReachTools' published 0.87 | MC 0.87 (two-sided within the 0.005 of their rounding; the
+    MC also within z·SE of that)."""
     r = sreach_point(cwh, CWH_X0, "chance-open")
     assert r.status == Status.OPTIMAL and r.is_lower_bound
-    assert abs(r.probability - 0.866) < 2e-3  # SReachTools prints 0.87
+    assert_close_to_reference(r.probability, 0.87, 0.005, "CWH chance-open vs SReachTools' 0.87")
     assert abs(r.probability - r.extra["lp_bound"]) < 1e-7  # a-posteriori = LP optimum
     assert r.extra["boole_exact"] >= r.probability
     assert r.controller.is_open_loop
-    mc = _check_mc(r, 100_000, seed=11)
-    assert mc >= r.probability - 3 * _se(mc, 100_000)
+    n = 100_000
+    mc = _check_certificate(r, n, seed=11)
+    assert_close_to_reference(mc, 0.87, 0.005 + Z_LEVEL * mc_se(mc, n), "CWH chance-open MC vs published 0.87")
 
 
+@pytest.mark.certificate
 def test_cwh_chance_affine_at_least_chance_open(cwh):
+    """CWH chance-affine and chance-affine-uni (Δ_U = 0.01): each certificate against the
+    independent Boole bound of its controller and an independent MC of the saturated loop
+    and of the joint event (n = 50 000, z = 3.09), and SReachTools' published 1.00 (≥ 0.995,
+    its rounding); chance-affine ≥ chance-open (a second method: M = 0 is feasible)."""
     co = sreach_point(cwh, CWH_X0, "chance-open")
     ca = sreach_point(cwh, CWH_X0, "chance-affine", max_input_viol_prob=0.01)
     assert ca.status == Status.OPTIMAL, ca.message
     assert ca.probability >= co.probability
-    assert ca.probability > 0.99  # SReachTools: 1.00
+    assert ca.probability >= 0.995  # SReachTools: 1.00
     assert not ca.controller.is_open_loop
     assert ca.extra["sum_input_risk"] <= 0.01 + 1e-12
     # both slacks were checked: the returned iterate is slack-free
     best = [h for h in ca.extra["history"] if "bound" in h]
     assert all(h["state_slack"] <= 1e-8 and h["input_slack"] <= 1e-8 for h in best)
-    _check_mc(ca, 50_000, seed=12)
+    _check_certificate(ca, 50_000, seed=12)
     # warm start from the previous result converges at once and is never worse
     ws = chance_affine.solve(cwh, CWH_X0, max_input_viol_prob=0.01, warm_start=ca)
     assert ws.probability >= ca.probability - 1e-12
     uni = sreach_point(cwh, CWH_X0, "chance-affine-uni", max_input_viol_prob=0.01)
     assert uni.status == Status.OPTIMAL
-    assert uni.probability > 0.99  # SReachTools: 1.00
+    assert uni.probability >= 0.995  # SReachTools: 1.00
     assert np.isclose(uni.extra["thm11_bound"],
                       (uni.extra["safety_level"] - uni.extra["input_violation_level"])
                       / (1 - uni.extra["input_violation_level"]))
-    _check_mc(uni, 50_000, seed=13)
+    _check_certificate(uni, 50_000, seed=13)
 
 
 def test_cwh_second_call_reuses_cached_model():
@@ -270,8 +337,14 @@ def test_argument_errors(cwh):
 
 
 # ------------------------------------------------------------------------------------------
-# random problems: every certificate ≤ MC + 3σ
+# random problems: every certificate against its independent Boole bound and MC
 # ------------------------------------------------------------------------------------------
+#: Seeds whose chance-affine-uni problem is feasible (measured: uniform allocation fails on
+#: 1, 2, 4, 7, 9, 10 at Δ_U = 0.05). Required feasible, so that a -uni that always gave up
+#: could not pass by returning nothing to check; every feasible case (these, and any other
+#: that becomes feasible) is checked.
+UNI_FEASIBLE = {0, 3, 5, 6, 8, 11}
+
 def _random_problem(seed):
     """Random stable-ish LTI (2–4 states), random input box and tube, x0 inside T_0.
 
@@ -313,26 +386,38 @@ def _random_problem(seed):
     return ReachProblem(sys, tube, name=f"random-{seed}"), x0
 
 
+@pytest.mark.certificate
 @pytest.mark.parametrize("seed", range(12))
 def test_random_problem_certificates_hold(seed):
+    """chance-open, chance-affine and chance-affine-uni (Δ_U = 0.05) on a random problem:
+    every returned controller's certificate against its independent Boole bound (two-sided
+    with the PWA slack; ``boole_exact`` to 1e-10 + 1e-6 × risk) and an independent MC
+    (n = 20 000 per event, z = 3.09). chance-open and chance-affine always return a
+    controller; -uni must on the seeds of :data:`UNI_FEASIBLE` (6 of the 12)."""
     prob, x0 = _random_problem(seed)
     n_mc = 20_000
     co = sreach_point(prob, x0, "chance-open")
     ca = sreach_point(prob, x0, "chance-affine", max_input_viol_prob=0.05)
     uni = sreach_point(prob, x0, "chance-affine-uni", max_input_viol_prob=0.05)
+    assert co.controller is not None and ca.controller is not None, (co.message, ca.message)
+    if seed in UNI_FEASIBLE:
+        assert uni.controller is not None, (seed, uni.status, uni.message)
     for r in (co, ca, uni):
         assert r.is_lower_bound
         assert r.status in (Status.OPTIMAL, Status.NOT_CONVERGED, Status.INFEASIBLE), r.message
         assert 0.0 <= r.probability <= 1.0
         if r.controller is not None:
             assert r.extra["boole_exact"] >= r.probability - 1e-12
-        _check_mc(r, n_mc, seed)
+        _check_certificate(r, n_mc, seed)
     # chance-affine starts from chance-open's (M = 0, U*) and keeps the best iterate
     assert ca.probability >= co.probability - 1e-12
 
 
+@pytest.mark.certificate
 def test_non_box_input_set():
-    """A polytopic (non-box) input set: input rows instead of column bounds / clipping."""
+    """A polytopic (non-box) input set: input rows instead of column bounds / clipping. Both
+    certificates against their independent Boole bounds and an independent MC (n = 20 000,
+    z = 3.09; for chance-affine the joint event X ∈ tube, U ∈ 𝒰^N: a diamond is not clipped)."""
     T = 0.5
     A = np.array([[1, T, 0, 0], [0, 1, 0, 0], [0, 0, 1, T], [0, 0, 0, 1.0]])
     B = np.array([[T**2 / 2, 0], [T, 0], [0, T**2 / 2], [0, T]])
@@ -346,12 +431,11 @@ def test_non_box_input_set():
     assert co.status == Status.OPTIMAL and co.probability > 0.5
     U = co.controller.d.reshape(4, 2)
     assert np.all(U @ diamond.A.T <= diamond.b + 1e-7)
-    _check_mc(co, 20_000, seed=5)
+    _check_certificate(co, 20_000, seed=5)
     ca = sreach_point(prob, x0, "chance-affine", max_input_viol_prob=0.05)
     assert ca.probability >= co.probability - 1e-12
-    raw = ca.validate(20_000, rng=6)  # no clipping for a diamond: check the joint event
-    joint = float(np.mean(raw.in_tube & ~raw.input_violation))
-    assert ca.probability <= joint + 3 * _se(joint, 20_000)
+    assert not ca.controller.is_open_loop
+    _check_certificate(ca, 20_000, seed=6)  # no clipping for a diamond: the joint event
 
 
 def test_risk_lower_bound_is_below_every_plan_and_skips_hopeless_lps():

@@ -1,9 +1,17 @@
 """genzps-open, particle-open and voronoi-open (§5.6.1, §5.6.3): approximations within their
-stated error of a Monte Carlo estimate of their own controller; option checking."""
+stated error of a Monte Carlo estimate of their own controller; option checking.
+
+Approximations are not certificates: each is tested two-sided against Monte Carlo of its own
+controller, |estimate − MC| ≤ error + z·SE (z = Z_LEVEL = 3.09, one-sided level 1e-3 per
+side; MC_SAMPLES = 100 000; for Gaussian disturbances the independent simulator of
+tests/soundness.py — X = Ā x0 + H U + E W from the disturbance's own covariance — else the
+shared simulator). Tests marked ``certificate`` also put chance-open's certificate on the same
+problem against two independent references: the Boole bound of its plan (two-sided, PWA
+slack) and the Genz integral of its plan's exact probability (Boole ≤ exact), and genzps-open
+(which starts from that plan) against that integral.
+"""
 
 from __future__ import annotations
-
-import importlib.util
 
 import numpy as np
 import pytest
@@ -19,25 +27,51 @@ from sreach_gym.models import (
     problems,
 )
 from safety_filters.reach import PointResult, Status, sreach_point
+from safety_filters.reach.genz import gaussian_polytope_probability
 from safety_filters.reach.particle_open import hoeffding_one_sided_samples
+from soundness import (Z_LEVEL, assert_boole_certificate, assert_close_to_reference, independent_boole,
+                       independent_mc, mc_se)
 
 CWH_X0 = np.array([-0.75, -0.75, 0.0, 0.0])
 MC_SAMPLES = 100_000
-HAS_CHANCE_OPEN = importlib.util.find_spec("safety_filters.reach.chance_open") is not None
 
 
-def _mc_agrees(res: PointResult, seed: int):
-    """|estimate − MC| ≤ stated error + 3 σ_MC, and the conservative value is not above MC + 3σ."""
+def _mc_agrees(res: PointResult, seed: int) -> float:
+    """|estimate − MC| ≤ stated error + z·SE, and the conservative value is not above MC + z·SE
+    (module docstring); returns the MC probability."""
     assert res.success, res.message
     assert not res.is_lower_bound
     assert res.error is not None and res.error >= 0
-    mc = res.validate(MC_SAMPLES, rng=seed)
-    sigma = mc.standard_error
-    assert abs(res.probability - mc.probability) <= res.error + 3 * sigma, (
-        res.method, res.probability, res.error, mc.probability, sigma)
-    assert res.extra["conservative"] <= mc.probability + 3 * sigma
-    assert not np.any(mc.input_violation)
-    return mc
+    prob = res.problem
+    if prob.system.is_gaussian:
+        ins, viol = independent_mc(prob, res.x0, res.controller, MC_SAMPLES, seed)
+        p_mc = float(np.mean(ins))
+    else:
+        sim = res.validate(MC_SAMPLES, rng=seed)
+        p_mc, viol = sim.probability, sim.input_violation
+    sigma = mc_se(p_mc, MC_SAMPLES)
+    assert abs(res.probability - p_mc) <= res.error + Z_LEVEL * sigma, (
+        res.method, res.probability, res.error, p_mc, sigma)
+    assert res.extra["conservative"] <= p_mc + Z_LEVEL * sigma
+    assert not np.any(viol)
+    return p_mc
+
+
+def _chance_open_references(prob, x0, seed):
+    """chance-open's certificate from x0 (and its ``boole_exact``) against the independent
+    Boole bound of its plan (two-sided, PWA slack) and the Genz integral of its plan's exact
+    tube probability (a second method: Boole's bound ≤ the exact probability ≤ integral + its
+    error); returns (result, integral)."""
+    co = sreach_point(prob, x0, "chance-open")
+    assert co.is_lower_bound and co.success, co.message
+    ref = independent_boole(prob, x0, co.controller, pwa_accuracy=1e-3)
+    assert_boole_certificate(co.probability, ref, f"chance-open ({prob.name})")
+    assert_close_to_reference(co.extra["boole_exact"], ref.exact, 1e-10 + 1e-6 * ref.risk, "boole_exact")
+    mean, cov = prob.open_loop_mean_cov(x0, co.controller.d)
+    G, h, _ = prob.tube_constraints()
+    exact = gaussian_polytope_probability(G, h, mean, cov, accuracy=1e-3, rng=seed)
+    assert ref.exact <= exact.probability + exact.error + 1e-9, (ref.exact, exact)
+    return co, exact
 
 
 def _random_problem(seed: int, disturbance: str = "gaussian") -> ReachProblem:
@@ -79,18 +113,22 @@ def cwh():
     return problems.cwh()
 
 
+@pytest.mark.certificate
 def test_cwh_genzps_matches_monte_carlo_and_beats_chance_open(cwh):
+    """CWH genzps-open (cwhSReachPoint.m): its estimate against MC of its controller (two-sided,
+    module docstring) and SReachTools' published MC 0.87 (within its rounding 0.005 + z·SE);
+    chance-open's certificate against its plan's independent Boole bound and Genz integral,
+    and genzps-open (started from that plan) not below that integral beyond the errors."""
     res = sreach_point(cwh, CWH_X0, "genzps-open", rng=0)
     assert res.status == Status.OPTIMAL
-    _mc_agrees(res, seed=1)
+    p_mc = _mc_agrees(res, seed=1)
+    assert_close_to_reference(p_mc, 0.87, 0.005 + Z_LEVEL * mc_se(p_mc, MC_SAMPLES), "genzps MC vs published 0.87")
     assert res.extra["evaluations"] >= 1 and res.extra["iterations"] >= 0
     assert res.extra["conservative"] == pytest.approx(max(res.probability - res.error, 0.0))
     assert 0.8 < res.probability < 0.95  # SReachTools: 0.85 (MC 0.87)
-    if not HAS_CHANCE_OPEN:
-        pytest.skip("chance_open is not available: the genzps >= chance-open - accuracy check is skipped")
-    co = sreach_point(cwh, CWH_X0, "chance-open")
-    assert co.is_lower_bound and co.success
-    assert res.probability >= co.probability - 5e-2
+    co, exact = _chance_open_references(cwh, CWH_X0, seed=2)
+    assert co.probability <= res.probability + res.error + exact.error
+    assert res.probability + res.error >= exact.probability - exact.error - 1e-9
     assert res.extra["init"] == "chance-open"
 
 
@@ -128,7 +166,7 @@ def test_cwh_voronoi_matches_monte_carlo(cwh):
     mc = _mc_agrees(res, seed=5)
     assert res.lower == pytest.approx(res.extra["conservative"])
     assert res.extra["undersampled_value"] <= res.extra["in_sample"] + 1e-12
-    assert abs(mc.probability - 0.85) < 0.05  # SReachTools: 0.84 (MC 0.85)
+    assert abs(mc - 0.85) < 0.05  # SReachTools: 0.84 (MC 0.85)
 
 
 # --------------------------------------------------------------------------------------------
@@ -137,12 +175,21 @@ def test_cwh_voronoi_matches_monte_carlo(cwh):
 RANDOM_SEEDS = [11, 12, 13, 14, 15, 16]
 
 
+@pytest.mark.certificate
 @pytest.mark.parametrize("seed", RANDOM_SEEDS)
 def test_random_problems_all_three_within_error(seed):
+    """genzps, particle and voronoi on a random problem, each against MC of its controller
+    (two-sided with its error); chance-open's certificate against its plan's independent
+    Boole bound and Genz integral (module docstring); genzps-open, started from that plan,
+    not below the integral beyond the errors, nor below the sampling methods beyond theirs."""
     prob = _random_problem(seed)
     x0 = _random_x0(prob, seed)
     g = sreach_point(prob, x0, "genzps-open", accuracy=1e-2, rng=seed)
     _mc_agrees(g, seed=seed + 1)
+    co, exact = _chance_open_references(prob, x0, seed)
+    assert co.probability <= g.probability + g.error + exact.error
+    if g.extra["init"] == "chance-open":
+        assert g.probability + g.error >= exact.probability - exact.error - 1e-9
     p = sreach_point(prob, x0, "particle-open", n_particles=40, rng=seed, eval_samples=10_000)
     _mc_agrees(p, seed=seed + 2)
     v = sreach_point(prob, x0, "voronoi-open", max_overapprox_err=3e-2, n_kmeans=15, rng=seed)
@@ -167,7 +214,9 @@ def test_non_gaussian_disturbance_particle_and_voronoi(kind):
 
 
 def test_non_box_input_set():
-    """A diamond input set: SLSQP's general linear constraints, vertex-based big-M."""
+    """A diamond input set: SLSQP's general linear constraints, vertex-based big-M; each
+    approximation against MC of its controller (two-sided with its error). (chance-open is
+    infeasible from this x0: some tube row needs risk > 0.5.)"""
     A = np.array([[1.0, 0.1], [0.0, 1.0]])
     B = np.array([[0.005, 0.0], [0.1, 0.1]])
     diamond = Polytope(np.array([[1.0, 1], [1, -1], [-1, 1], [-1, -1]]), np.ones(4))
@@ -180,6 +229,7 @@ def test_non_box_input_set():
         U = res.controller.d.reshape(-1, 2)
         assert np.all(U @ diamond.A.T <= diamond.b + 1e-9)
         _mc_agrees(res, seed=4)
+    assert sreach_point(prob, x0, "chance-open").status == Status.INFEASIBLE
 
 
 def test_seeded_runs_are_reproducible(cwh):

@@ -65,12 +65,23 @@ def test_case1_badly_scaled_covariance_keeps_every_variance():
     assert h.rank == 2 and abs(h.cov[1, 1] - 1e-5) < 1e-17
 
 
+@pytest.mark.certificate
 def test_case1_chance_open_certificate_below_independent_monte_carlo():
+    """A badly scaled covariance: the chance-open certificate against an independent MC (its
+    one-sided Clopper–Pearson upper end at 1 − 1e-6, n = 40 000), and — two-sided — against the
+    independent Boole bound of its own plan (tests/soundness.py: scipy tails of the lifted
+    moments from the disturbance's covariance; between that bound minus the PWA slack and the
+    bound), with ``extra["boole_exact"]`` equal to it."""
     from safety_filters.reach import sreach_point
+    from soundness import assert_boole_certificate, assert_close_to_reference, independent_boole
 
     prob = _badly_scaled_problem()
     r = sreach_point(prob, np.zeros(2), "chance-open")
     assert r.is_lower_bound
+    ref = independent_boole(prob, np.zeros(2), r.controller, pwa_accuracy=1e-3)
+    assert_boole_certificate(r.probability, ref, "badly scaled chance-open")
+    assert_close_to_reference(r.extra["boole_exact"], ref.exact, 1e-10 + 1e-6 * ref.risk, "boole_exact")
+    assert 0.2 < r.probability < 0.4  # not a trivial bound (measured 0.2605)
     n = 40_000
     hits = _independent_mc(r.controller.d, n, seed=12)
     # one-sided Clopper-Pearson upper bound at confidence 1 - 1e-6: a sound certificate is

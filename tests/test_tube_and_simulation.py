@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from sreach_gym.models import (AffineController, Gaussian, LinearSystem, Polytope, TargetTube,
                                binomial_interval, problems, simulate)
@@ -82,8 +83,37 @@ def test_simulator_matches_lifted_moments():
     res2 = simulate(sys, x0, 5, U, n_samples=1000, rng=7, tube=prob.tube)
     res3 = simulate(sys, x0, 5, U, n_samples=1000, rng=7, tube=prob.tube)
     assert np.array_equal(res2.states, res3.states)
-    lo, hi = res.confidence_interval()
-    assert lo <= res.probability <= hi
+    # the interval is Clopper–Pearson's by its defining property (binomial tails, not the beta
+    # quantiles it is computed with): P{Bin(n, lo) >= k} = P{Bin(n, hi) <= k} = (1 − 0.95)/2
+    k, n = int(res.in_tube.sum()), res.n_samples
+    assert 0 < k < n
+    lo, hi = res.confidence_interval(0.95)
+    assert stats.binom.sf(k - 1, n, lo) == pytest.approx(0.025, rel=1e-6)
+    assert stats.binom.cdf(k, n, hi) == pytest.approx(0.025, rel=1e-6)
+
+
+def test_simulator_probability_and_interval_against_exact():
+    """A probability known in closed form: x⁺ = x + u + w (w ~ N(0, 0.3²)), a tube wide until
+    the last step (±1e3: its violation probability is below 1e-300) and T_N = [−0.5, 0.8], so
+    P = Φ((0.8 − μ)/s) − Φ((−0.5 − μ)/s) with μ = x0 + Σu, s = 0.3 √N. The simulator's
+    estimate is within z·SE of it (z = 3.09, one-sided level 1e-3 each side, n = 100 000) and
+    its Clopper–Pearson interval at confidence 1 − 2e-3 contains it (it fails to for a right
+    simulator with probability ≤ 2e-3; the seed makes the run deterministic)."""
+    N, sd = 4, 0.3
+    sys = LinearSystem(np.eye(1), np.eye(1), input_set=Polytope.box([-1], [1]),
+                       disturbance=Gaussian([0.0], [[sd**2]]))
+    wide = Polytope.box([-1e3], [1e3])
+    tube = TargetTube([wide] * N + [Polytope.box([-0.5], [0.8])])
+    x0, U = np.array([0.4]), np.array([0.1, -0.3, 0.05, 0.0])
+    mu, s = x0[0] + U.sum(), sd * np.sqrt(N)
+    exact = stats.norm.cdf((0.8 - mu) / s) - stats.norm.cdf((-0.5 - mu) / s)
+    n = 100_000
+    res = simulate(sys, x0, N, U, n_samples=n, rng=11, tube=tube, keep_states=False)
+    z = stats.norm.isf(1e-3)
+    assert abs(res.probability - exact) <= z * np.sqrt(exact * (1 - exact) / n), (res.probability, exact)
+    lo, hi = res.confidence_interval(1 - 2e-3)
+    assert lo <= exact <= hi, (lo, exact, hi)
+    assert hi - lo < 0.02  # an informative interval, not [0, 1]
 
 
 def test_simulator_affine_feedback_saturation_and_random_x0():
