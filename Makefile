@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# The torch wheel pip installs before the project (any pip requirement or wheel file), e.g.
+#   make test TORCH="torch==2.14.1"      (takes effect when the venv is built: make clean first)
+TORCH  ?= torch==2.13.0
 
 .PHONY: demo test venv bench clean
 
@@ -10,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	# CPU torch first: a plain `torch` requirement would pull a multi-GB CUDA build.
-	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet $(TORCH)
 	# dev: pytest; distributed: Ray and Dask, whose executors the tests run on real local clusters
 	$(PY) -m pip install --quiet -e '.[dev,distributed]'
 	touch $(STAMP)

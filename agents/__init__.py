@@ -23,22 +23,41 @@ certified safety rates.
 
 __version__ = "0.1.0"
 
-from .envs import EPISODE_INFO_KEYS, EXECUTED_ACTION_KEY, AgentActionWrapper, EpisodeStats, make_env, make_single_env
-from .buffers import ExecutedActionReplayBuffer
-from .penalties import InterventionPenalty
-from .lagrangian import LagrangeMultiplierCallback, LagrangianCostWrapper
-from .callbacks import ExecutedActionCallback, ShieldMetricsCallback
-from .training import load_model, read_run, resolve_device, train
-from .video import record_video
-from .evaluation import (
-    ROW_FIELDS,
-    EpisodeRecord,
-    GuaranteeViolationWarning,
-    SafetyRow,
-    evaluate_certified_safety,
-    guarantee_check,
-    summarize_episodes,
-)
+import importlib
+from typing import Any, Dict, List
+
+#: Public name → the submodule defining it. Nothing is imported until a name is used
+#: (module-level ``__getattr__``, PEP 562): ``from agents import read_run`` or
+#: ``evaluate_certified_safety`` with a random or certified policy never loads torch or
+#: stable-baselines3 (a few seconds); ``train``, ``load_model`` and the SB3 callbacks do.
+_LAZY: Dict[str, str] = {
+    "make_env": "envs", "make_single_env": "envs", "EpisodeStats": "envs", "AgentActionWrapper": "envs",
+    "EPISODE_INFO_KEYS": "envs", "EXECUTED_ACTION_KEY": "envs",
+    "ShieldMetricsCallback": "callbacks", "ExecutedActionCallback": "callbacks",
+    "train": "training", "load_model": "training", "read_run": "training", "resolve_device": "training",
+    "record_video": "video",
+    "ExecutedActionReplayBuffer": "buffers",
+    "InterventionPenalty": "penalties",
+    "LagrangianCostWrapper": "lagrangian", "LagrangeMultiplierCallback": "lagrangian",
+    "evaluate_certified_safety": "evaluation", "summarize_episodes": "evaluation", "guarantee_check": "evaluation",
+    "SafetyRow": "evaluation", "EpisodeRecord": "evaluation", "GuaranteeViolationWarning": "evaluation",
+    "ROW_FIELDS": "evaluation",
+}
+
+
+def __getattr__(name: str) -> Any:
+    """Import a public name's submodule on first use (and cache the name here)."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'agents' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> List[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "__version__",

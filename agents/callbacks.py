@@ -1,7 +1,8 @@
 """SB3 callbacks: shield and safety metrics during training, and learning from executed actions.
 
-:class:`ShieldMetricsCallback` reads the per-step shield keys (``shield/certificate``,
-``shield/budget``, ``shield/intervened``, ``shield/solve_ms``) and the per-episode summary written by
+:class:`ShieldMetricsCallback` reads the per-step shield keys (``shield/certificate``: the
+running certificate 1 − b_t; ``shield/budget``, ``shield/intervened``, ``shield/solve_ms``)
+and the per-episode summary written by
 :class:`agents.envs.EpisodeStats` (episode cost, reset certificate, interventions) from the
 ``infos`` of the ``VecEnv`` and
 
@@ -81,12 +82,24 @@ class ShieldMetricsCallback(BaseCallback):
 
     Notes
     -----
-    Logged keys: ``shield/certificate`` (mean per-step certificate), ``shield/budget`` (mean
-    risk budget left), ``shield/intervention_rate``, ``shield/solve_ms``,
-    ``safety/episode_return``, ``safety/episode_cost``, ``safety/safety_rate`` (fraction of
-    recent episodes that stayed in the tube; training actions are sampled, so this is the
-    safety of the *stochastic* policy), ``safety/reset_certificate`` and
-    ``safety/success_rate``; with an intervention penalty
+    Two certificates are logged, with different meanings:
+
+    - ``safety/reset_certificate`` — **the episode's guarantee**: the mean over recent
+      episodes of 1 − b_0, the reset budget (with ``reset_budget="alpha"`` exactly α for a
+      certified start). P{an episode leaves the tube} ≤ b_0; compare it with
+      ``safety/safety_rate``.
+    - ``shield/certificate`` — **the running certificate**: the mean over recent *steps* of
+      1 − b_t, the lower bound, given everything seen up to step t, that the *rest* of the
+      episode stays in the tube (1 at t = N). It rises above the reset certificate as an
+      episode survives (risk already passed is no longer counted) and falls as the agent
+      spends budget, so it is not the episode's guarantee.
+
+    Logged keys: ``shield/certificate`` (above), ``shield/budget`` (mean risk budget b_t
+    left), ``shield/intervention_rate``, ``shield/solve_ms``, ``safety/episode_return``,
+    ``safety/episode_cost``, ``safety/safety_rate`` (fraction of recent episodes that stayed
+    in the tube; training actions are sampled, so this is the safety of the *stochastic*
+    policy), ``safety/reset_certificate`` (above) and ``safety/success_rate``; with an
+    intervention penalty
     (:class:`agents.penalties.InterventionPenalty`) also the penalty paid,
     ``shield/penalty_per_step`` (mean over recent steps) and ``safety/episode_penalty`` (mean
     over recent episodes; the ``episode_penalty`` CSV column). The values are dumped once more at the end of training, so the
@@ -189,7 +202,7 @@ class ShieldMetricsCallback(BaseCallback):
 
     def _record(self) -> None:
         if self._cert:
-            self.logger.record("shield/certificate", float(np.mean(self._cert)))
+            self.logger.record("shield/certificate", float(np.mean(self._cert)))  # running: 1 - b_t
             self.logger.record("shield/intervention_rate", float(np.mean(self._interv)))
         if self._budget:
             self.logger.record("shield/budget", float(np.mean(self._budget)))
@@ -207,7 +220,7 @@ class ShieldMetricsCallback(BaseCallback):
                 self.logger.record("safety/episode_penalty", paid)
             cert = _finite_mean(r["reset_certificate"] for r in self._ep)
             if math.isfinite(cert):
-                self.logger.record("safety/reset_certificate", cert)
+                self.logger.record("safety/reset_certificate", cert)  # the guarantee: 1 - b_0
 
 
 class ExecutedActionCallback(BaseCallback):

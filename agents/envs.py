@@ -21,20 +21,25 @@ episode (SB3's ``Monitor`` only records ``info_keywords`` at episode end, and th
 
 from __future__ import annotations
 
+import copy
 import math
-from typing import Any, Dict, Mapping, Optional, Union
+from typing import TYPE_CHECKING, Any, Callable, Dict, Mapping, Optional, Union
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import sreach_gym  # noqa: F401  (registers the sreach_gym/... ids)
+
+if TYPE_CHECKING:  # stable-baselines3 (and torch) load only when a VecEnv is built
+    from stable_baselines3.common.vec_env import VecEnv
 
 from .penalties import penalty_wrapper
 
 __all__ = [
+    "EnvSource",
+    "build_env",
+    "env_label",
     "ShieldSpec",
     "EPISODE_INFO_KEYS",
     "EXECUTED_ACTION_KEY",
@@ -48,6 +53,10 @@ __all__ = [
     "make_single_env",
     "make_env",
 ]
+
+#: What ``env`` arguments accept: a registered id (``gym.make``), a factory (a callable returning
+#: a fresh ``gymnasium.Env``) or an env instance (deep-copied for every env built from it).
+EnvSource = Union[str, Callable[[], gym.Env], gym.Env]
 
 #: What ``shield`` arguments accept: ``None`` / ``"none"`` (no shield), a method string
 #: (``"chance-open"``, ``"chance-affine"``, ``"auto"`` = ShieldWrapper's per-env choice) or a
@@ -70,6 +79,53 @@ EPISODE_INFO_KEYS = (
 EXECUTED_ACTION_KEY = "agent/executed_action"
 
 _NO_SHIELD = (None, "none", "None", "")
+
+
+def build_env(env: EnvSource, **env_kwargs) -> gym.Env:
+    """A fresh env from a registered id, a factory or an instance.
+
+    Parameters
+    ----------
+    env : str, callable or gymnasium.Env
+        An id: ``gym.make(env, **env_kwargs)``. A callable: ``env()``, which must return a new
+        ``gymnasium.Env`` each call (e.g. ``lambda: ReachEnv(problem)``). An instance: a
+        ``copy.deepcopy`` of it (so every stream of an evaluation starts from the same
+        object, whatever the instance did before; resets are seeded anyway).
+    **env_kwargs
+        ``gym.make`` kwargs: only with an id.
+
+    Raises
+    ------
+    TypeError
+        ``env`` of another type, a factory that returns no ``gymnasium.Env``, or
+        ``env_kwargs`` with a factory or an instance (build them into the factory).
+    """
+    if isinstance(env, str):
+        return gym.make(env, **env_kwargs)
+    if env_kwargs:
+        raise TypeError(f"env_kwargs: {sorted(env_kwargs)} are gym.make kwargs and only go with an env id; "
+                        "build them into the env factory instead")
+    if isinstance(env, gym.Env):
+        return copy.deepcopy(env)
+    if callable(env):
+        made = env()
+        if not isinstance(made, gym.Env):
+            raise TypeError(f"env: the factory {env!r} returned {type(made).__name__}, expected a gymnasium.Env")
+        return made
+    raise TypeError("env: expected a registered env id, a callable returning a gymnasium.Env or an env "
+                    f"instance, got {env!r}")
+
+
+def env_label(env: gym.Env) -> str:
+    """How rows name an env: its registered id, else its class and problem name
+    (``"ReachEnv(my-system)"``)."""
+    spec = getattr(env, "spec", None)
+    if spec is not None and getattr(spec, "id", None):
+        return spec.id
+    base = env.unwrapped
+    problem = getattr(base, "problem", None)
+    name = getattr(problem, "name", None)
+    return f"{type(base).__name__}({name})" if name else type(base).__name__
 
 
 def resolve_shield(shield: ShieldSpec) -> Optional[Dict[str, Any]]:
@@ -295,7 +351,7 @@ class AgentActionWrapper(gym.ActionWrapper):
 
 
 def make_single_env(
-    env_id: str,
+    env_id: EnvSource,
     shield: ShieldSpec = None,
     *,
     rescale_action: bool = True,
@@ -306,8 +362,9 @@ def make_single_env(
 
     Parameters
     ----------
-    env_id : str
-        A registered id, e.g. ``"sreach_gym/CwhRendezvous-v0"``.
+    env_id : str, callable or gymnasium.Env
+        A registered id, e.g. ``"sreach_gym/CwhRendezvous-v0"``, a factory returning a fresh
+        env, or an env instance (deep-copied): :func:`build_env`.
     shield : None, str or dict
         See :func:`resolve_shield`.
     rescale_action : bool
@@ -316,9 +373,9 @@ def make_single_env(
     stats : bool
         Add :class:`EpisodeStats`.
     **env_kwargs
-        Passed to ``gym.make``.
+        Passed to ``gym.make`` (an id only).
     """
-    env = gym.make(env_id, **env_kwargs)
+    env = build_env(env_id, **env_kwargs)
     env = wrap_shield(env, shield)
     if stats:
         env = EpisodeStats(env)
@@ -326,7 +383,7 @@ def make_single_env(
 
 
 def make_env(
-    env_id: str,
+    env_id: EnvSource,
     shield: ShieldSpec = None,
     n_envs: int = 1,
     seed: Optional[int] = 0,
@@ -347,8 +404,9 @@ def make_env(
 
     Parameters
     ----------
-    env_id : str
-        A registered id (``import sreach_gym`` registers the project's envs).
+    env_id : str, callable or gymnasium.Env
+        A registered id (``import sreach_gym`` registers the project's envs), or an env
+        factory / instance (:func:`build_env`; ``vec_env="subproc"`` pickles it).
     shield : None, str or dict
         ``None``: no shield; ``"chance-open"`` / ``"chance-affine"``: a
         :class:`safety_filters.ShieldWrapper` with that method; a dict: its kwargs.
@@ -373,6 +431,9 @@ def make_env(
     -------
     VecEnv
     """
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
     if vec_env not in ("dummy", "subproc"):
         raise ValueError(f"vec_env: expected 'dummy' or 'subproc', got {vec_env!r}")
     if int(n_envs) < 1:

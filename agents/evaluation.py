@@ -16,6 +16,9 @@ The guarantee check
     for a common p; with heterogeneous p_i the sum is less dispersed than a binomial with the
     same mean, so the test stays conservative.)
 
+The env is a registered id, an env factory (``lambda: ReachEnv(problem)``) or an env instance
+(deep-copied for each stream), so a system of one's own needs no registration.
+
 Episode i is reset with ``seed + i`` whatever the number of parallel envs, so rows are
 reproducible and two policies evaluated with the same seed face the same starts and the same
 disturbance sequences (common random numbers). Episodes run in this process or on Ray
@@ -29,15 +32,15 @@ import math
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from sreach_gym.models import binomial_interval
 
 from .distributed import ExecutorLike, run_job
-from .envs import ShieldSpec, make_single_env, resolve_shield, shield_label
-from .rollout import EpisodeJob, EpisodeRecord, PolicyActor, PolicyLike, policy_label
+from .envs import EnvSource, ShieldSpec, env_label, make_single_env, resolve_shield, shield_label
+from .rollout import EpisodeJob, EpisodeRecord, PolicyActor, PolicyLike, is_sb3_model, policy_label
 
 __all__ = [
     "GuaranteeViolationWarning",
@@ -61,7 +64,9 @@ class SafetyRow:
     Attributes
     ----------
     env_id, policy, shield : str
-        What was evaluated (``shield`` is ``"none"`` without one).
+        What was evaluated: the env's id (an unregistered env: its class and problem name),
+        the policy (an SB3 model: its algorithm, e.g. ``"PPO-Lagrangian"``) and the shield
+        (``"none"`` without one).
     episodes, safe_episodes : int
     safety_rate : float
         Empirical fraction of episodes that stayed in the tube for the whole episode.
@@ -70,7 +75,9 @@ class SafetyRow:
     confidence : float
     certificate_mean, certificate_min : float or None
         Mean and minimum reset certificate (``None`` when nothing was certified: an
-        unshielded learned or random policy).
+        unshielded learned or random policy). The mean is an exactly rounded sum
+        (``math.fsum``) kept within [min, max], so round-off never puts it below the minimum
+        (1000 certificates of 0.8 have mean 0.8, not 0.7999999999999999).
     certified_fraction : float or None
         Fraction of starts certified at the shield's alpha level.
     guarantee_violated : bool
@@ -160,7 +167,14 @@ def guarantee_check(safe_episodes: int, episodes: int, certificate_mean: Optiona
 
 def _mean_or_none(values: Sequence[float]) -> Optional[float]:
     vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
-    return float(np.mean(vals)) if vals else None
+    return robust_mean(vals) if vals else None
+
+
+def robust_mean(values: Sequence[float]) -> float:
+    """The mean of ``values`` from their exactly rounded sum, clamped to [min, max] (a mean of
+    equal values is that value; round-off never puts it outside its range)."""
+    vals = [float(v) for v in values]
+    return min(max(math.fsum(vals) / len(vals), min(vals)), max(vals))
 
 
 def summarize_episodes(
@@ -184,7 +198,7 @@ def summarize_episodes(
         raise ValueError("records: expected at least one episode")
     safe = int(sum(bool(r.safe) for r in records))
     certs = [r.certificate for r in records if math.isfinite(r.certificate)]
-    cert_mean = float(np.mean(certs)) if certs else None
+    cert_mean = robust_mean(certs) if certs else None
     cert_min = float(np.min(certs)) if certs else None
     lo, hi, violated = guarantee_check(safe, n, cert_mean, confidence)
     flags = [r.certified for r in records if r.certified is not None]
@@ -230,7 +244,7 @@ def summarize_episodes(
 
 
 def evaluate_certified_safety(
-    env_id: str,
+    env_id: EnvSource,
     policy: PolicyLike,
     shield: ShieldSpec = None,
     episodes: int = 1000,
@@ -252,8 +266,13 @@ def evaluate_certified_safety(
 
     Parameters
     ----------
-    env_id : str
-        A registered id, e.g. ``"sreach_gym/CwhRendezvous-v0"``.
+    env_id : str, callable or gymnasium.Env
+        A registered id (e.g. ``"sreach_gym/CwhRendezvous-v0"``), an env factory (a callable
+        returning a new env, e.g. ``lambda: ReachEnv(problem)``) or an env instance, which
+        is deep-copied for every stream (the rows stay reproducible whatever the instance
+        did before). With ``executor="ray"`` the factory or instance travels to the workers
+        by cloudpickle (lambdas and closures are fine); a ``ProcessPoolExecutor`` pickles it
+        with ``pickle`` (use a module-level function or ``functools.partial``).
     policy : SB3 model, callable, "certified" or "random"
         - an SB3 model (``predict``; observations normalised with the model's
           ``VecNormalize`` statistics when it has them, actions mapped from the model's action
@@ -300,7 +319,7 @@ def evaluate_certified_safety(
     ray_address : str, optional
         Address of an existing Ray cluster (``"auto"``, ``"host:port"``, ``"ray://..."``).
     **env_kwargs
-        Passed to ``gym.make``.
+        Passed to ``gym.make`` (with an env id only).
 
     Returns
     -------
@@ -312,13 +331,15 @@ def evaluate_certified_safety(
     if int(n_envs) < 1:
         raise ValueError(f"n_envs: expected a positive integer, got {n_envs}")
     t_start = time.perf_counter()
-    job = _job(env_id, policy, resolve_shield(shield), seed, episodes, int(n_envs), deterministic,
-               keep_trajectories, plan_options or {}, env_kwargs)
+    job, env_name = _job(env_id, policy, resolve_shield(shield), seed, episodes, int(n_envs), deterministic,
+                         keep_trajectories, plan_options or {}, env_kwargs)
+    _check_picklable(env_id, executor)
+    name = row_policy_label(policy)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=episodes, desc=f"evaluate {policy_label(policy)} / {shield_label(job.shield)}", leave=False)
+        bar = tqdm(total=episodes, desc=f"evaluate {name} / {shield_label(job.shield)}", leave=False)
     try:
         records = run_job(job, executor, workers=workers, ray_address=ray_address,
                           progress=None if bar is None else bar.update)
@@ -327,8 +348,8 @@ def evaluate_certified_safety(
             bar.close()
     return summarize_episodes(
         records,
-        env_id=env_id,
-        policy=policy_label(policy),
+        env_id=env_name,
+        policy=name,
         shield=shield_label(job.shield),
         seed=seed,
         confidence=confidence,
@@ -337,14 +358,41 @@ def evaluate_certified_safety(
     )
 
 
-def _job(env_id: str, policy: PolicyLike, shield_kw: Optional[Dict[str, Any]], seed: int, episodes: int,
+def row_policy_label(policy: PolicyLike) -> str:
+    """How a row names its policy: a model trained by :func:`agents.train` by its algorithm
+    (``"PPO-Lagrangian"``, which is a PPO underneath), anything else by ``policy_label``."""
+    from .training import ALGO_LABELS
+
+    algo = getattr(policy, "sreach_algo", None) if is_sb3_model(policy) else None
+    return ALGO_LABELS.get(algo, policy_label(policy))
+
+
+def _check_picklable(env: EnvSource, executor: ExecutorLike) -> None:
+    """``TypeError`` up front when a ``ProcessPoolExecutor`` would fail to pickle the env
+    factory or instance (Ray and Dask use cloudpickle, which takes lambdas)."""
+    import concurrent.futures as cf
+    import pickle
+
+    if isinstance(env, str) or not isinstance(executor, cf.ProcessPoolExecutor):
+        return
+    try:
+        pickle.dumps(env)
+    except (pickle.PicklingError, AttributeError, TypeError) as exc:
+        raise TypeError(f"env: a ProcessPoolExecutor pickles the env factory with pickle, which refuses {env!r} "
+                        f"({exc}); pass a module-level function or functools.partial, or use executor='ray'") from None
+
+
+def _job(env: EnvSource, policy: PolicyLike, shield_kw: Optional[Dict[str, Any]], seed: int, episodes: int,
          n_envs: int, deterministic: bool, keep_trajectories: int, plan_options: Dict[str, Any],
-         env_kwargs: Dict[str, Any]) -> EpisodeJob:
-    """The picklable job; the actor is built against a probe env's action space (a shield
-    does not change it, so the probe has none)."""
-    probe = make_single_env(env_id, None, rescale_action=False, stats=False, **env_kwargs)
+         env_kwargs: Dict[str, Any]) -> Tuple[EpisodeJob, str]:
+    """The picklable job and the env's name; the actor is built against a probe env's action
+    space (a shield does not change it, so the probe has none)."""
+    probe = make_single_env(env, None, rescale_action=False, stats=False, **env_kwargs)
     try:
         actor = PolicyActor(policy, probe.action_space, seed, deterministic, plan_options, batch=n_envs)
+        name = env_label(probe)
     finally:
         probe.close()
-    return EpisodeJob(env_id, dict(env_kwargs), shield_kw, actor, int(seed), episodes, n_envs, int(keep_trajectories))
+    # EpisodeJob.env_id is whatever make_single_env builds from: an id, a factory or an instance
+    job = EpisodeJob(env, dict(env_kwargs), shield_kw, actor, int(seed), episodes, n_envs, int(keep_trajectories))
+    return job, name

@@ -32,6 +32,7 @@ average over the training distribution, after training has converged.
 
 from __future__ import annotations
 
+from decimal import Decimal
 from typing import Any, Dict, List, Optional
 
 import numpy as np
@@ -55,14 +56,19 @@ def dual_ascent_step(lam: float, episode_cost: float, cost_limit: float, lr: flo
 
 def episode_cost_limit(cost_limit: Optional[float], alpha: Optional[float] = None) -> float:
     """The limit d on P{episode violates}: ``cost_limit`` when given, else ``1 − alpha`` (``alpha``
-    default: ``ShieldWrapper``'s, 0.8 → d = 0.2)."""
+    default: ``ShieldWrapper``'s, 0.8 → d = 0.2).
+
+    The complement is taken in decimal on ``alpha``'s shortest representation, so d is the
+    float of the decimal 1 − alpha the user means (0.2, not 1.0 − 0.8 = 0.19999999999999996).
+    """
     if cost_limit is not None:
         return check_probability(cost_limit, "cost_limit", open_left=False, open_right=False)
     if alpha is None:
         from .envs import shield_defaults
 
         alpha = shield_defaults().get("alpha", 0.8)
-    return 1.0 - check_probability(alpha, "alpha", open_left=False, open_right=False)
+    a = check_probability(alpha, "alpha", open_left=False, open_right=False)
+    return float(1 - Decimal(repr(a)))
 
 
 class LagrangianCostWrapper(VecEnvWrapper):

@@ -32,9 +32,12 @@ and by :func:`agents.evaluation.evaluate_certified_safety`.
 
 A run folder (``log_dir``) holds ``model.zip`` (the model alone: callbacks and training
 metrics are not pickled into it), ``vecnormalize.pkl``, ``run.json`` (env id and kwargs,
-the shield's full settings, algorithm, seed, device: everything ``scripts/evaluate.py
---policy RUN_DIR`` needs to evaluate it as trained), ``progress.csv`` and TensorBoard event
-files (``tensorboard --logdir RUN_DIR``), ``episodes.csv`` and the Monitor files.
+the shield's full settings, algorithm, seed, device: everything ``sreach-evaluate --policy
+RUN_DIR`` needs to evaluate it as trained; and what came out: ``outcome`` (the last 100
+training episodes, :func:`training_outcome`), ``wall_s``, the package ``version``,
+``git_commit`` / ``git_dirty`` when the code is a git checkout, a UTC ``timestamp``),
+``progress.csv`` and TensorBoard event files (``tensorboard --logdir RUN_DIR``),
+``episodes.csv`` and the Monitor files.
 
 Devices: ``device="auto"`` (default) trains on the GPU when torch sees one, else on the CPU;
 an explicit ``"cuda"`` without CUDA raises a ``ValueError`` saying so.
@@ -44,32 +47,36 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import pickle
 import sys
-from typing import Any, Dict, Iterator, List, Optional, Sequence, Union
-
-import torch
-from stable_baselines3 import PPO, SAC
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-from stable_baselines3.common.logger import HumanOutputFormat, KVWriter, Logger, make_output_format
-from stable_baselines3.common.vec_env import VecNormalize
+import time
+from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Optional, Sequence, Union
 
 from sreach_gym.envs.base import check_nonnegative
 
-from .buffers import ExecutedActionReplayBuffer
-from .callbacks import ShieldMetricsCallback, TqdmProgressCallback, tensorboard_available
-from .envs import ShieldSpec, make_env, shield_label, shield_settings
-from .lagrangian import LagrangeMultiplierCallback, LagrangianCostWrapper, episode_cost_limit
+from .envs import EnvSource, ShieldSpec, build_env, env_label, make_env, shield_label, shield_settings
+
+if TYPE_CHECKING:  # torch and stable-baselines3 are imported where they are used (~2-5 s)
+    import torch
+    from stable_baselines3.common.base_class import BaseAlgorithm
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import KVWriter
+    from stable_baselines3.common.vec_env import VecNormalize
 
 __all__ = [
     "ALGOS",
+    "ALGO_NAMES",
+    "ALGO_LABELS",
+    "algo_class",
     "ExecutedActionReplayBuffer",
     "train",
     "load_model",
     "read_run",
     "save_run",
+    "training_outcome",
+    "provenance",
     "resolve_device",
     "torch_threads",
     "MODEL_FILE",
@@ -77,18 +84,43 @@ __all__ = [
     "RUN_FILE",
 ]
 
-#: Supported algorithms (name → the SB3 class of the saved model).
-ALGOS = {"ppo": PPO, "sac": SAC, "ppo-lagrangian": PPO}
+#: Supported algorithms (name → the name of the SB3 class of the saved model;
+#: :func:`algo_class` imports it, ``ALGOS`` is the name → class dict).
+ALGO_NAMES = {"ppo": "PPO", "sac": "SAC", "ppo-lagrangian": "PPO"}
+#: How tables and plots name a model trained with each algorithm.
+ALGO_LABELS = {"ppo": "PPO", "sac": "SAC", "ppo-lagrangian": "PPO-Lagrangian"}
 #: Dual learning rate of PPO-Lagrangian's λ (per rollout) unless ``lambda_lr`` is given.
 DEFAULT_LAMBDA_LR = 1.0
 
 MODEL_FILE = "model.zip"
 VECNORM_FILE = "vecnormalize.pkl"
 RUN_FILE = "run.json"
-#: Version of the ``run.json`` layout written by :func:`train`.
-RUN_FORMAT = 2
+#: Version of the ``run.json`` layout written by :func:`train` (3: ``outcome``, ``wall_s``,
+#: ``version``, ``git_commit``, ``git_dirty``, ``timestamp`` and PPO-Lagrangian's
+#: ``lambda_history`` added).
+RUN_FORMAT = 3
+#: Training episodes averaged in ``run.json``'s ``outcome`` (SB3's ``stats_window_size``).
+OUTCOME_WINDOW = 100
 #: Attributes :func:`train` attaches to the model that ``model.zip`` must not carry.
-_NOT_SAVED = ["shield_metrics", "lagrangian"]
+_NOT_SAVED = ["shield_metrics", "lagrangian", "sreach_algo"]
+
+
+def algo_class(algo: str) -> type:
+    """The stable-baselines3 class of a model trained with ``algo`` (imports SB3)."""
+    import stable_baselines3
+
+    return getattr(stable_baselines3, ALGO_NAMES[algo])
+
+
+def __getattr__(name: str) -> Any:
+    """``ALGOS`` and ``ExecutedActionReplayBuffer``, imported on first use (they need SB3)."""
+    if name == "ALGOS":
+        return {algo: algo_class(algo) for algo in ALGO_NAMES}
+    if name == "ExecutedActionReplayBuffer":
+        from .buffers import ExecutedActionReplayBuffer
+
+        return ExecutedActionReplayBuffer
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def resolve_device(device: Union[str, torch.device] = "auto") -> str:
@@ -102,6 +134,8 @@ def resolve_device(device: Union[str, torch.device] = "auto") -> str:
     TypeError
         When ``device`` is neither a string nor a ``torch.device``.
     """
+    import torch
+
     if isinstance(device, torch.device):
         device = str(device)
     if not isinstance(device, str):
@@ -129,6 +163,8 @@ def torch_threads(n: Optional[int]) -> Iterator[None]:
     if n is None:
         yield
         return
+    import torch
+
     old = torch.get_num_threads()
     torch.set_num_threads(int(n))
     try:
@@ -157,12 +193,14 @@ def _default_kwargs(algo: str, total_timesteps: int, n_envs: int, shielded: bool
         "gamma": 0.99,
     }
     if shielded and learn_executed_action:
+        from .buffers import ExecutedActionReplayBuffer
+
         kw["replay_buffer_class"] = ExecutedActionReplayBuffer
     return kw
 
 
 def train(
-    env_id: str,
+    env_id: EnvSource,
     algo: str = "ppo",
     shield: ShieldSpec = None,
     total_timesteps: int = 20_000,
@@ -191,8 +229,10 @@ def train(
 
     Parameters
     ----------
-    env_id : str
-        A registered id, e.g. ``"sreach_gym/CwhRendezvous-v0"``.
+    env_id : str, callable or gymnasium.Env
+        A registered id, e.g. ``"sreach_gym/CwhRendezvous-v0"``, or an env factory / instance
+        (:func:`agents.envs.build_env`; ``run.json`` then has ``env_id: null`` and names the
+        env in ``env``, and the run is evaluated in Python, not by ``sreach-evaluate``).
     algo : {"ppo", "sac", "ppo-lagrangian"}
         ``"ppo-lagrangian"``: PPO on the Lagrangian reward r − λ c (:mod:`agents.lagrangian`).
     shield : None, str or dict
@@ -249,6 +289,12 @@ def train(
         ``episodes`` are the learning curve); for PPO-Lagrangian ``model.lagrangian`` the
         :class:`~agents.lagrangian.LagrangeMultiplierCallback` (λ's ``history``).
     """
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+    from stable_baselines3.common.logger import Logger
+
+    from .callbacks import ShieldMetricsCallback, TqdmProgressCallback
+
+    t_start = time.perf_counter()
     algo, total_timesteps = _check_algo(algo), _check_timesteps(total_timesteps)
     settings = shield_settings(shield)
     lagrangian = _lagrangian_settings(algo, settings, cost_limit, lambda_lr, lambda_init)
@@ -264,28 +310,86 @@ def train(
     if progress_bar:
         extra.append(TqdmProgressCallback(total_timesteps, desc=f"{algo} / shield {shield_label(shield)}"))
     with torch_threads(torch_num_threads):  # the initial weights too, not only the updates
-        model = ALGOS[algo]("MlpPolicy", env, seed=seed, verbose=verbose, device=device, **kwargs)
+        model = algo_class(algo)("MlpPolicy", env, seed=seed, verbose=verbose, device=device, **kwargs)
         model.set_logger(Logger(log_dir, _output_formats(log_dir, tb_dir, verbose)))
         model.learn(total_timesteps=total_timesteps, callback=CallbackList([metrics] + extra))
     model.shield_metrics = metrics
+    model.sreach_algo = algo
     if dual is not None:
         model.lagrangian = dual
-        lagrangian.update(lambda_final=dual.lagrange_multiplier, updates=len(dual.history))
+        lagrangian.update(lambda_final=dual.lagrange_multiplier, updates=len(dual.history),
+                          lambda_history=[[h["timesteps"], h["lambda"]] for h in dual.history])
 
     if log_dir is not None:
         save_run(model, log_dir, dict(
-            env_id=env_id, env_kwargs=env_kwargs or {}, shield=settings, algo=algo, seed=seed,
+            env_id=_recorded_env_id(env_id), env_kwargs=env_kwargs or {}, shield=settings, algo=algo, seed=seed,
             total_timesteps=total_timesteps, n_envs=n_envs, vec_env=vec_env, normalize_obs=normalize_obs,
             learn_executed_action=bool(learn_executed_action and algo == "sac" and settings is not None),
             intervention_penalty=float(intervention_penalty), intervention_cost=float(intervention_cost),
             lagrangian=lagrangian, torch_num_threads=torch_num_threads, device=device, algo_kwargs=algo_kwargs,
-            training_actions="stochastic", tensorboard_log=tb_dir))
+            training_actions="stochastic", tensorboard_log=tb_dir,
+            env=env_id if isinstance(env_id, str) else env_label(build_env(env_id)),
+            outcome=training_outcome(metrics.episodes), wall_s=round(time.perf_counter() - t_start, 2),
+            **provenance()))
     return model
 
 
+def _recorded_env_id(env: EnvSource) -> Optional[str]:
+    """``run.json``'s ``env_id``: the registered id, or ``None`` for an env factory or instance
+    (``env`` then names it, e.g. ``"CartEnv(my-cart)"``; ``sreach-evaluate --policy`` needs an id)."""
+    return env if isinstance(env, str) else None
+
+
+def training_outcome(episodes: Sequence[Dict[str, Any]], window: int = OUTCOME_WINDOW) -> Dict[str, Any]:
+    """What training ended with: means over its last ``window`` episodes (sampled actions, as
+    trained), rounded to 6 decimals, and the totals.
+
+    Keys: ``episodes`` (all), ``window`` (averaged), ``timesteps`` (at the last episode),
+    ``mean_return``, ``safety_rate``, ``success_rate``, ``mean_reset_certificate`` (1 − b_0,
+    None unshielded), ``intervention_rate`` (None unshielded), ``mean_episode_penalty`` (None
+    without an intervention penalty); means skip missing values.
+    """
+    from .evaluation import robust_mean
+
+    tail = list(episodes[-int(window):])
+
+    def mean(key: str) -> Optional[float]:
+        vals = [float(e[key]) for e in tail if e.get(key) is not None and math.isfinite(float(e[key]))]
+        return round(robust_mean(vals), 6) if vals else None
+
+    return {"episodes": len(episodes), "window": len(tail),
+            "timesteps": int(tail[-1]["timesteps"]) if tail else 0, "actions": "stochastic",
+            "mean_return": mean("return"), "safety_rate": mean("episode_safe"), "success_rate": mean("is_success"),
+            "mean_reset_certificate": mean("reset_certificate"), "intervention_rate": mean("intervention_rate"),
+            "mean_episode_penalty": mean("episode_penalty")}
+
+
+def provenance() -> Dict[str, Any]:
+    """Which code made a run: ``version`` (the package), ``git_commit`` and ``git_dirty`` of the
+    checkout holding this module (``None`` outside a git checkout or without git: never an
+    error), ``timestamp`` (UTC, ISO 8601)."""
+    import datetime
+    import subprocess
+
+    from . import __version__
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    commit = dirty = None
+    try:
+        commit = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip() or None
+        status = subprocess.run(["git", "-C", here, "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, timeout=10, check=True).stdout
+        dirty = bool(status.strip())
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {"version": __version__, "git_commit": commit, "git_dirty": dirty,
+            "timestamp": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+
+
 def _check_algo(algo) -> str:
-    if not isinstance(algo, str) or algo.lower() not in ALGOS:
-        raise ValueError(f"algo: expected one of {sorted(ALGOS)}, got {algo!r}")
+    if not isinstance(algo, str) or algo.lower() not in ALGO_NAMES:
+        raise ValueError(f"algo: expected one of {sorted(ALGO_NAMES)}, got {algo!r}")
     return algo.lower()
 
 
@@ -302,6 +406,10 @@ def _training_env(env_id, settings, n_envs, seed, vec_env, log_dir, intervention
     """``(env, dual)``: the training VecEnv (:func:`make_env`; for PPO-Lagrangian under
     :class:`LagrangianCostWrapper`, its :class:`LagrangeMultiplierCallback` ``dual`` put first
     in ``callbacks``, else ``dual = None``), observation-normalised when asked."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from .lagrangian import LagrangeMultiplierCallback, LagrangianCostWrapper
+
     env = make_env(env_id, shield=settings, n_envs=n_envs, seed=seed, vec_env=vec_env, monitor_dir=log_dir,
                    intervention_penalty=intervention_penalty, intervention_cost=intervention_cost,
                    **(env_kwargs or {}))
@@ -322,6 +430,8 @@ def _lagrangian_settings(algo: str, shield: Optional[Dict[str, Any]], cost_limit
         if cost_limit is not None:
             raise ValueError(f"cost_limit: only used with algo='ppo-lagrangian', got algo={algo!r}")
         return None
+    from .lagrangian import episode_cost_limit
+
     d = episode_cost_limit(cost_limit, None if shield is None else shield.get("alpha"))
     return {"cost_limit": d, "lambda_lr": check_nonnegative(lambda_lr, "lambda_lr"),
             "lambda_init": check_nonnegative(lambda_init, "lambda_init")}
@@ -344,6 +454,8 @@ def _tensorboard_dir(log_dir: Optional[str], tensorboard_log: Optional[str], ten
         raise ValueError("tensorboard_log: given together with tensorboard=False; drop one of them")
     if not tensorboard:
         return None
+    from .callbacks import tensorboard_available
+
     if not tensorboard_available():
         raise ImportError("tensorboard: the tensorboard package is needed for TensorBoard logs "
                           "(pip install tensorboard), or pass tensorboard=False")
@@ -352,6 +464,8 @@ def _tensorboard_dir(log_dir: Optional[str], tensorboard_log: Optional[str], ten
 
 def _output_formats(log_dir: Optional[str], tb_dir: Optional[str], verbose: int) -> List[KVWriter]:
     """SB3 logger outputs: stdout when verbose, ``progress.csv`` in ``log_dir``, TensorBoard."""
+    from stable_baselines3.common.logger import HumanOutputFormat, make_output_format
+
     formats: List[KVWriter] = [HumanOutputFormat(sys.stdout)] if verbose else []
     if log_dir is not None:
         os.makedirs(log_dir, exist_ok=True)
@@ -375,7 +489,7 @@ def read_run(path: str) -> Dict[str, Any]:
 def _load_vecnormalize(path: str, venv, env_id: str) -> VecNormalize:
     """``VecNormalize.load`` (frozen statistics) with a clear error when ``venv`` does not fit."""
     with open(path, "rb") as f:
-        vn = pickle.load(f)
+        vn = pickle.load(f)  # a VecNormalize (unpickling imports stable-baselines3)
     want, got = vn.observation_space.shape, venv.observation_space.shape
     if want != got:
         venv.close()
@@ -422,9 +536,11 @@ def load_model(path: str, env_id: Optional[str] = None, *, device: Union[str, to
         # the run's env kwargs go with the run's env only
         kw = env_kwargs or (run.get("env_kwargs", {}) if env_id == run.get("env_id") else {})
         vn = _load_vecnormalize(vn_path, make_env(env_id, shield=None, n_envs=1, seed=0, **kw), env_id)
-    if run.get("algo") in ALGOS:
-        return ALGOS[run["algo"]].load(model_path, env=vn, device=device)
+    if run.get("algo") in ALGO_NAMES:
+        model = algo_class(run["algo"]).load(model_path, env=vn, device=device)
+        model.sreach_algo = run["algo"]  # how rows and plots name it (PPO-Lagrangian is a PPO)
+        return model
     try:
-        return PPO.load(model_path, env=vn, device=device)
+        return algo_class("ppo").load(model_path, env=vn, device=device)
     except (ValueError, KeyError, RuntimeError, AssertionError):
-        return SAC.load(model_path, env=vn, device=device)
+        return algo_class("sac").load(model_path, env=vn, device=device)

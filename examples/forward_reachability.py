@@ -7,18 +7,25 @@
    position (3.49)–(3.51).
 
     python examples/forward_reachability.py
-    SREACH_EXAMPLES_QUICK=1 python examples/forward_reachability.py   # the test suite
+    python examples/forward_reachability.py --quick   # shorter capture horizon, fewer samples (the test suite)
+
+``SREACH_EXAMPLES_QUICK=1`` in the environment does the same as ``--quick``.
 """
 
+import argparse
 import os
 
-import numpy as np
+# arguments first: --help answers before the heavy imports
+ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+ap.add_argument("--quick", action="store_true", help="tiny budgets, a few seconds (the test suite's setting)")
+QUICK = ap.parse_args().quick or os.environ.get("SREACH_EXAMPLES_QUICK") == "1"
 
-from safety_filters.reach import sreach_fwd, sreach_point
-from safety_filters.reach.target_capture import capture_problem, target_capture
-from sreach_gym.models import problems, simulate
+import numpy as np  # noqa: E402
 
-QUICK = os.environ.get("SREACH_EXAMPLES_QUICK") == "1"
+from safety_filters.reach import sreach_fwd, sreach_point  # noqa: E402
+from safety_filters.reach.target_capture import capture_problem, target_capture  # noqa: E402
+from sreach_gym.models import problems, simulate  # noqa: E402
+
 
 # 1. forward reachability of a certified plan
 prob = problems.cwh()

@@ -2,12 +2,21 @@
 double integrator, with its plot and a Monte Carlo check of one vertex's certificate.
 
     python examples/reach_set.py               # 32 directions
-    SREACH_EXAMPLES_QUICK=1 python examples/reach_set.py      # 8 directions (the test suite)
+    python examples/reach_set.py --quick       # 8 directions (the test suite)
+
+``SREACH_EXAMPLES_QUICK=1`` in the environment does the same as ``--quick``; the plot goes to
+``$SREACH_EXAMPLES_OUT`` (default ``results/examples``).
 """
 
+import argparse
 import os
 
-import matplotlib
+# arguments first: --help answers before the heavy imports
+ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+ap.add_argument("--quick", action="store_true", help="tiny budgets, a few seconds (the test suite's setting)")
+QUICK = ap.parse_args().quick or os.environ.get("SREACH_EXAMPLES_QUICK") == "1"
+
+import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -15,7 +24,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 from safety_filters.reach import circle_directions, sreach_set  # noqa: E402
 from sreach_gym.models import problems, simulate  # noqa: E402
 
-QUICK = os.environ.get("SREACH_EXAMPLES_QUICK") == "1"
 OUT = os.environ.get("SREACH_EXAMPLES_OUT", os.path.join("results", "examples"))
 
 prob = problems.double_integrator()

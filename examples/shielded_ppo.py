@@ -1,23 +1,30 @@
 """Train PPO behind a certified shield with plain Gymnasium + stable-baselines3, then check
 the shield's certificate against the empirical safety rate.
 
-    python examples/shielded_ppo.py            # 20 000 steps, 1000 evaluation episodes
-    SREACH_EXAMPLES_QUICK=1 python examples/shielded_ppo.py   # a few seconds (the test suite)
+    python examples/shielded_ppo.py            # 20 000 steps, 1000 evaluation episodes (~1.5 min on 2 cores)
+    python examples/shielded_ppo.py --quick    # 256 steps, 20 episodes: a few seconds (the test suite)
+
+``SREACH_EXAMPLES_QUICK=1`` in the environment does the same as ``--quick``.
 """
 
+import argparse
 import os
 
-import gymnasium as gym
-import numpy as np
-import torch
-from gymnasium.wrappers import RescaleAction
-from stable_baselines3 import PPO
+# arguments first: --help answers before the heavy imports
+ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+ap.add_argument("--quick", action="store_true", help="tiny budgets, a few seconds (the test suite's setting)")
+QUICK = ap.parse_args().quick or os.environ.get("SREACH_EXAMPLES_QUICK") == "1"
 
-import sreach_gym  # noqa: F401  (registers the sreach_gym/... envs)
-from agents import evaluate_certified_safety
-from safety_filters import ShieldWrapper
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from gymnasium.wrappers import RescaleAction  # noqa: E402
+from stable_baselines3 import PPO  # noqa: E402
 
-QUICK = os.environ.get("SREACH_EXAMPLES_QUICK") == "1"
+import sreach_gym  # noqa: E402,F401  (registers the sreach_gym/... envs)
+from agents import evaluate_certified_safety  # noqa: E402
+from safety_filters import ShieldWrapper  # noqa: E402
+
 ENV_ID = "sreach_gym/CwhRendezvous-v0"
 torch.set_num_threads(1)  # small MLPs: one thread is fastest (agents.train does the same)
 

@@ -7,6 +7,12 @@ their own defaults (pass ``--only`` to select some, ``--list`` to see them). Tim
 report depend on the machine's load: compare ratios inside one script's output, not absolute
 numbers across runs.
 
+Progress: the bar counts scripts; while one runs, its elapsed time and its latest output (a
+line it printed, or the state of its own progress bar) refresh twice a second, and the lines it
+prints are echoed as they come (``--quiet``: the bar only). A script's output is unbuffered
+(``PYTHONUNBUFFERED=1``), so a long benchmark such as ``bench_evaluation.py`` (40 s to 2 min)
+shows its table rows as they are measured.
+
 Exit status: 0 when every script exited 0, 1 otherwise.
 
 Example::
@@ -18,13 +24,17 @@ Example::
 from __future__ import annotations
 
 import argparse
+import codecs
 import datetime as _dt
 import glob
 import os
 import platform
+import queue
 import subprocess
 import sys
+import threading
 import time
+from typing import Callable, List, Optional
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
@@ -37,19 +47,88 @@ def discover(bench_dir: str, only=None):
     return scripts
 
 
-def run_one(path: str, timeout: float):
-    """Run one script; return a dict with status, seconds, stdout, stderr."""
-    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+class _Pump(threading.Thread):
+    """Read a child's pipe as it writes: keep the whole text, put every finished line on
+    ``lines`` (when given) and remember the latest non-empty segment (a line, or a tqdm redraw
+    ended by a carriage return)."""
+
+    def __init__(self, pipe, lines: Optional["queue.Queue[str]"] = None):
+        super().__init__(daemon=True)
+        self.pipe = pipe
+        self.lines = lines
+        self.chunks: List[str] = []
+        self.latest = ""
+        self.latest_at = 0.0  # time.monotonic() of the latest segment
+        self._partial = ""
+
+    def run(self) -> None:
+        decoder = codecs.getincrementaldecoder("utf-8")("replace")
+        fd = self.pipe.fileno()
+        while True:
+            data = os.read(fd, 4096)
+            if not data:
+                break
+            self._take(decoder.decode(data))
+        self._take(decoder.decode(b"", final=True) + "\n")
+
+    def _take(self, text: str) -> None:
+        self.chunks.append(text)
+        *done, self._partial = (self._partial + text).split("\n")
+        for line in done:
+            final = line.split("\r")[-1].rstrip()
+            if final and self.lines is not None:
+                self.lines.put(final)
+        segments = [seg.strip() for seg in "\n".join(done + [self._partial]).replace("\r", "\n").split("\n")]
+        latest = next((seg for seg in reversed(segments) if seg), "")
+        if latest:
+            self.latest, self.latest_at = latest, time.monotonic()
+
+    @property
+    def text(self) -> str:
+        return "".join(self.chunks)[:-1] if self.chunks else ""
+
+
+def run_one(path: str, timeout: float, on_line: Optional[Callable[[str], None]] = None,
+            on_tick: Optional[Callable[[float, str], None]] = None):
+    """Run one script; return a dict with status, seconds, stdout, stderr.
+
+    ``on_line(line)`` gets each line the script prints (as it prints it); ``on_tick(elapsed,
+    latest)`` is called about twice a second with the elapsed seconds and the latest output
+    segment of either stream (a printed line, or a redraw of the script's progress bar). Both
+    run in this thread."""
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONUNBUFFERED="1",
+               PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     t0 = time.perf_counter()
-    try:
-        proc = subprocess.run([sys.executable, path], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
-        status, out, err = proc.returncode, proc.stdout, proc.stderr
-    except subprocess.TimeoutExpired as exc:
-        status = "timeout"
-        out = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
-        err = (exc.stderr.decode() if isinstance(exc.stderr, bytes) else (exc.stderr or "")) + f"\n[killed after {timeout:g} s]"
-    return {"script": os.path.relpath(path, ROOT), "status": status, "seconds": time.perf_counter() - t0,
-            "stdout": out, "stderr": err}
+    proc = subprocess.Popen([sys.executable, path], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    lines: "queue.Queue[str]" = queue.Queue()
+    out, err = _Pump(proc.stdout, lines), _Pump(proc.stderr)
+    out.start()
+    err.start()
+    status = None
+    while proc.poll() is None:
+        if time.perf_counter() - t0 > timeout:
+            proc.kill()
+            status = "timeout"
+            break
+        try:
+            line = lines.get(timeout=0.5)
+            if on_line is not None:
+                on_line(line)
+        except queue.Empty:
+            pass
+        if on_tick is not None:  # the latest output, from either stream
+            on_tick(time.perf_counter() - t0, max((out, err), key=lambda pump: pump.latest_at).latest)
+    proc.wait()
+    out.join()
+    err.join()
+    while not lines.empty():
+        line = lines.get()
+        if on_line is not None:
+            on_line(line)
+    stderr = err.text + (f"\n[killed after {timeout:g} s]" if status == "timeout" else "")
+    return {"script": os.path.relpath(path, ROOT), "status": proc.returncode if status is None else status,
+            "seconds": time.perf_counter() - t0, "stdout": out.text, "stderr": stderr}
 
 
 def _strip_bars(text: str) -> str:
@@ -89,6 +168,7 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=3600.0, help="seconds per script (default 3600)")
     ap.add_argument("--report", default=os.path.join("results", "benchmark_report.md"))
     ap.add_argument("--list", action="store_true", help="list the scripts and exit")
+    ap.add_argument("--quiet", action="store_true", help="do not echo the scripts' output (the bar still moves)")
     args = ap.parse_args(argv)
 
     scripts = discover(args.bench_dir, args.only)
@@ -103,8 +183,16 @@ def main(argv=None) -> int:
     results = []
     bar = tqdm(scripts, desc="benchmarks", unit="script")
     for p in bar:
-        bar.set_postfix_str(os.path.basename(p))
-        r = run_one(p, args.timeout)
+        name = os.path.basename(p)
+        bar.set_postfix_str(name)
+
+        def tick(elapsed: float, latest: str, name: str = name) -> None:
+            bar.set_postfix_str(f"{name} {elapsed:.0f} s | {latest[:70]}", refresh=True)
+
+        def echo(line: str, name: str = name) -> None:
+            tqdm.write(f"  {name}: {line}")
+
+        r = run_one(p, args.timeout, on_line=None if args.quiet else echo, on_tick=tick)
         results.append(r)
         tqdm.write(f"{r['script']}: {'ok' if r['status'] == 0 else r['status']} ({r['seconds']:.1f} s)")
     write_report(results, args.report)

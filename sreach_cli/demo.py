@@ -177,9 +177,12 @@ def plot_trajectories(prob, panels, path):
         ax.set_xlabel("x (km)")
         ax.set_title(f"{title}\nsafety {row.safety_rate:.3f}", fontsize=9)
     axes[0][0].set_ylabel("y (km)")
-    axes[0][0].legend(loc="lower right", fontsize=7)
+    axes[0][0].plot([], [], color="tab:gray", lw=0.8, label="safe episode")
+    axes[0][0].plot([], [], color="tab:red", lw=0.8, label="left the tube")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.legend(*axes[0][0].get_legend_handles_labels(), loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=4,
+               fontsize=8, frameon=False)  # below the panels: a legend inside would cover paths
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -220,7 +223,9 @@ def worker_pool(workers: int):
     from concurrent.futures import ProcessPoolExecutor
 
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["agents", "safety_filters"])
+    # agents imports its submodules lazily: preload what every task needs (torch and SB3 too)
+    ctx.set_forkserver_preload(["torch", "stable_baselines3", "agents.training", "agents.callbacks",
+                                "agents.lagrangian", "agents.evaluation", "safety_filters"])
     return ProcessPoolExecutor(workers, mp_context=ctx, max_tasks_per_child=1)
 
 
@@ -274,7 +279,7 @@ def write_outputs(args, models: Dict[str, Any], curves: Dict[str, List[Dict[str,
     """table.json, table.md, trajectories.png, safety.png, learning_curves.png and the video."""
     import gymnasium as gym
 
-    from .plots import plot_learning_curves, plot_safety
+    from .plots import plot_learning_curves, plot_safety, read_lambda
 
     out = args.out
     with open(os.path.join(out, "table.json"), "w") as f:
@@ -287,8 +292,10 @@ def write_outputs(args, models: Dict[str, Any], curves: Dict[str, List[Dict[str,
     plot_trajectories(prob, [(spec.label, row) for spec, row in results if spec.panel], os.path.join(out, "trajectories.png"))
     plot_safety([(spec.label, row) for spec, row in results], os.path.join(out, "safety.png"),
                 title="CWH: certified vs empirical safety")
-    plot_learning_curves([(spec.label, curves[spec.key]) for spec in selected(TRAININGS, args.all_rows)],
-                         os.path.join(out, "learning_curves.png"), title="PPO on CWH, with and without the shield")
+    trainings = selected(TRAININGS, args.all_rows)
+    plot_learning_curves([(spec.label, curves[spec.key]) for spec in trainings],
+                         os.path.join(out, "learning_curves.png"), title="PPO on CWH, with and without the shield",
+                         lambdas={spec.label: read_lambda(os.path.join(out, spec.key)) for spec in trainings})
     written = ["trajectories.png", "safety.png", "learning_curves.png", "table.json", "table.md"]
     if args.video_episodes > 0:
         from agents import record_video

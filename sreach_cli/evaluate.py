@@ -2,13 +2,14 @@
 the certificate the shield claimed (agents.evaluate_certified_safety).
 
 --policy: random (uniform on the action box), certified (the chance-open certified controller
-alone, re-planned from each episode's x0) or a run folder / model.zip written by sreach-train.
+alone, re-planned from each episode's x0, applied open loop; no shield unless --shield is
+given) or a run folder / model.zip written by sreach-train.
 For a run folder, the env id, env kwargs and shield settings come from its run.json unless
 --env / --env-kwargs / --shield (and --alpha, --reset-budget) override them (the run's env
 kwargs only go with the run's env); the command says
 which it used and appends the row to RUN_DIR/evaluations.jsonl (sreach-plot RUN_DIR draws it).
-Without a run: env sreach_gym/CwhRendezvous-v0, shield chance-open, seed 0 (the defaults of
-every command).
+Without a run: env sreach_gym/CwhRendezvous-v0, shield chance-open (none for --policy
+certified), seed 0 (the defaults of every command).
 
 SB3 policies act deterministically (their mean action) unless --stochastic; training used
 sampled actions, so the two safety rates differ in what they measure.
@@ -16,7 +17,7 @@ sampled actions, so the two safety rates differ in what they measure.
 --ray [ADDRESS] runs the episodes on Ray workers (a new local instance by default; ADDRESS:
 an existing cluster, e.g. auto or ray://host:10001); the row is identical to the serial one.
 
-Prints the row; --json writes it as JSON (to stdout without a file name; the lines saying what
+Prints the row (numbers rounded to 4 decimals; the JSON keeps them in full); --json writes it as JSON (to stdout without a file name; the lines saying what
 was used then go to stderr), --csv appends it to a CSV file. Exit status 1 when the guarantee
 is violated (the interval lies below the mean certificate), 2 on bad arguments, 0 otherwise.
 
@@ -43,6 +44,7 @@ from .options import (
     add_device_argument,
     add_shield_arguments,
     check_env_id,
+    check_env_kwargs,
     check_shield_arguments,
     json_object,
     positive_int,
@@ -56,7 +58,9 @@ BUILTIN_POLICIES = ("random", "certified")
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="sreach-evaluate", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", default="random", help="random | certified | RUN_DIR or model.zip (default random)")
+    ap.add_argument("--policy", default="random",
+                    help="random | certified (the certified controller alone: no shield unless --shield) | "
+                         "RUN_DIR or model.zip (default random)")
     ap.add_argument("--env", default=None, help=f"registered env id (default: the run's, else {DEFAULT_ENV})")
     ap.add_argument("--env-kwargs", type=json_object, default=None,
                     help='JSON object of gym.make kwargs (default: the run\'s, else {}), e.g. \'{"variant": "P2"}\'')
@@ -74,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write the row as JSON to OUT (no OUT: to stdout)")
     ap.add_argument("--csv", default=None, metavar="OUT", help="append the row to a CSV file (header if new)")
     ap.add_argument("--plot", default=None, metavar="PNG", nargs="?", const="",
-                    help="draw certified vs empirical safety (default file: RUN_DIR/safety.png or safety.png)")
+                    help="draw certified vs empirical safety: for a run, its latest evaluation of each kind (default "
+                         "file RUN_DIR/safety.png, as sreach-plot); else this row (default file safety.png)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
@@ -117,6 +122,12 @@ def resolve_setup(ap: argparse.ArgumentParser, args: argparse.Namespace) -> Dict
         if shield is not None:
             shield = dict(shield, **shield_from_args(shield["method"], args.alpha, args.reset_budget))
         sources["shield"] = "run.json" + (" + command line" if args.alpha or args.reset_budget else "")
+    elif args.policy == "certified":  # the certified controller alone: its own certificate, no shield
+        if args.alpha is not None or args.reset_budget is not None:
+            ap.error("--alpha / --reset-budget: --policy certified runs without a shield; add --shield chance-open "
+                     "to evaluate it behind one")
+        shield = None
+        sources["shield"] = "default for --policy certified"
     else:
         shield = shield_from_args(DEFAULT_SHIELD, args.alpha, args.reset_budget)
         sources["shield"] = "default"
@@ -163,10 +174,9 @@ def write_outputs(args: argparse.Namespace, setup: Dict[str, Any], row) -> Tuple
     from agents import ROW_FIELDS
 
     d = row.as_dict()
-    if args.policy not in BUILTIN_POLICIES:
-        d["policy"] = f"{d['policy']} ({args.policy})"
-    used = {"env_kwargs": setup["env_kwargs"], "shield_settings": setup["shield"], "deterministic": args.deterministic,
-            "sources": setup["sources"], "executor": "serial" if args.ray is None else "ray"}
+    used = {"policy_path": None if args.policy in BUILTIN_POLICIES else args.policy,
+            "env_kwargs": setup["env_kwargs"], "shield_settings": setup["shield"], "deterministic": args.deterministic,
+            "n_envs": args.n_envs, "sources": setup["sources"], "executor": "serial" if args.ray is None else "ray"}
     record = dict(d, **used)
     if args.json not in (None, "-"):
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
@@ -187,11 +197,31 @@ def write_outputs(args: argparse.Namespace, setup: Dict[str, Any], row) -> Tuple
             f.write(json.dumps(record) + "\n")
     plot_path = None
     if args.plot is not None:
-        from .plots import plot_safety
-
         plot_path = args.plot or os.path.join(setup["run_dir"] or ".", "safety.png")
-        plot_safety([(f"{args.policy} / {d['shield']}", d)], plot_path, title=f"{setup['env_id']}: certified vs empirical safety")
+        _plot(setup, record, plot_path)
     return record, plot_path
+
+
+def _plot(setup: Dict[str, Any], record: Dict[str, Any], path: str) -> None:
+    """Certified vs empirical safety: of a run, its latest evaluation of each kind (this one
+    included; what sreach-plot RUN_DIR draws); of a builtin policy, this row."""
+    from .plots import evaluation_label, latest_evaluations, plot_safety, read_evaluations
+
+    if setup["run_dir"] is not None:
+        name = os.path.basename(os.path.normpath(setup["run_dir"]))
+        rows = [(evaluation_label(name, r), r) for r in latest_evaluations(read_evaluations(setup["run_dir"]))]
+    else:
+        rows = [(evaluation_label("", record), record)]
+    plot_safety(rows, path, title=f"{setup['env_id']}: certified vs empirical safety")
+
+
+def shown(value: Any) -> Any:
+    """A value as printed: floats rounded to 4 decimals (JSON files keep them in full)."""
+    if isinstance(value, float):
+        return round(value, 4)
+    if isinstance(value, dict):
+        return {k: shown(v) for k, v in value.items()}
+    return value
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -203,6 +233,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         ap.error("--workers: only used with --ray")
     setup = resolve_setup(ap, args)
     check_env_id(ap, setup["env_id"])
+    check_env_kwargs(ap, setup["env_id"], setup["env_kwargs"])
     policy = load_policy(ap, args, setup)
     info = sys.stderr if args.json == "-" else sys.stdout
     for line in _describe(setup, args):
@@ -223,7 +254,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     else:
         width = max(len(k) for k in record)
         for k, v in record.items():
-            print(f"{k.ljust(width)}  {v}")
+            print(f"{k.ljust(width)}  {shown(v)}")
     if plot_path:
         print(f"wrote {plot_path}", file=info)
     if row.guarantee_vacuous:

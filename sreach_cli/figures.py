@@ -71,6 +71,10 @@ def capture_snapshots(ax, case, res, prob, taus, rng):
         ax.annotate(rf"$\tau={tau}$", s.position + [a, a], fontsize=7, color="tab:red")
     ax.set_title(f"{case}: optimal capture (tau* = {res.tau}, p = {res.probability:.4f})", fontsize=9)
     ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("position x")
+    ax.set_ylabel("position y")
+    ax.plot([], [], color="tab:blue", lw=1.2, label=r"robot's reach set at $\tau$")  # legend keys of the boxes
+    ax.plot([], [], color="tab:red", lw=1.5, label=r"optimal capture box at $\tau$")
     ax.legend(fontsize=7, loc="upper left")
 
 

@@ -29,6 +29,8 @@ __all__ = [
     "add_action_mode",
     "add_device_argument",
     "check_env_id",
+    "check_env_kwargs",
+    "env_error_message",
     "check_shield_arguments",
     "shield_from_args",
 ]
@@ -138,6 +140,31 @@ def check_env_id(ap: argparse.ArgumentParser, env_id: str) -> None:
     close = difflib.get_close_matches(env_id, list(gym.registry), n=3)
     hint = f"; did you mean {', '.join(close)}?" if close else ""
     ap.error(f"--env: unknown env id {env_id!r}{hint} (this package registers {', '.join(ours)})")
+
+
+#: What Gymnasium appends to an env constructor's TypeError (dropped from one-line messages).
+_GYM_SUFFIX = " was raised from the environment creator"
+
+
+def env_error_message(env_id: str, exc: BaseException) -> str:
+    """One line naming the env: the env's own message (without Gymnasium's suffix), prefixed with
+    ``env_id`` unless it already names it."""
+    message = str(exc).split(_GYM_SUFFIX)[0]
+    return message if message.startswith(env_id) else f"{env_id}: {message}"
+
+
+def check_env_kwargs(ap: argparse.ArgumentParser, env_id: str, env_kwargs: Dict[str, Any],
+                     flag: str = "--env-kwargs") -> None:
+    """``ap.error`` (exit 2) unless ``gym.make(env_id, **env_kwargs)`` builds: an unknown keyword
+    (the env names the valid ones) or a bad value is a usage error naming the env."""
+    import gymnasium as gym
+
+    import sreach_gym  # noqa: F401  (registers the sreach_gym/... ids)
+
+    try:
+        gym.make(env_id, **env_kwargs).close()
+    except (TypeError, ValueError) as exc:
+        ap.error(f"{flag}: {env_error_message(env_id, exc)}")
 
 
 def check_shield_arguments(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:

@@ -2,9 +2,11 @@
 
 For each RUN_DIR: the training episodes (episodes.csv) give the learning curves — return,
 safety rate next to the mean reset certificate the shield claimed, shield interventions per
-step (rolling means; training actions are sampled) — and the evaluation rows that
-sreach-evaluate --policy RUN_DIR appended (evaluations.jsonl) give the certified vs empirical
-safety plot (Clopper–Pearson intervals next to mean certificates).
+step (for shielded runs), PPO-Lagrangian's multiplier lambda (from run.json; rolling means,
+training actions are sampled) — and the evaluation rows that sreach-evaluate --policy RUN_DIR
+appended (evaluations.jsonl) give the certified vs empirical safety plot (Clopper–Pearson
+intervals next to mean certificates): one row per distinct evaluation (re-running the same
+evaluation replaces its row), labelled "<run folder>: <algorithm> / <shield> (det.|stoch.)".
 
 Writes OUT/learning_curves.png and, when there are evaluations, OUT/safety.png (OUT defaults
 to the single RUN_DIR, or the current folder for several).
@@ -44,14 +46,17 @@ def main(argv: Optional[List[str]] = None) -> int:
     out = args.out or (args.runs[0] if len(args.runs) == 1 else ".")
     os.makedirs(out, exist_ok=True)
 
-    from .plots import plot_learning_curves, plot_safety, read_episodes, read_evaluations
+    from .plots import (evaluation_label, latest_evaluations, plot_learning_curves, plot_safety, read_episodes,
+                        read_evaluations, read_lambda)
 
-    curves = [(os.path.basename(os.path.normpath(run)), read_episodes(run)) for run in args.runs]
+    names = [os.path.basename(os.path.normpath(os.path.abspath(run))) for run in args.runs]
+    curves = [(name, read_episodes(run)) for name, run in zip(names, args.runs)]
     n = min(len(eps) for _, eps in curves)
     window = args.window or max(1, min(200, n // 5))
-    written = [plot_learning_curves(curves, os.path.join(out, "learning_curves.png"), window=window)]
-    rows = [(f"{name}: {r.get('policy', '')} / {r.get('shield', '')} ({'det.' if r.get('deterministic', True) else 'stoch.'})", r)
-            for (name, _), run in zip(curves, args.runs) for r in read_evaluations(run)]
+    lambdas = {name: read_lambda(run) for name, run in zip(names, args.runs)}
+    written = [plot_learning_curves(curves, os.path.join(out, "learning_curves.png"), window=window, lambdas=lambdas)]
+    rows = [(evaluation_label(name, r), r)
+            for name, run in zip(names, args.runs) for r in latest_evaluations(read_evaluations(run))]
     if rows:
         written.append(plot_safety(rows, os.path.join(out, "safety.png")))
     for path in written:

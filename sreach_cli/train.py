@@ -46,6 +46,7 @@ from .options import (
     add_device_argument,
     add_shield_arguments,
     check_env_id,
+    check_env_kwargs,
     check_shield_arguments,
     json_object,
     nonnegative_float,
@@ -98,6 +99,7 @@ def resolve_arguments(ap: argparse.ArgumentParser, args: argparse.Namespace) -> 
     check_shield_arguments(ap, args)
     check_learning_arguments(ap, args)
     check_env_id(ap, args.env)
+    check_env_kwargs(ap, args.env, args.env_kwargs)
     return shield_from_args(args.shield, args.alpha, args.reset_budget)
 
 
@@ -161,10 +163,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"ppo-lagrangian: lambda {lag.lagrange_multiplier:.3f} after {len(lag.history)} updates "
               f"(cost limit {lag.cost_limit:.3f})")
     if args.plot:
-        from .plots import plot_learning_curves
+        from .plots import plot_learning_curves, read_lambda
 
-        path = plot_learning_curves([(f"{args.algo}, shield {args.shield}", eps)], os.path.join(log_dir, "learning_curves.png"),
-                                    window=max(1, min(200, len(eps) // 5 or 1)), title=f"{args.algo} on {args.env}")
+        label = f"{args.algo}, shield {args.shield}"
+        path = plot_learning_curves([(label, eps)], os.path.join(log_dir, "learning_curves.png"),
+                                    window=max(1, min(200, len(eps) // 5 or 1)), title=f"{args.algo} on {args.env}",
+                                    lambdas={label: read_lambda(log_dir)})
         print(f"wrote {path}")
     print(f"wrote {log_dir}/model.zip, run.json, progress.csv"
           + ("" if args.no_tensorboard else f", TensorBoard events (tensorboard --logdir {log_dir})"))

@@ -11,13 +11,19 @@ For ray-shooting sets the open-loop controller certified at each vertex is simul
 above MC + 3 standard errors is reported as a failure (exit status 1).
 
 Writes ``<out>/<problem>_<method>.png`` (the set's 2-D projection or slice on ``--dims``
-over the initial tube set T_0) and ``<out>/<problem>_<method>.json`` (a summary).
+over the initial tube set T_0) and ``<out>/<problem>_<method>.json`` (a summary). An empty
+set is reported with the reason the method gives (``message``: e.g. the step at which the
+Lagrangian recursion emptied out, or the most-safe bound below alpha).
+
+Bad ``--problem-kwargs`` (an unknown keyword, a bad value) and ``--init-set`` (an index
+outside the state) are usage errors (exit status 2) that name the valid choices.
 
 Examples::
 
     sreach-verify --problem cwh --method chance-open
     sreach-verify --problem double-integrator --method dynprog --x-step 0.05 --u-step 0.1
-    sreach-verify --problem chain --problem-kwargs '{"n": 2}' --method lag-under --alpha 0.8
+    sreach-verify --problem chain --problem-kwargs '{"n": 2, "noise_var": 0.001}' --method lag-under --alpha 0.8
+    sreach-verify --problem chain --problem-kwargs '{"n": 2}' --method lag-under   # empty: says why
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ import json
 import os
 import sys
 import time
+
+from typing import Any, Dict
 
 from .options import json_object, nonnegative_int, positive_int, probability
 
@@ -72,8 +80,11 @@ def compute(prob, method, alpha, args, init_set):
 
         res = sreach_dynprog(prob, args.x_step, args.u_step)
         level = res.level_set(alpha)
+        vmax = float(res.values[0].max())
         summary = {"grid": [len(a) for a in res.axes], "level_set_vertices": int(0 if level.is_empty() else len(level.vertices())),
-                   "max_value": float(res.values[0].max())}
+                   "max_value": vmax}
+        if level.is_empty():
+            summary["message"] = f"dynprog: no grid state has V_0 >= alpha = {alpha} (max V_0 = {vmax:.4f})"
         return (res, level), "dynprog", summary, time.perf_counter() - t0
     sreach_set = _sreach_set()
     if sreach_set is not None:
@@ -86,7 +97,7 @@ def compute(prob, method, alpha, args, init_set):
         if args.time_budget is not None and method in ("chance-open", "genzps-open"):
             kw["time_budget"] = args.time_budget
         res = sreach_set(prob, alpha, method=method, **kw)
-        summary = {"status": res.status, "vertices": int(res.vertices.shape[0]),
+        summary = {"status": res.status, "message": res.message, "vertices": int(res.vertices.shape[0]),
                    "directions": f"{res.directions_done}/{res.directions_total}", "volume": res.volume(),
                    "most_safe_probability": res.most_safe_probability}
         return res, "set", summary, time.perf_counter() - t0
@@ -97,8 +108,40 @@ def compute(prob, method, alpha, args, init_set):
 
     res = (lag_under if method == "lag-under" else lag_over)(prob, alpha)
     P = res.polytope
-    summary = {"status": res.status, "vertices": int(0 if res.is_empty else len(P.vertices()))}
+    summary = {"status": res.status, "message": res.message, "vertices": int(0 if res.is_empty else len(P.vertices()))}
     return res, "lagrangian", summary, time.perf_counter() - t0
+
+
+def build_problem(ap: argparse.ArgumentParser, name: str, kwargs: Dict[str, Any]):
+    """The named problem built with ``kwargs``; ``ap.error`` (exit 2) when the factory refuses them
+    (the factories name the unknown keyword and the valid ones)."""
+    from sreach_gym.models import problems
+
+    factory = PROBLEMS[name][0]
+    try:
+        return getattr(problems, factory)(**kwargs)
+    except (TypeError, ValueError) as exc:
+        message = str(exc)
+        ap.error(f"--problem-kwargs: {message if message.startswith(factory + ':') else f'{factory}: {message}'}")
+
+
+def parse_init_set(ap: argparse.ArgumentParser, raw: Dict[str, Any], prob) -> Dict[int, float]:
+    """``--init-set`` as ``{state index: value}``; ``ap.error`` for an index outside the state or
+    a value that is not a finite number."""
+    n = prob.state_dim
+    valid = f"state indices 0..{n - 1} of {prob.name} (state dimension {n})"
+    out: Dict[int, float] = {}
+    for key, value in raw.items():
+        try:
+            i = int(key)
+        except ValueError:
+            ap.error(f"--init-set: key {key!r} is not a state index; expected {valid}")
+        if not 0 <= i < n:
+            ap.error(f"--init-set: index {i} is outside the state; expected {valid}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value or abs(value) == float("inf"):
+            ap.error(f"--init-set: the value of index {i} must be a finite number, got {value!r}")
+        out[i] = float(value)
+    return out
 
 
 def monte_carlo_check(prob, res, n_samples, max_vertices, seed):
@@ -121,7 +164,7 @@ def monte_carlo_check(prob, res, n_samples, max_vertices, seed):
     return rows, ok
 
 
-def plot(prob, method, res, kind, dims, init_set, alpha, path):
+def plot(prob, method, res, kind, dims, init_set, alpha, path, empty_reason: str = ""):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -153,11 +196,24 @@ def plot(prob, method, res, kind, dims, init_set, alpha, path):
     ax.set_xlabel(f"x[{dims[0]}]")
     ax.set_ylabel(f"x[{dims[1]}]")
     ax.set_title(f"{prob.name}: {method}, alpha = {alpha}", fontsize=10)
+    if empty_reason:  # the picture of an empty set says why it is empty
+        import textwrap
+
+        ax.text(0.5, 0.5, "EMPTY SET\n" + textwrap.fill(empty_reason, 48), transform=ax.transAxes, ha="center",
+                va="center", fontsize=8, color="tab:red", bbox=dict(facecolor="white", alpha=0.85, edgecolor="tab:red"))
     ax.legend(fontsize=8, loc="best")
     ax.autoscale_view()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _shown(value: Any) -> Any:
+    """A summary value as printed: floats to 4 significant digits after the point (the JSON file
+    keeps them in full)."""
+    if isinstance(value, float):
+        return f"{value:.4g}" if abs(value) >= 1e-3 or value == 0 else f"{value:.3e}"
+    return value
 
 
 def main(argv=None) -> int:
@@ -181,30 +237,36 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/verify")
     args = ap.parse_args(argv)
 
-    from sreach_gym.models import problems
-
-    factory, default_alpha, default_slice = PROBLEMS[args.problem]
-    try:
-        prob = getattr(problems, factory)(**args.problem_kwargs)
-    except TypeError as exc:
-        ap.error(f"--problem-kwargs: {exc}")
+    _, default_alpha, default_slice = PROBLEMS[args.problem]
+    prob = build_problem(ap, args.problem, args.problem_kwargs)
     alpha = default_alpha if args.alpha is None else args.alpha
-    init_set = default_slice if args.init_set is None else {int(k): float(v) for k, v in args.init_set.items()}
+    init_set = default_slice if args.init_set is None else parse_init_set(ap, args.init_set, prob)
     dims = tuple(args.dims)
+    if not all(0 <= d < prob.state_dim for d in dims) or dims[0] == dims[1]:
+        ap.error(f"--dims: expected two distinct state indices 0..{prob.state_dim - 1} of {prob.name}, got {list(dims)}")
 
-    res, kind, summary, dt = compute(prob, args.method, alpha, args, init_set)
+    try:
+        res, kind, summary, dt = compute(prob, args.method, alpha, args, init_set)
+    except (TypeError, ValueError) as exc:  # the method refuses this problem / alpha / slice
+        ap.error(f"--method {args.method}: {exc}")
     summary = {"problem": prob.name, "method": args.method, "alpha": alpha, "seconds": dt, **summary}
     ok = True
     if args.mc > 0 and kind == "set":
         summary["monte_carlo"], ok = monte_carlo_check(prob, res, args.mc, args.mc_vertices, args.seed)
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, f"{args.problem}_{args.method}")
-    plot(prob, args.method, res, kind, dims, init_set, alpha, stem + ".png")
+    empty = summary.get("status") == "empty" or summary.get("level_set_vertices") == 0
+    reason = (summary.get("message") or "the method certified no state at this alpha") if empty else ""
+    plot(prob, args.method, res, kind, dims, init_set, alpha, stem + ".png", reason)
     with open(stem + ".json", "w") as f:
         json.dump(summary, f, indent=2, default=float)
     for k, v in summary.items():
-        if k != "monte_carlo":
-            print(f"{k:24s} {v}")
+        if k not in ("monte_carlo", "message"):
+            print(f"{k:24s} {_shown(v)}")
+    if empty:
+        print(f"EMPTY SET: {reason}")
+    elif summary.get("message"):
+        print(f"{'message':24s} {summary['message']}")
     for r in summary.get("monte_carlo", []):
         print(f"  vertex {r['vertex']:3d}: certificate {r['bound']:.4f}  MC ({args.mc}) {r['mc']:.4f}  "
               f"{'ok' if r['ok'] else 'CERTIFICATE ABOVE MONTE CARLO'}")

@@ -102,7 +102,21 @@ def test_train_tiny_unshielded(algo, tmp_path):
     assert type(loaded) is type(model) and loaded.get_vec_normalize_env() is not None
     row = evaluate_certified_safety(ENV, loaded, episodes=20, seed=1)
     assert row.episodes == 20 and row.certificate_mean is None and not row.guarantee_violated
+    assert row.policy == algo.upper()
     model.get_env().close()  # closes the Monitor CSV files
+    # run.json (format 3) says what came out and which code made it (issue [P])
+    import datetime
+
+    import agents
+
+    run = json.loads((tmp_path / "run.json").read_text())
+    out, tail = run["outcome"], eps[-100:]
+    assert run["format"] == 3 and out["episodes"] == len(eps) and out["window"] == len(tail)
+    assert out["mean_return"] == pytest.approx(np.mean([e["return"] for e in tail]), abs=1e-6)
+    assert out["safety_rate"] == pytest.approx(np.mean([e["episode_safe"] for e in tail]), abs=1e-6)
+    assert out["mean_reset_certificate"] is None and out["intervention_rate"] is None  # unshielded
+    assert run["wall_s"] > 0 and run["version"] == agents.__version__ and "git_commit" in run
+    assert datetime.datetime.fromisoformat(run["timestamp"]).tzinfo is not None
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
@@ -271,6 +285,80 @@ def test_evaluate_shielded_random_keeps_certificate():
     assert row.intervention_rate is not None and row.intervention_rate > 0.0
     assert row.shield_ms_per_step is not None and row.shield_ms_per_step >= 0.0
     assert not row.guarantee_violated, row.as_dict()
+
+
+def test_a_mean_certificate_is_never_below_its_minimum():
+    """1000 certificates of 0.8 (or 100 of 0.8, 1000 of 0.7): np.mean gives 0.7999999999999998,
+    below the minimum 0.8; the row's mean is the exactly rounded one (issue [P])."""
+    for n, cert in ((1000, 0.8), (100, 0.8), (1000, 0.7), (3, 0.7)):
+        row = summarize_episodes(_records(n, n, cert), warn=False)
+        assert row.certificate_mean == row.certificate_min == cert, (n, cert, row.certificate_mean)
+    mixed = summarize_episodes(_records(4, 4, 0.9)[:2] + _records(2, 2, 0.6), warn=False)
+    assert mixed.certificate_min == 0.6 and mixed.certificate_mean == pytest.approx(0.75, abs=1e-15)
+
+
+def test_evaluate_takes_an_env_factory_or_instance_with_the_rows_of_the_id():
+    """No registration needed (issue [P]): an env factory and an env instance (deep-copied per
+    stream, so its own state does not leak into the row) give the id's row for the same seeds."""
+    import gymnasium as gym
+
+    from sreach_gym.envs import ReachEnv
+    from sreach_gym.models import problems
+
+    kw = dict(shield="chance-open", episodes=24, seed=3, n_envs=4)
+    by_id = evaluate_certified_safety(ENV, "random", **kw).as_dict()
+    used = gym.make(ENV)
+    used.reset(seed=99)
+    used.step(used.action_space.sample())  # an instance mid-episode: copies are reset with the row's seeds
+    for source in (lambda: gym.make(ENV), used):
+        row = evaluate_certified_safety(source, "random", **kw).as_dict()
+        assert {k: v for k, v in row.items() if k not in ("wall_s", "shield_ms_per_step")} == \
+            {k: v for k, v in by_id.items() if k not in ("wall_s", "shield_ms_per_step")}
+    assert used.unwrapped.t == 1  # the caller's instance itself was not stepped
+    own = evaluate_certified_safety(lambda: ReachEnv(problems.double_integrator()), "random", episodes=10)
+    assert own.env_id == "ReachEnv(double-integrator)" and own.episodes == 10
+    with pytest.raises(TypeError, match="env_kwargs: \\['variant'\\] are gym.make kwargs and only go with an env id"):
+        evaluate_certified_safety(lambda: gym.make(ENV), "random", episodes=2, variant="P2")
+    with pytest.raises(TypeError, match="env: expected a registered env id, a callable returning a gymnasium.Env"):
+        evaluate_certified_safety(42, "random", episodes=2)
+    with pytest.raises(TypeError, match="returned int, expected a gymnasium.Env"):
+        evaluate_certified_safety(lambda: 42, "random", episodes=2)
+
+
+def test_an_env_factory_runs_on_ray_and_a_process_pool_refuses_a_lambda_up_front():
+    """executor="ray" ships the factory with cloudpickle (a lambda is fine) and gives the
+    serial row; a ProcessPoolExecutor would fail to pickle it: a TypeError says so first."""
+    import concurrent.futures as cf
+
+    from sreach_gym.envs import ReachEnv
+    from sreach_gym.models import problems
+
+    prob = problems.double_integrator()
+    kw = dict(episodes=24, seed=0, n_envs=4)
+    serial = evaluate_certified_safety(lambda: ReachEnv(prob), "random", **kw)
+    on_ray = evaluate_certified_safety(lambda: ReachEnv(prob), "random", executor="ray", workers=2, **kw)
+    assert (on_ray.safe_episodes, on_ray.mean_return, on_ray.env_id) == \
+        (serial.safe_episodes, serial.mean_return, serial.env_id)
+    with cf.ProcessPoolExecutor(1) as pool:
+        with pytest.raises(TypeError, match="a ProcessPoolExecutor pickles the env factory with pickle"):
+            evaluate_certified_safety(lambda: ReachEnv(prob), "random", executor=pool, **kw)
+
+
+def test_provenance_never_needs_git(tmp_path, monkeypatch):
+    """run.json's provenance in a checkout (the commit git reports) and without git on the PATH
+    (the commit is None, not an error)."""
+    import shutil
+
+    import agents
+    from agents.training import provenance
+
+    here = provenance()
+    if shutil.which("git") and os.path.isdir(os.path.join(ROOT, ".git")):
+        head = subprocess.run(["git", "-C", ROOT, "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+        assert here["git_commit"] == head and isinstance(here["git_dirty"], bool)
+    monkeypatch.setenv("PATH", str(tmp_path))  # no git to be found
+    alone = provenance()
+    assert alone["git_commit"] is None and alone["git_dirty"] is None and alone["version"] == agents.__version__
 
 
 def test_evaluate_script_writes_row(tmp_path):

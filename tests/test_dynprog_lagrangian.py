@@ -202,6 +202,21 @@ def test_lag_empty_intermediate_set_is_a_status(di):
     assert lag_over(di, 1.0).status == "ok"
 
 
+def test_an_empty_lagrangian_set_says_where_and_why(di):
+    """The reason of an empty set is recorded (issue [P]): the step, the operation that emptied
+    out and the bounded set's probability p = alpha^(1/N); a non-empty set has no reason."""
+    r = lag_under(di, 0.8)
+    t, N = r.empty_at, di.horizon
+    assert r.tube[t + 1] is not None and r.tube[t] is None  # R_{t+1} was built, R_t was not
+    assert r.message.startswith(f"lag-under: empty at step t = {t} of N = {N}: "), r.message
+    assert f"P{{w in E}} = alpha^(1/N) = {0.8 ** (1 / N):.4f}" in r.message
+    assert "does not fit inside" in r.message or "no state of" in r.message
+    assert "alpha = 1" in lag_under(di, 1.0).message
+    quiet = problems.chain_of_integrators(2, noise_var=0.001)  # the same chain, 10x less noise
+    ok = lag_under(quiet, 0.8)
+    assert ok.status == "ok" and not ok.polytope.is_empty() and ok.message == ""
+
+
 @pytest.mark.certificate
 def test_bounded_sets_have_their_probability():
     """The bounded disturbance sets of the Lagrangian methods carry their probability: the

@@ -254,7 +254,8 @@ def test_reset_options_x0():
     for bad, msg in (([0.0, 0.0, 0.0], "x0"), ([np.nan, -1, 0, 0], "finite"), ([1.0, -0.5, 0, 0], "T_0")):
         with pytest.raises(ValueError, match=msg):
             env.reset(options={"x0": bad})
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(TypeError, match=r"CwhRendezvous-v0.reset options: unknown keyword\(s\) \['x_0'\] "
+                                        r"\(did you mean 'x0'\?\); valid keywords: \['x0'\]"):
         env.reset(options={"x_0": [0, 0, 0, 0]})
     # default distributions start inside T_0 and are seeded
     u = env.unwrapped
@@ -645,3 +646,26 @@ def test_default_terminates_at_the_first_violation_with_cost():
     assert not term and info["violated"] and not info["in_tube"] and r1 < -4.0
     _, r2, _, _, info = free.step(np.array([-1.0]))
     assert info["violated"] and not info["in_tube"] and r2 > -4.0  # the penalty is paid once
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_an_unknown_env_keyword_names_the_env_and_its_valid_keywords(env_id):
+    """Not ReachEnv.__init__'s TypeError: the env's id, the keyword, the valid ones (issue [P])."""
+    with pytest.raises(TypeError) as exc:
+        gym.make(env_id, foo=1)
+    message = str(exc.value)
+    assert message.startswith(f"{env_id}: unknown keyword(s) ['foo']; valid keywords: ["), message
+    assert "ReachEnv" not in message and "'render_mode'" in message and "'terminate_on_violation'" in message
+    assert "'horizon'" in message  # the env's own keywords are listed too
+
+
+def test_bad_env_values_name_the_argument_and_a_plain_reach_env_its_class():
+    with pytest.raises(ValueError, match="variant: expected 'P1' or 'P2', got 'P9'"):
+        gym.make("sreach_gym/CwhRendezvous-v0", variant="P9")
+    with pytest.raises(TypeError, match=r"sreach_gym/StochasticObstacles-v0: unknown keyword\(s\) \['horizn'\] "
+                                        r"\(did you mean 'horizon'\?\)"):
+        gym.make("sreach_gym/StochasticObstacles-v0", horizn=10)
+    assert gym.make("sreach_gym/StochasticObstacles-v0", horizon=10).unwrapped.horizon == 10  # scene keywords pass
+    env = ReachEnv(problems.double_integrator())
+    with pytest.raises(TypeError, match=r"^ReachEnv.reset options: unknown keyword\(s\) \['x'\]"):
+        env.reset(options={"x": [0.0, 0.0]})

@@ -182,15 +182,29 @@ def test_ppo_lagrangian_tiny_training_round_trip(tmp_path):
     run = read_run(str(tmp_path))
     assert run["algo"] == "ppo-lagrangian" and run["shield"] is None
     assert run["lagrangian"] == {"cost_limit": 0.1, "lambda_lr": 0.3, "lambda_init": 0.0,
-                                 "lambda_final": pytest.approx(hist[-1]["lambda"]), "updates": 2}
+                                 "lambda_final": pytest.approx(hist[-1]["lambda"]), "updates": 2,
+                                 "lambda_history": [[h["timesteps"], pytest.approx(h["lambda"])] for h in hist]}
+    from sreach_cli.plots import read_lambda  # what sreach-plot draws λ from: λ_init at 0, then each update
+
+    assert read_lambda(str(tmp_path)) == [(0.0, 0.0)] + [(h["timesteps"], pytest.approx(h["lambda"])) for h in hist]
     with open(tmp_path / "run.json") as f:
         assert json.load(f)["intervention_penalty"] == 0.0
     loaded = load_model(str(tmp_path))
     assert type(loaded).__name__ == "PPO" and loaded.get_vec_normalize_env() is not None
+    from agents import evaluate_certified_safety  # a PPO underneath, named as trained
+
+    assert evaluate_certified_safety(ENV, loaded, episodes=2).policy == "PPO-Lagrangian"
     with pytest.raises(ValueError, match="cost_limit: only used with algo='ppo-lagrangian'"):
         train(ENV, "ppo", total_timesteps=16, cost_limit=0.2, tensorboard=False)
     with pytest.raises(ValueError, match="algo: expected one of"):
         train(ENV, "trpo", total_timesteps=16)
+
+
+def test_the_default_cost_limit_is_the_decimal_complement_of_alpha():
+    """run.json recorded 1.0 - 0.8 = 0.19999999999999996; the limit is the decimal 1 - alpha."""
+    assert 1.0 - 0.8 != 0.2  # the float subtraction the default used to be
+    assert episode_cost_limit(None) == 0.2 and episode_cost_limit(None, 0.9) == 0.1
+    assert episode_cost_limit(None, 0.95) == 0.05 and episode_cost_limit(0.3, 0.8) == 0.3
 
 
 def test_lagrange_callback_needs_the_cost_wrapper():

@@ -126,3 +126,35 @@ def test_reach_problem_validation():
         ReachProblem(dub.system, long_tube)
     with pytest.raises(ValueError, match="x0"):
         p.check_initial_state([0, 0, 0])
+
+
+# ----------------------------------------------------------------- strict keywords (issue [P])
+FACTORIES = ("cwh", "cwh_continuous", "anesthesia", "dubins", "dubins_nominal_trajectory", "chain_of_integrators",
+             "chain_of_integrators_matrices", "double_integrator")
+
+
+@pytest.mark.parametrize("name", FACTORIES)
+def test_every_factory_refuses_an_unknown_keyword_naming_the_valid_ones(name):
+    import inspect
+
+    factory = getattr(problems, name)
+    valid = [p for p in inspect.signature(factory).parameters]  # the wrapper keeps the signature
+    args = (2,) if name == "chain_of_integrators_matrices" else ()
+    with pytest.raises(TypeError) as exc:
+        factory(*args, no_such_keyword=1)
+    message = str(exc.value)
+    assert message.startswith(f"{name}: unknown keyword(s) ['no_such_keyword']"), message
+    assert f"valid keywords: {sorted(valid)}" in message
+
+
+def test_a_misspelt_keyword_is_refused_with_the_close_match_never_silently_ignored():
+    with pytest.raises(TypeError, match=r"\['horizn'\] \(did you mean 'horizon'\?\)"):
+        problems.cwh(horizn=10)
+    with pytest.raises(TypeError, match=r"cwh: unknown keyword\(s\) \['n'\]"):
+        problems.cwh(n=2)  # the chain's keyword on cwh: refused, not swallowed as a constant
+    # the CWH constants are explicit keywords now, and they still act
+    slow = problems.cwh(sampling_time=10.0)
+    assert not np.allclose(slow.system.state_matrix(), problems.cwh().system.state_matrix())
+    Ac, _, omega = problems.cwh_continuous(orbital_radius=7000.0)
+    assert omega > problems.cwh_continuous()[2] and Ac[3, 0] == pytest.approx(3 * omega**2)
+    assert problems.cwh(horizon=10).horizon == 10

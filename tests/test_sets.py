@@ -354,6 +354,20 @@ def test_lagrangian_dispatch(dp):
     assert np.all(under.vertex_bounds == 0.8) and np.all(np.isnan(over.vertex_bounds))
 
 
+def test_an_empty_set_carries_its_reason(di):
+    """SetResult.message says why a set is empty (issue [P]): the Lagrangian recursion's step
+    (the LagrangianResult's own message), the most-safe bound for chance-open, and a slice
+    that misses a non-empty R_0."""
+    lag = sreach_set(di, 0.8, "lag-under", progress=False)
+    assert lag.status == "empty" and lag.is_empty
+    assert lag.message == lag.extra["lagrangian"].message and "empty at step t = " in lag.message
+    co = sreach_set(di, 0.95, "chance-open", circle_directions(8), progress=False)
+    assert co.status == "empty" and f"bound {co.most_safe_probability:.4f} < alpha = 0.95" in co.message
+    prob = problems.double_integrator(sampling_time=0.25, u_max=0.1, noise_var=0.001, tube="viability")
+    missed = sreach_set(prob, 0.8, "lag-under", init_set={1: 0.9}, progress=False)  # outside R_0, inside T_0
+    assert missed.status == "empty" and "does not meet the initial-state slice" in missed.message
+
+
 # ----------------------------------------------------------------------------- bad input
 @pytest.mark.parametrize("alpha", [0.0, -0.1, 1.0, 1.5, float("nan"), "high"])
 def test_bad_alpha(di, alpha):

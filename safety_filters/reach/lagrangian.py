@@ -110,6 +110,9 @@ class LagrangianResult:
         ``"lag-under"`` or ``"lag-over"``.
     solve_time : float
         Seconds.
+    message : str
+        Why the set is empty (which step, which operation, the disturbance set's
+        probability); ``""`` when it is not.
 
     Unpacking ``P, tube = result`` gives the polytope and the tube (SReachTools' outputs).
     """
@@ -122,6 +125,7 @@ class LagrangianResult:
     empty_at: Optional[int]
     method: str
     solve_time: float
+    message: str = ""
 
     def __iter__(self):
         yield self.polytope
@@ -376,6 +380,13 @@ def _reduce(R: Polytope, under: bool, T: Polytope, D: np.ndarray, step: int) -> 
     return _hull(outer.vertices(), step)
 
 
+def _empty_message(method: str, t: int, operation: str, bounded_set: str, p: float, N: int) -> str:
+    """Why a Lagrangian recursion emptied out at step ``t``: the operation and the bounded set."""
+    rule = "alpha^(1/N)" if method == "lag-under" else "(1 - alpha)^(1/N)"
+    return (f"{method}: empty at step t = {t} of N = {N}: {operation} (E: {bounded_set} with "
+            f"P{{w in E}} = {rule} = {p:.4f})")
+
+
 def _input_vertices(sys_, t: int) -> np.ndarray:
     n = sys_.state_dim
     if sys_.input_dim == 0:
@@ -401,7 +412,9 @@ def _run(problem, alpha, under: bool, bounded_set, template, n_directions, allow
         # alpha = 1: no bounded set of a Gaussian has probability 1, and L(1) is empty for a
         # bounded tube under unbounded noise.
         R = [None] * (N + 1)
-        return LagrangianResult(Polytope.empty(n), R, None, p, "empty", N, method, time.perf_counter() - t0)
+        return LagrangianResult(Polytope.empty(n), R, None, p, "empty", N, method, time.perf_counter() - t0,
+                                f"{method}: alpha = 1 needs a bounded disturbance set of probability 1, which a "
+                                "Gaussian has not: the under-approximation is empty")
     E = bounded_disturbance_set(sys_.disturbance, p, bounded_set, template, bisect_tol=bisect_tol,
                                 genz_accuracy=genz_accuracy, rng=rng)
     extra = None
@@ -450,11 +463,17 @@ def _run(problem, alpha, under: bool, bounded_set, template, n_directions, allow
             hR = np.max(L @ Rn.vertices().T, axis=1)  # exact support of the bounded R_{t+1}
             S = Polytope(L, hR + _support_mapped(E, -F, L), dim=n)
         if S.is_empty():
-            return LagrangianResult(Polytope.empty(n), R, E, p, "empty", t, method, time.perf_counter() - t0)
+            what = (f"the Pontryagin difference R_{t + 1} - F_{t} E is empty: the disturbance set does not fit "
+                    f"inside R_{t + 1}" if under else f"R_{t + 1} + (-F_{t} E) is empty")
+            return LagrangianResult(Polytope.empty(n), R, E, p, "empty", t, method, time.perf_counter() - t0,
+                                    _empty_message(method, t, what, bounded_set, p, N))
         S = _hull_of_sum(S.vertices(), _input_vertices(sys_, t), t)  # ⊕ (−B U), exact
         Rt = S.preimage(A).intersect(tube[t])
         if Rt.is_empty():
-            return LagrangianResult(Polytope.empty(n), R, E, p, "empty", t, method, time.perf_counter() - t0)
+            what = (f"no state of T_{t} has an input that keeps x_{t + 1} in R_{t + 1} "
+                    + ("for every w in E" if under else "for some w in E"))
+            return LagrangianResult(Polytope.empty(n), R, E, p, "empty", t, method, time.perf_counter() - t0,
+                                    _empty_message(method, t, what, bounded_set, p, N))
         R[t] = _hull(Rt.vertices(), t)  # irredundant H-rep + vertices for the next step
         if max_vertices is not None and R[t].vertices().shape[0] > max_vertices:
             R[t] = _reduce(R[t], under, tube[t], red_dirs, t)

@@ -108,6 +108,7 @@ class AnesthesiaEnv(ReachEnv):
         drug_weight: float = 0.1,
         **options,
     ):
+        self.check_keywords(options)
         ns = check_nonnegative(noise_scale, "noise_scale")
         if noise not in ("seed", "arch"):
             raise ValueError(f"noise: expected 'seed' or 'arch', got {noise!r}")

@@ -38,6 +38,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..models import ReachProblem
+from ..models.problems import check_keywords, keyword_names
 from ..models.scene import nonnegative as check_nonnegative
 from ..models.scene import positive as check_positive
 from ..models.validation import as_real_array
@@ -51,6 +52,7 @@ __all__ = [
     "check_positive",
     "check_horizon",
     "check_flag",
+    "env_name",
 ]
 
 #: Tolerance (relative to max(1, |bound|)) under which an action beyond the input box is
@@ -80,6 +82,15 @@ def check_flag(value, name: str) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name}: expected True or False, got {value!r}")
     return bool(value)
+
+
+def env_name(env_cls: type) -> str:
+    """The id an env class is registered under (e.g. ``"sreach_gym/CwhRendezvous-v0"``), else
+    its class name: how keyword errors name the env."""
+    from .registration import _SPECS
+
+    entry = f"{env_cls.__module__}:{env_cls.__qualname__}"
+    return next((env_id for env_id, (ep, _) in _SPECS.items() if ep == entry), env_cls.__name__)
 
 
 def input_box(input_set, name: str = "problem") -> Tuple[np.ndarray, np.ndarray]:
@@ -229,6 +240,19 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         self._init_rendering(plot_dims, axis_labels, render_size)
 
     # ------------------------------------------------------------------ construction
+    @classmethod
+    def check_keywords(cls, passed_on: Dict[str, Any], extra: Sequence[str] = ()) -> None:
+        """Refuse keywords neither this env nor :class:`ReachEnv` takes, naming the env.
+
+        A subclass calls it first with the ``**options`` it passes on to ``ReachEnv.__init__``
+        (``extra``: further keywords it consumes from them), so that
+        ``gym.make("sreach_gym/CwhRendezvous-v0", foo=1)`` raises ``TypeError:
+        sreach_gym/CwhRendezvous-v0: unknown keyword(s) ['foo']; valid keywords: [...]``
+        instead of an error about ``ReachEnv.__init__``.
+        """
+        own = set(keyword_names(cls.__init__)) | set(keyword_names(ReachEnv.__init__)) | set(extra)
+        check_keywords(env_name(cls), passed_on, own - {"self", "problem"})
+
     def _cache_model(self) -> None:
         """Matrices, tube half-spaces and the input box as plain arrays (one entry per step,
         shared objects for LTI systems and constant tubes)."""
@@ -378,6 +402,24 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         return self._inputs[: self._t].copy()
 
     @property
+    def state_view(self) -> Optional[np.ndarray]:
+        """The current state x_t as a read-only view (no copy; for per-step checks)."""
+        if self._x is None:
+            return None
+        v = self._x.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def last_input(self) -> Optional[np.ndarray]:
+        """The input applied at the last step as a read-only view (None before the first)."""
+        if self._t == 0:
+            return None
+        v = self._inputs[self._t - 1].view()
+        v.flags.writeable = False
+        return v
+
+    @property
     def past_disturbances(self) -> np.ndarray:
         """Disturbances w_0..w_{t-1} that entered the dynamics so far, shape (t, p).
 
@@ -465,9 +507,7 @@ class ReachEnv(LazyRendererMixin, gym.Env):
             return {}
         if not isinstance(options, dict):
             raise TypeError(f"options: expected a dict, got {type(options).__name__}")
-        unknown = set(options) - set(self.reset_options)
-        if unknown:
-            raise ValueError(f"options: unknown keys {sorted(unknown)}; accepted: {sorted(self.reset_options)}")
+        check_keywords(f"{env_name(type(self))}.reset options", options, self.reset_options)
         return {k: v for k, v in options.items() if v is not None}
 
     def _draw_disturbances(self) -> None:
@@ -507,7 +547,7 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         """Start an episode: x_0 from ``options["x0"]`` or the default distribution.
 
         ``options`` may contain the keys in :attr:`reset_options` (``"x0"``: a point of T_0);
-        other keys raise ``ValueError``.
+        other keys raise ``TypeError`` naming the accepted ones.
         """
         super().reset(seed=seed)
         options = self._check_options(options)

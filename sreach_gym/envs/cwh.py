@@ -130,6 +130,7 @@ class CwhRendezvousEnv(ReachEnv):
         success_bonus: float = 1.0,
         **options,
     ):
+        self.check_keywords(options)
         ns = check_nonnegative(noise_scale, "noise_scale")
         self.variant = variant
         cov = np.diag([1e-4, 1e-4, 5e-8, 5e-8]) * ns**2

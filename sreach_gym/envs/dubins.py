@@ -97,6 +97,7 @@ class DubinsTubeEnv(ReachEnv):
         start_width: float = 0.1,
         **options,
     ):
+        self.check_keywords(options)
         ns = check_nonnegative(noise_scale, "noise_scale")
         um = check_positive(u_max, "u_max")
         tr = float(turn_rate)

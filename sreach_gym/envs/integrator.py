@@ -110,6 +110,7 @@ class ChainOfIntegratorsEnv(ReachEnv):
         success_bonus: float = 1.0,
         **options,
     ):
+        self.check_keywords(options)
         n = check_horizon(dim, "dim")
         if n < 2:
             raise ValueError(f"dim: expected an integer >= 2, got {dim!r}")

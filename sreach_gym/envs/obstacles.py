@@ -209,6 +209,7 @@ class StochasticObstaclesEnv(ReachEnv):
         scene: Optional[ObstacleScene] = None,
         **kwargs,
     ):
+        self.check_keywords(kwargs, extra=SCENE_PARAMETERS)
         given = {k: kwargs.pop(k) for k in SCENE_PARAMETERS if k in kwargs}
         self.scene = _scene_from(scene, given)
         self.contacts = check_flag(contacts, "contacts")

@@ -9,12 +9,19 @@ arguments for the variants used in the literature.
 - :func:`dubins` — Dubins vehicle with a known turn-rate sequence, LTV (5.24).
 - :func:`chain_of_integrators` — n-dimensional integrator chain (5.21).
 - :func:`double_integrator` — the 2-D chain of §5.8.1 (Fig. 5.4–5.5) with SReachTools variants.
+
+Every factory checks its keywords: an unknown one raises ``TypeError`` naming it, the close
+matches and the valid keywords (:func:`check_keywords`, the rule ``sreach_point`` applies to
+method options), never a silent default.
 """
 
 from __future__ import annotations
 
+import difflib
+import functools
+import inspect
 import math
-from typing import Optional, Sequence
+from typing import Callable, Iterable, Optional, Sequence, TypeVar
 
 import numpy as np
 
@@ -25,6 +32,9 @@ from .system import LinearSystem, c2d
 from .tube import TargetTube
 
 __all__ = [
+    "check_keywords",
+    "strict_keywords",
+    "keyword_names",
     "CWH_CONSTANTS",
     "cwh_continuous",
     "cwh",
@@ -36,6 +46,56 @@ __all__ = [
     "double_integrator",
 ]
 
+_F = TypeVar("_F", bound=Callable)
+
+
+def check_keywords(where: str, given: Iterable[str], valid: Iterable[str]) -> None:
+    """Refuse keywords that ``where`` does not take.
+
+    Parameters
+    ----------
+    where : str
+        What takes the keywords (a function, an env id), the start of the message.
+    given : iterable of str
+        The keywords passed.
+    valid : iterable of str
+        The keywords accepted.
+
+    Raises
+    ------
+    TypeError
+        When a given keyword is not valid: the message names the unknown keywords, the
+        closest valid ones and every valid keyword, e.g. ``"cwh: unknown keyword(s)
+        ['horizn'] (did you mean 'horizon'?); valid keywords: ['dim', 'horizon', ...]"``.
+    """
+    valid = sorted(set(valid))
+    unknown = sorted(set(given) - set(valid))
+    if not unknown:
+        return
+    close = [m for name in unknown for m in difflib.get_close_matches(name, valid, n=1)]
+    hint = f" (did you mean {', '.join(repr(m) for m in close)}?)" if close else ""
+    raise TypeError(f"{where}: unknown keyword(s) {unknown}{hint}; valid keywords: {valid}")
+
+
+def keyword_names(fn: Callable) -> tuple:
+    """The names ``fn`` accepts as keywords (positional-or-keyword and keyword-only)."""
+    params = inspect.signature(fn).parameters.values()
+    return tuple(p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
+
+
+def strict_keywords(fn: _F) -> _F:
+    """``fn`` that refuses unknown keywords with :func:`check_keywords`' ``TypeError`` (Python's
+    own error names the keyword but not the valid ones)."""
+    names = keyword_names(fn)
+
+    @functools.wraps(fn)
+    def checked(*args, **kwargs):
+        check_keywords(fn.__name__, kwargs, names)
+        return fn(*args, **kwargs)
+
+    return checked  # type: ignore[return-value]
+
+
 #: SReachTools' ``CwhSystemParameters`` defaults (§5.8.2).
 CWH_CONSTANTS = dict(
     sampling_time=20.0,  # s
@@ -46,24 +106,34 @@ CWH_CONSTANTS = dict(
 )
 
 
-def cwh_continuous(**constants):
+@strict_keywords
+def cwh_continuous(
+    *,
+    sampling_time: float = CWH_CONSTANTS["sampling_time"],
+    orbital_radius: float = CWH_CONSTANTS["orbital_radius"],
+    grav_constant: float = CWH_CONSTANTS["grav_constant"],
+    celestial_mass: float = CWH_CONSTANTS["celestial_mass"],
+    chief_mass: float = CWH_CONSTANTS["chief_mass"],
+):
     """Continuous-time 6-D CWH model (5.22) with z = [x, y, z, ẋ, ẏ, ż], u = [F_x, F_y, F_z].
 
-    Returns ``(Ac, Bc, omega)``; μ = G·M/1000³ km³/s², ω = sqrt(μ / R³).
+    The keywords are :data:`CWH_CONSTANTS` (``sampling_time`` is accepted for symmetry with
+    :func:`cwh` and unused here). Returns ``(Ac, Bc, omega)``; μ = G·M/1000³ km³/s²,
+    ω = sqrt(μ / R³).
     """
-    c = {**CWH_CONSTANTS, **constants}
-    mu = c["grav_constant"] * c["celestial_mass"] / 1000.0**3
-    omega = math.sqrt(mu / c["orbital_radius"] ** 3)
+    mu = grav_constant * celestial_mass / 1000.0**3
+    omega = math.sqrt(mu / orbital_radius**3)
     Ac = np.zeros((6, 6))
     Ac[0:3, 3:6] = np.eye(3)
     Ac[3, 0] = 3 * omega**2
     Ac[3, 4] = 2 * omega
     Ac[4, 3] = -2 * omega
     Ac[5, 2] = -(omega**2)
-    Bc = np.vstack([np.zeros((3, 3)), np.eye(3) / c["chief_mass"]])
+    Bc = np.vstack([np.zeros((3, 3)), np.eye(3) / chief_mass])
     return Ac, Bc, omega
 
 
+@strict_keywords
 def cwh(
     dim: int = 4,
     variant: str = "P1",
@@ -71,7 +141,12 @@ def cwh(
     horizon: int = 5,
     noise_cov=None,
     y_max: float = 2.0,
-    **constants,
+    *,
+    sampling_time: float = CWH_CONSTANTS["sampling_time"],
+    orbital_radius: float = CWH_CONSTANTS["orbital_radius"],
+    grav_constant: float = CWH_CONSTANTS["grav_constant"],
+    celestial_mass: float = CWH_CONSTANTS["celestial_mass"],
+    chief_mass: float = CWH_CONSTANTS["chief_mass"],
 ) -> ReachProblem:
     """Spacecraft rendezvous (§5.8.2) with SReachTools' conventions.
 
@@ -86,7 +161,9 @@ def cwh(
     Tube = reach-avoid(safe, target, N).
 
     ``variant``: ``"P1"`` (u_M = 0.1, verified with zero initial velocity) or ``"P2"``
-    (u_M = 0.01, initial velocity 0.01); ``u_max`` overrides u_M.
+    (u_M = 0.01, initial velocity 0.01); ``u_max`` overrides u_M. ``sampling_time``,
+    ``orbital_radius``, ``grav_constant``, ``celestial_mass`` and ``chief_mass`` override
+    :data:`CWH_CONSTANTS`.
     """
     if dim not in (4, 6):
         raise ValueError(f"dim: expected 4 or 6, got {dim!r}")
@@ -95,9 +172,9 @@ def cwh(
     uM = float(u_max if u_max is not None else (0.1 if variant == "P1" else 0.01))
     if not uM > 0:
         raise ValueError(f"u_max: expected a positive number, got {u_max!r}")
-    Ac, Bc, _ = cwh_continuous(**constants)
-    Ts = constants.get("sampling_time", CWH_CONSTANTS["sampling_time"])
-    A6, B6, _ = c2d(Ac, Bc, Ts)
+    Ac, Bc, _ = cwh_continuous(orbital_radius=orbital_radius, grav_constant=grav_constant,
+                               celestial_mass=celestial_mass, chief_mass=chief_mass)
+    A6, B6, _ = c2d(Ac, Bc, sampling_time)
     if dim == 4:
         idx = [0, 1, 3, 4]
         A = A6[np.ix_(idx, idx)]
@@ -156,6 +233,7 @@ ANESTHESIA_A = np.array(
 ANESTHESIA_B = np.array([[0.01883], [0.0002], [0.00001]])
 
 
+@strict_keywords
 def anesthesia(
     horizon: int = 5,
     tube: str = "viability",
@@ -203,6 +281,7 @@ def _dubins_headings(horizon, sampling_time, turn_rate, theta0):
     return theta0 + sampling_time * np.concatenate([[0.0], np.cumsum(omegas)])[:horizon]
 
 
+@strict_keywords
 def dubins_nominal_trajectory(
     horizon: int = 50,
     sampling_time: float = 0.1,
@@ -217,6 +296,7 @@ def dubins_nominal_trajectory(
     return np.vstack([np.asarray(start, dtype=float), np.asarray(start, dtype=float) + np.cumsum(steps, axis=0)])
 
 
+@strict_keywords
 def dubins(
     horizon: int = 50,
     sampling_time: float = 0.1,
@@ -257,6 +337,7 @@ def dubins(
     return ReachProblem(system, TargetTube(sets), name="dubins")
 
 
+@strict_keywords
 def chain_of_integrators_matrices(n: int, sampling_time: float = 0.1):
     """A, B of (5.21): A_ij = T^{j-i}/(j-i)! (j ≥ i), B_i = T^{n-i}/(n-i)! (0-based i)."""
     if int(n) != n or n < 1:
@@ -271,6 +352,7 @@ def chain_of_integrators_matrices(n: int, sampling_time: float = 0.1):
     return A, B
 
 
+@strict_keywords
 def chain_of_integrators(
     n: int = 2,
     horizon: int = 5,
@@ -307,6 +389,7 @@ def chain_of_integrators(
     return ReachProblem(system, tt, name=f"chain-of-integrators-{n}d")
 
 
+@strict_keywords
 def double_integrator(
     horizon: int = 5,
     sampling_time: float = 0.1,

@@ -234,9 +234,15 @@ def _lagrangian(problem, alpha, method, directions, sl, init_set, options, t_sta
     empty = P.is_empty()
     V = np.zeros((0, n)) if empty else P.vertices()
     b = alpha if method == "lag-under" else np.nan
+    if res.message:
+        message = res.message
+    elif empty:  # the recursion's R_0 is non-empty but misses the slice
+        message = f"{method}: R_0 is non-empty but does not meet the initial-state slice init_set={init_set!r}"
+    else:
+        message = f"{method} via lagrangian.py ({res.status})"
     return SetResult(P if not empty else Polytope.empty(n), V, [None] * V.shape[0], np.full(V.shape[0], b),
                      None, None, "empty" if empty else "ok", method, alpha, time.perf_counter() - t_start,
-                     message=f"{method} via lagrangian.py ({res.status})",
+                     message=message,
                      extra={"lagrangian": res}, problem=problem,
                      slice_basis=(sl.c, sl.Z) if sl.r < n else None)
 
