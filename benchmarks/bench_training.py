@@ -1,21 +1,23 @@
-"""Training throughput behind the shield (issue [H], item 6): PPO steps/s unshielded vs behind the
-default shield vs shield-aware (the demo's λ = 1, c = 0.1), same process, same seeds.
+"""Training throughput behind the shield: steps/s unshielded vs behind the default shield vs
+shield-aware (the demo's λ = 1, c = 0.1), PPO and SAC, this checkout vs an older one, same run.
 
 Usage::
 
-    python benchmarks/bench_training.py                        # 5000 steps, 3 repeats
-    python benchmarks/bench_training.py --timesteps 20000 --repeats 1
-    python benchmarks/bench_training.py --profile              # + where a shielded run's time goes
+    python benchmarks/bench_training.py                         # PPO + SAC, this checkout
+    python benchmarks/bench_training.py --baseline /tmp/old      # + a worktree of an older commit
+    git worktree add /tmp/old d87ef54                            # (how to make one)
+    python benchmarks/bench_training.py --algos ppo --timesteps 20000 --repeats 1
+    python benchmarks/bench_training.py --profile                # + where a shielded run's time goes
 
-Each repeat trains the three configurations in turn (``agents.train``, PPO on
-``sreach_gym/CwhRendezvous-v0``, seed 0, one torch thread, CPU, no TensorBoard, no files)
-after one untimed warm-up run; the table shows the median steps/s over the repeats and the
-ratio to the unshielded run of the same repeat (median of the per-repeat ratios). Target:
-shielded / unshielded ≥ 0.5.
+Each run is ``agents.train`` on ``sreach_gym/CwhRendezvous-v0`` (seed 0, one torch thread,
+CPU, no TensorBoard, no files) in its own subprocess (``PYTHONPATH`` = the checkout), after an
+untimed warm-up run in the same process (imports, torch's first calls, compiled kernels);
+versions and configurations alternate within each repeat. The table shows the median steps/s
+over the repeats and the median over repeats of the ratio to the unshielded run of the same
+repeat and version. Target (issue [M]): shielded / unshielded ≥ 0.75 with PPO.
 
-``--profile`` runs one more shielded training under ``cProfile`` and splits its time into the
-shield's step (filter + observe: the accept path and the projection LPs), the shield's reset
-(the chance-open synthesis of each episode's plan), PPO's gradient updates, the policy's
+``--profile`` runs one more shielded PPO training under ``cProfile`` (this checkout) and splits
+its time into the shield's step, the shield's reset, PPO's gradient updates, the policy's
 forward passes while collecting, and the rest (env dynamics, wrappers, SB3 bookkeeping).
 Timings depend on the machine's load: compare the ratios.
 """
@@ -23,13 +25,15 @@ Timings depend on the machine's load: compare the ratios.
 from __future__ import annotations
 
 import argparse
-import cProfile
-import pstats
+import json
+import os
 import statistics
+import subprocess
+import sys
 import time
+from pathlib import Path
 
-from agents import train
-
+ROOT = Path(__file__).resolve().parents[1]
 ENV = "sreach_gym/CwhRendezvous-v0"
 
 #: name → agents.train keyword arguments.
@@ -37,45 +41,74 @@ CONFIGS = {
     "unshielded": {},
     "shielded (default shield)": {"shield": "auto"},
     "shield-aware (λ 1, c 0.1)": {"shield": "auto", "intervention_penalty": 1.0, "intervention_cost": 0.1},
-    # the shield is the expensive part of an env step: SB3's answer is to step the 4 envs in
-    # worker processes (the same numbers for the same seeds, the cores shared). Measured on 2
-    # cores at 4096 steps: 0.14× — worker start-up and pipes cost more than the shared cores give
-    "shielded, vec_env='subproc'": {"shield": "auto", "vec_env": "subproc"},
 }
 
-def run(kw, timesteps: int) -> float:
-    """Steps per second of one training run."""
+
+def _run(algo: str, kw: dict, timesteps: int) -> float:
+    """Steps per second of one training run (this process's code)."""
+    from agents import train
+
     t0 = time.perf_counter()
-    model = train(ENV, "ppo", total_timesteps=timesteps, seed=0, tensorboard=False, device="cpu",
+    model = train(ENV, algo, total_timesteps=timesteps, seed=0, tensorboard=False, device="cpu",
                   torch_num_threads=1, **kw)
     dt = time.perf_counter() - t0
     model.get_env().close()
     return model.num_timesteps / dt
 
 
-def throughput(timesteps: int, repeats: int) -> None:
-    print(f"PPO training throughput on {ENV}, {timesteps} steps per run, {repeats} repeat(s), "
-          "median steps/s and ratio to the unshielded run of the same repeat")
-    run({}, 512)  # warm-up: imports, torch's first calls
-    rates = {name: [] for name in CONFIGS}
-    for rep in range(repeats):
-        for name, kw in CONFIGS.items():
-            rates[name].append(run(kw, timesteps))
-            print(f"  repeat {rep + 1}: {name:28s} {rates[name][-1]:8.1f} steps/s", flush=True)
-    base = rates["unshielded"]
-    print(f"\n{'configuration':28s} {'steps/s':>9s} {'ratio':>7s} {'target':>7s}")
-    for name, r in rates.items():
-        ratio = statistics.median(x / b for x, b in zip(r, base))
-        target = "" if name == "unshielded" else ("ok" if ratio >= 0.5 else "< 0.5")
-        print(f"{name:28s} {statistics.median(r):9.1f} {ratio:7.2f} {target:>7s}")
+def _measure(algo: str, config: str, timesteps: int) -> float:
+    """A warm-up run of the configuration, then the timed one."""
+    import warnings
+
+    warnings.simplefilter("ignore")
+    _run(algo, CONFIGS[config], max(256, timesteps // 10))
+    return _run(algo, CONFIGS[config], timesteps)
+
+
+def _run_in(root: Path, algo: str, config: str, timesteps: int) -> float:
+    code = ("import json, sys; sys.path.insert(0, %r); sys.path.insert(0, %r); import bench_training; "
+            "print('@@' + json.dumps(bench_training._measure(%r, %r, %d)))"
+            % (str(root), str(ROOT / "benchmarks"), algo, config, timesteps))
+    env = dict(os.environ, PYTHONPATH=str(root), MPLBACKEND="Agg", OMP_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True)
+    line = [ln for ln in out.stdout.splitlines() if ln.startswith("@@")]
+    if not line:
+        raise RuntimeError(f"{algo} {config} in {root} failed:\n{out.stderr[-2000:]}")
+    return json.loads(line[-1][2:])
+
+
+def throughput(algos, timesteps: dict, repeats: int, baseline) -> None:
+    from tqdm import tqdm
+
+    versions = [("new", ROOT)] + ([("old", baseline.resolve())] if baseline else [])
+    rates = {}
+    jobs = [(rep, algo, name, root, cfg) for rep in range(repeats) for algo in algos for name, root in versions
+            for cfg in CONFIGS]
+    for rep, algo, name, root, cfg in tqdm(jobs, desc="bench_training"):
+        rates.setdefault((algo, name, cfg), []).append(_run_in(root, algo, cfg, timesteps[algo]))
+    print(f"\nTraining throughput on {ENV} ({repeats} repeat(s); steps per run: "
+          + ", ".join(f"{a} {timesteps[a]}" for a in algos) + ")")
+    print(f"{'algo':5s} {'code':4s} {'configuration':28s} {'steps/s':>9s} {'ratio':>7s} {'target':>7s}")
+    for algo in algos:
+        for name, _ in versions:
+            base = rates[(algo, name, "unshielded")]
+            for cfg in CONFIGS:
+                r = rates[(algo, name, cfg)]
+                ratio = statistics.median(x / b for x, b in zip(r, base))
+                target = "" if cfg == "unshielded" or algo != "ppo" else ("ok" if ratio >= 0.75 else "< 0.75")
+                print(f"{algo:5s} {name:4s} {cfg:28s} {statistics.median(r):9.1f} {ratio:7.2f} {target:>7s}")
 
 
 def profile(timesteps: int) -> None:
-    """Where the time of one shielded training goes (cumulative times from cProfile)."""
+    """Where the time of one shielded PPO training goes (cumulative times from cProfile)."""
+    import cProfile
+    import pstats
+
+    _run("ppo", CONFIGS["shielded (default shield)"], 512)
     prof = cProfile.Profile()
     prof.enable()
     t0 = time.perf_counter()
-    run(CONFIGS["shielded (default shield)"], timesteps)
+    _run("ppo", CONFIGS["shielded (default shield)"], timesteps)
     total = time.perf_counter() - t0
     prof.disable()
     stats = pstats.Stats(prof).stats  # (file, line, name) → (cc, nc, tt, ct, callers)
@@ -89,33 +122,28 @@ def profile(timesteps: int) -> None:
     collect = cum("common/on_policy_algorithm.py", "collect_rollouts")
     updates = cum("stable_baselines3/ppo/ppo.py", "train")
     parts = [
-        ("shield step (accept path, projection LPs, observe)", shield_step),
+        ("shield step (accept path, projection, observe)", shield_step),
         ("shield reset (each episode's plan synthesis)", shield_reset),
         ("env dynamics and wrappers (rest of the env steps)", env_steps - shield_step - shield_reset),
         ("policy forward and rollout buffer (rest of collecting)", collect - env_steps),
         ("PPO gradient updates", updates),
         ("other", total - collect - updates),
     ]
-    print(f"\nProfile of one shielded run ({timesteps} steps, {total:.1f} s under cProfile):")
+    print(f"\nProfile of one shielded PPO run ({timesteps} steps, {total:.1f} s under cProfile):")
     for label, sec in parts:
         print(f"  {label:56s} {sec:7.2f} s  {sec / total:6.1%}  {1e3 * sec / timesteps:6.2f} ms/step")
-
-    def calls(suffix: str, func: str) -> int:
-        return sum(v[1] for (file, _, name), v in stats.items() if file.endswith(suffix) and name == func)
-
-    steps, lps = calls("safety_filters/wrappers.py", "step"), calls("shields/step_lp.py", "project")
-    resets = calls("safety_filters/wrappers.py", "reset")
-    print(f"  projection LPs on {lps}/{steps} shield steps ({lps / max(steps, 1):.1%}; the rest took the exact "
-          f"accept path or followed the plan); {resets} resets, {1e3 * shield_reset / max(resets, 1):.1f} ms each")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--algos", nargs="*", default=["ppo", "sac"], choices=["ppo", "sac"])
     ap.add_argument("--timesteps", type=int, default=5000, help="PPO steps per run (default 5000)")
-    ap.add_argument("--repeats", type=int, default=3, help="repeats of the three runs (default 3)")
-    ap.add_argument("--profile", action="store_true", help="also profile one shielded run")
+    ap.add_argument("--sac-timesteps", type=int, default=1500, help="SAC steps per run (default 1500)")
+    ap.add_argument("--repeats", type=int, default=2, help="repeats of every run (default 2)")
+    ap.add_argument("--baseline", type=Path, help="a checkout of older code (e.g. a git worktree) to compare with")
+    ap.add_argument("--profile", action="store_true", help="also profile one shielded PPO run")
     args = ap.parse_args()
-    throughput(args.timesteps, args.repeats)
+    throughput(args.algos, {"ppo": args.timesteps, "sac": args.sac_timesteps}, args.repeats, args.baseline)
     if args.profile:
         profile(args.timesteps)
 

@@ -177,30 +177,45 @@ class ShieldWrapper(gym.Wrapper):
                               "(warned once per wrapper)", UncertifiedStartWarning, stacklevel=2)
         return obs, info
 
+    @staticmethod
+    def _state_of(base):
+        """The base env's state without a copy where it offers one (``state_view``)."""
+        view = getattr(base, "state_view", None)
+        return base.state if view is None else view
+
     def _check_in_step(self, base) -> None:
         sh = self.shield
         if sh.t is None:
             raise RuntimeError("step: call reset() before step()")
-        if base.t != sh.t or not np.array_equal(base.state, sh.x):
+        if base.t != sh.t or self._state_of(base).tolist() != sh.x.tolist():
             raise RuntimeError(
                 f"ShieldWrapper: the env is at t={base.t} with a state other than the one the shield "
                 f"certified at t={sh.t} (was the env reset or stepped behind the wrapper's back?); "
                 "call reset() on the ShieldWrapper")
 
+    def _applied(self, base):
+        """(number of inputs applied this episode, the last one) of the base env."""
+        last = getattr(base, "last_input", False)
+        if last is not False:
+            return base.t, last
+        applied = np.asarray(base.applied_inputs)
+        return applied.shape[0], (applied[-1] if applied.size else None)
+
     def step(self, action: Any):
         base = self.env.unwrapped
         self._check_in_step(base)
-        u, sinfo = self.shield.filter(action)
+        sh = self.shield
+        u, sinfo = sh.filter(action)
         obs, reward, terminated, truncated, info = self.env.step(u)
-        applied = np.asarray(base.applied_inputs)
-        if applied.shape[0] != self.shield.t + 1 or not np.array_equal(applied[-1], u):
+        n_applied, last = self._applied(base)
+        if n_applied != sh.t + 1 or last is None or last.tolist() != u.tolist():
             raise RuntimeError(
-                f"ShieldWrapper: the env applied {applied[-1] if applied.size else None} instead of the "
-                f"shield's input {u}: something below the shield changed the action")
+                f"ShieldWrapper: the env applied {last} instead of the shield's input {u}: something "
+                "below the shield changed the action")
         info = dict(info)
         info.update(sinfo)
-        self.shield.sync(self.env)
-        info.update(self.shield.observe(base.state))
+        sh.sync(self.env)
+        info.update(sh.observe(self._state_of(base)))
         if not self.executed_action_in_info:
             info.pop("shield/executed_action", None)
         return obs, reward, terminated, truncated, info

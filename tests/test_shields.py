@@ -19,6 +19,7 @@ from agents.policies import chase_obstacle_policy, random_policy
 from soundness import (assert_can_fail, assert_shield_sound, run_shielded, run_unshielded, shield_failures,
                        terminal_ceiling_problem)
 from sreach_gym.envs.base import ReachEnv
+from safety_filters.shields.step_rows import MIN_BUDGET
 
 
 def run_episodes(env, policy, episodes, seed):
@@ -217,9 +218,66 @@ def test_nan_and_shape_errors():
 
 @pytest.mark.parametrize("norm", ["l2", "l1", "linf"])
 def test_norms_project_into_box(norm):
+    """Every norm's projection stays in U, verified, and is no farther (in that norm and its
+    weights) from the proposal than the fallback's own input — which is admissible."""
     env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), norm=norm, weights=[1.0, 2.0])
-    viol, cert, steps = run_episodes(env, random_policy, 20, seed=11)
-    assert steps > 0
+    sh = env.shield
+    w = np.array([1.0, 2.0])
+    dist = {"l1": lambda v: float(np.sum(w * np.abs(v))), "linf": lambda v: float(np.max(w * np.abs(v))),
+            "l2": lambda v: float(np.sqrt(np.sum(w * v * v)))}[norm]
+    rng = np.random.default_rng(11)
+    projected = 0
+    for ep in range(20):
+        env.reset(seed=ep)
+        done = False
+        while not done:
+            a = random_policy(env, rng)
+            r, u_fb = np.clip(a, sh.u_lo, sh.u_hi), sh.plan.first_input()
+            _, _, term, trunc, info = env.step(a)
+            u = info["shield/executed_action"]
+            assert np.all(u >= sh.u_lo) and np.all(u <= sh.u_hi)
+            assert info["shield/plan_risk"] <= info["shield/step_budget"]
+            assert dist(u - r) <= dist(u_fb - r) + 1e-9, (norm, u, u_fb, r)
+            projected += info["shield/status"] in ("projected", "projected-blend")
+            done = term or trunc
+    assert projected > 10
+
+
+def test_exact_projection_is_optimal_in_its_weighted_norm():
+    """The exact-risk projection is the closest admissible input in its own weighted L2 norm:
+    three shields with other weights, run on the same states, budgets and fallbacks, never
+    find an admissible input closer in that norm (to 1e-6 of the box), and the weights change
+    the answer."""
+    weights = ([1.0, 1.0], [1.0, 4.0], [4.0, 1.0])
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), weights=weights[0])
+    P = env.unwrapped.problem
+    others = [ChanceOpenShield(P, 0.8, weights=w) for w in weights[1:]]
+    sh = env.shield
+    rng = np.random.default_rng(3)
+    differ, checked = 0, 0
+    for ep in range(25):
+        env.reset(seed=ep)
+        done = False
+        while not done:
+            a = random_policy(env, rng)
+            r = np.clip(a, sh.u_lo, sh.u_hi)
+            outs = []
+            for o in others:  # the same state, plan and budget as the wrapper's shield
+                for k in ("t", "x", "plan", "budget", "fb_risk", "reset_risk", "certified"):
+                    setattr(o, k, getattr(sh, k))
+                outs.append(o.filter(a))
+            _, _, term, trunc, info = env.step(a)
+            outs.insert(0, (info["shield/executed_action"], info))
+            for i, (u_i, inf_i) in enumerate(outs):
+                assert inf_i["shield/plan_risk"] <= inf_i["shield/step_budget"]
+                w = np.array(weights[i])
+                d_i = np.sum(w * (u_i - r) ** 2)
+                for u_j, _ in outs:
+                    assert d_i <= np.sum(w * (u_j - r) ** 2) + 1e-6 * np.sum(w * (sh.u_hi - sh.u_lo) ** 2)
+            differ += not np.allclose(outs[1][0], outs[2][0], atol=1e-6)
+            checked += 1
+            done = term or trunc
+    assert checked > 50 and differ > 10
 
 
 def test_uncertified_start_is_reported():
@@ -286,12 +344,15 @@ def test_chance_affine_own_plan_and_budget():
         while not done:
             u, inf = sh.filter(sh.plan.first_input())
             assert not inf["shield/intervened"]
+            chosen = sh.chosen
             _, _, term, trunc, _ = env.step(u)
             sh.observe(base.state)
             done = term or trunc
-        # w_t recovered from the states equals the env's draws
-        W = base.past_disturbances
-        assert W.shape[0] == base.t
+            if sh.t < sh.N:
+                # the w_t the plan folded into its bias is the env's own draw:
+                # d' = d[m:] + M[m:, :p] w_t  (AffinePlan.shift)
+                w_env = base.past_disturbances[-1]
+                np.testing.assert_allclose(sh.plan.d, chosen.d[2:] + chosen.M[2:, :4] @ w_env, rtol=0, atol=1e-12)
 
 
 def test_affine_plan_risk_with_shared_sigmas_equals_a_fresh_computation():
@@ -493,7 +554,8 @@ def test_blend_step_turns_a_failed_lp_plan_into_a_verified_partial_projection():
     """Step 4 of the semantics: the segment from the fallback toward a plan whose exact risk
     exceeds the budget yields a plan of exact risk ≤ b strictly away from the fallback."""
     env = gym.make("sreach_gym/CwhRendezvous-v0")
-    sh = ChanceOpenShield(env.unwrapped.problem, 0.8)
+    # the LP path (the exact-risk projection's candidates verify, so they need no blend)
+    sh = ChanceOpenShield(env.unwrapped.problem, 0.8, step_solver="lp")
     env.reset(seed=2)
     sh.reset(env.unwrapped.state)
     t, x, fb = sh.t, sh.x, sh.plan
@@ -635,3 +697,144 @@ def test_step_lp_forms_project_to_the_same_distance(env_id, kw, method):
     assert checked >= 6
     (_, a), (_, b) = lp.min_risk(offset), lam.min_risk(offset)
     assert lp.risks(offset, a)[0] == pytest.approx(lam.risks(offset, b)[0], abs=1e-7)
+
+
+# ----------------------------------------------------------------------------- the step solvers
+def _captured_steps(env, policy, episodes, seed):
+    """(shield state, proposal) of every step of ``episodes`` episodes (the state as the
+    wrapper's shield had it before choosing)."""
+    sh, rng, out = env.shield, np.random.default_rng(seed), []
+    keys = ("t", "x", "plan", "budget", "fb_risk", "reset_risk", "certified")
+    for ep in range(episodes):
+        env.reset(seed=ep)
+        done = False
+        while not done:
+            a = policy(env, rng)
+            out.append(({k: getattr(sh, k) for k in keys}, a))
+            _, _, term, trunc, _ = env.step(a)
+            done = term or trunc
+    return out
+
+
+@pytest.mark.parametrize("env_id,kw,method", [
+    ("sreach_gym/CwhRendezvous-v0", {}, "chance-open"),
+    ("sreach_gym/DubinsTube-v0", {"horizon": 8, "max_episode_steps": 8}, "chance-affine"),
+], ids=["cwh-open", "dubins8-affine"])
+def test_exact_step_solver_agrees_with_highs(env_id, kw, method):
+    """On captured step problems of every shield kind the exact-risk solver and the HiGHS LP
+    path agree: both verified; a proposal the LP admits unchanged the exact solver admits
+    unchanged; the exact solver's input is never farther from the proposal (its admissible
+    set is the exact one, the LP's a PWA-conservative part of it; 1e-6 of the box); and where
+    both accept, the exact remainder's risk is no larger (it minimises the exact risk, the LP
+    its PWA bound) up to the tie-break's 1e-6 of the budget. (Budgets below MIN_BUDGET, where
+    both paths only search a segment from the fallback, are not compared.)"""
+    extra = _FAST_CCP if method == "chance-affine" else {}
+    env = ShieldWrapper(gym.make(env_id, **kw), alpha=0.8, method=method, **extra)
+    ex = env.shield
+    lp = type(ex).from_env(env, alpha=0.8, step_solver="lp", **extra)
+    scale = float(np.sum((ex.u_hi - ex.u_lo) ** 2))
+    n_lp_acc = 0
+    for state, a in _captured_steps(env, random_policy, 25, seed=1)[:150]:
+        out = {}
+        for name, sh in (("exact", ex), ("lp", lp)):
+            for k, v in state.items():
+                setattr(sh, k, v)
+            out[name] = sh.filter(a)
+        (u_e, i_e), (u_l, i_l) = out["exact"], out["lp"]
+        r = np.clip(a, ex.u_lo, ex.u_hi)
+        for inf in (i_e, i_l):
+            assert inf["shield/plan_risk"] <= inf["shield/step_budget"]
+        if state["budget"] <= MIN_BUDGET:
+            continue  # a budget of dust: both take a segment from the fallback, toward other ends
+        assert np.sum((u_e - r) ** 2) <= np.sum((u_l - r) ** 2) + 1e-6 * scale
+        if not i_l["shield/intervened"]:
+            n_lp_acc += 1
+            assert not i_e["shield/intervened"], (i_e["shield/status"], i_l["shield/status"])
+            assert i_e["shield/plan_risk"] <= i_l["shield/plan_risk"] + 1e-6 * i_e["shield/step_budget"]
+    assert n_lp_acc > 5
+
+
+def test_obstacle_exact_step_agrees_with_highs():
+    """The obstacle shield (deterministic tube rows as the interior-point method's linear
+    constraints, avoidance rows random): exact and LP steps on the same states and obstacles
+    are both verified and the exact input is never farther from the proposal."""
+    env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0", horizon=12, max_episode_steps=12), alpha=0.8)
+    ex = env.shield
+    lp = type(ex).from_env(env, alpha=0.8, step_solver="lp")
+    rng = np.random.default_rng(2)
+    scale = float(np.sum((ex.u_hi - ex.u_lo) ** 2))
+    checked = 0
+    for ep in range(6):
+        env.reset(seed=ep)
+        done = False
+        while not done:
+            a = chase_obstacle_policy(env, rng)
+            lp.set_obstacles(env.unwrapped.obstacle_states)
+            for k in ("t", "x", "plan", "budget", "fb_risk", "reset_risk", "certified"):
+                setattr(lp, k, getattr(ex, k))
+            u_l, i_l = lp.filter(a)
+            _, _, term, trunc, i_e = env.step(a)
+            r = np.clip(a, ex.u_lo, ex.u_hi)
+            assert i_l["shield/plan_risk"] <= i_l["shield/step_budget"]
+            assert i_e["shield/plan_risk"] <= i_e["shield/step_budget"]
+            u_e = i_e["shield/executed_action"]
+            assert np.sum((u_e - r) ** 2) <= np.sum((u_l - r) ** 2) + 1e-6 * scale
+            checked += 1
+            done = term or trunc
+    assert checked > 20
+
+
+def test_exact_solver_failure_falls_back_to_highs(monkeypatch):
+    """When the exact step solver raises, the step takes the HiGHS LP path (every candidate
+    still verified) instead of failing or trusting anything unverified."""
+    from safety_filters.shields import step_rows
+
+    def broken(self, *args, **kwargs):
+        raise FloatingPointError("injected solver failure")
+
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"))
+    monkeypatch.setattr(step_rows.StepRows, "step", broken)
+    rng = np.random.default_rng(0)
+    solvers = set()
+    for ep in range(5):
+        env.reset(seed=ep)
+        done = False
+        while not done:
+            _, _, term, trunc, info = env.step(random_policy(env, rng))
+            assert info["shield/plan_risk"] <= info["shield/step_budget"]
+            solvers.add(info["shield/solver"])
+            done = term or trunc
+    assert not any(s.startswith("exact:") for s in solvers) and any("optimal" in s.lower() for s in solvers), solvers
+
+
+def test_fixed_gain_disk_cache(tmp_path, monkeypatch):
+    """The fixed affine gain is kept on disk (plain arrays, keyed by problem, options and
+    version): a new process-less lookup loads it bit for bit; a corrupt or foreign file is
+    ignored with a warning and the gain synthesised again; gain_file= still wins."""
+    from safety_filters.shields import chance_affine as ca
+
+    monkeypatch.setenv("SREACH_GYM_CACHE_DIR", str(tmp_path))
+    kw = {"horizon": 6, "max_episode_steps": 6}
+
+    def shield(**extra):
+        ca._GAINS.clear()
+        return ShieldWrapper(gym.make("sreach_gym/DubinsTube-v0", **kw), method="chance-affine",
+                             ccp_options={"iter_max": 5}, **extra).shield
+
+    M1, info1 = shield().fixed_gain()
+    files = list(tmp_path.glob("*.npz"))
+    assert len(files) == 1 and info1["status"] != "cached"
+    M2, info2 = shield().fixed_gain()
+    assert info2["status"] == "cached" and np.array_equal(M1, M2)
+    files[0].write_bytes(b"not an npz")
+    with pytest.warns(ca.GainCacheWarning, match="ignoring"):
+        M3, info3 = shield().fixed_gain()
+    assert info3["status"] != "cached" and np.array_equal(M1, M3)
+    # a file with another identity at the same name (a planted or stale file) is refused too
+    np.savez(files[0], M=M1 + 1.0, identity=np.array(["other", "problem", "x", "0"]), bound=0.5, seconds=0.0,
+             gain_state=np.zeros(3))
+    with pytest.warns(ca.GainCacheWarning, match="another problem"):
+        M4, _ = shield().fixed_gain()
+    assert np.array_equal(M1, M4)
+    off = shield(gain_cache=False)
+    assert off._cache_path() is None

@@ -122,12 +122,28 @@ from sreach_gym.models.highs import SolveStatus
 from sreach_gym.models.validation import as_real_array, check_probability
 from safety_filters.reach.chance import gaussian_tail
 
+from .step_rows import MIN_BUDGET
+from .step_rows import SOLVER_STATUS as _EXACT_STATUS
 from .plans import OpenLoopPlan, Plan
 
-__all__ = ["Shield", "ShieldStatus", "check_alpha", "sub_problem", "BLEND_STEPS"]
+
+def exact_status(code) -> str:
+    """The name of an exact-solver status code (:data:`~safety_filters.shields.exact.STATUS`)."""
+    return _EXACT_STATUS.get(int(code), str(code))
+
+__all__ = ["Shield", "ShieldStatus", "check_alpha", "sub_problem", "BLEND_STEPS", "STEP_SOLVERS", "WINDOW_ENTRIES"]
 
 #: Exact-risk evaluations of the segment search of step 4 (module docstring).
 BLEND_STEPS = 5
+
+#: The step solvers (:class:`Shield`'s ``step_solver``).
+STEP_SOLVERS = ("auto", "exact", "lp")
+
+#: Free entries the exact step problem optimises by default: the whole plan when it has at
+#: most this many (CWH: 10), else the first WINDOW_ENTRIES // m steps (Dubins N = 50: 10 of 50;
+#: measured on 150 captured Dubins projections, 5–10 steps give the LP's full-horizon
+#: distance within 3 %: the first steps of the remainder are what compensates a first input).
+WINDOW_ENTRIES = 10
 
 
 class ShieldStatus(str, enum.Enum):
@@ -207,6 +223,19 @@ class Shield:
     match_tol : float
         A proposal within this distance (∞-norm) of the fallback plan's input *is* that
         input (no solve, no intervention).
+    step_solver : {"auto", "exact", "lp"}
+        How a step finds the closest admissible first input. ``"exact"``: the exact-risk
+        program on the shield's compiled rows (:mod:`.step_rows`, :mod:`.exact`: an
+        interior-point method with the exact gradient and Hessian of the Boole risk, no PWA
+        pieces; weighted L2 only) — the true closest admissible input, in tens of
+        microseconds; when its candidate fails the exact check the segment toward it is
+        searched, and when the solver raises the LP path is taken. ``"lp"``: the per-step
+        PWA LP (HiGHS, :mod:`.step_lp`; every norm). ``"auto"`` (default): exact where the
+        shield has compiled rows and the norm is L2, else lp.
+    step_window : int, optional
+        Steps of the plan (from t) the exact step problem re-optimises; the rest of the
+        remainder is kept from the fallback. Default: the whole horizon when it has at most
+        :data:`WINDOW_ENTRIES` free entries, else WINDOW_ENTRIES // m steps.
 
     State (picklable): the problem, the options, the current plan and budget. Solver models
     live with the problem's compiled data (``problem.compile()``), which is rebuilt lazily
@@ -217,7 +246,7 @@ class Shield:
 
     def __init__(self, problem: ReachProblem, alpha: float = 0.8, *, norm: str = "l2", weights=None,
                  pwa_accuracy: float = 1e-3, step_pwa_accuracy: float = 3e-2, match_tol: float = 1e-9,
-                 reset_budget: str = "alpha"):
+                 reset_budget: str = "alpha", step_solver: str = "auto", step_window: Optional[int] = None):
         if not isinstance(problem, ReachProblem):
             raise TypeError(f"problem: expected a ReachProblem, got {type(problem).__name__}")
         problem.compile().require_gaussian("the shields")
@@ -247,8 +276,33 @@ class Shield:
         if bb is None or not (np.all(np.isfinite(bb[0])) and np.all(np.isfinite(bb[1]))):
             raise ValueError("problem: the shields need a bounded axis-aligned box input set")
         self.u_lo, self.u_hi = np.asarray(bb[0], float), np.asarray(bb[1], float)
+        self._lo_l, self._hi_l = self.u_lo.tolist(), self.u_hi.tolist()
         self.N = problem.horizon
+        if step_solver not in STEP_SOLVERS:
+            raise ValueError(f"step_solver: expected one of {STEP_SOLVERS}, got {step_solver!r}")
+        if step_solver == "exact" and norm != "l2":
+            raise ValueError(f"step_solver: 'exact' projects in the weighted L2 norm; norm={norm!r} needs 'lp'")
+        self.step_solver = step_solver
+        if step_window is None:
+            steps = self.N if self.m * self.N <= WINDOW_ENTRIES else max(1, WINDOW_ENTRIES // self.m)
+        else:
+            if isinstance(step_window, bool) or int(step_window) != step_window or int(step_window) < 1:
+                raise ValueError(f"step_window: expected a positive integer (steps), got {step_window!r}")
+            steps = int(step_window)
+        self.step_window = min(steps, self.N)
+        #: entries of a plan's free part the exact step problem optimises (m per step)
+        self.window = self.m * self.step_window
+        #: the squared weighted size of the input box: the scale of the projection's objective
+        self._box_scale2 = float(np.sum(self.weights * (self.u_hi - self.u_lo) ** 2))
+        self._offsets = (None, None, None)  # (rows, x, c): the rows' offset at the current state
+        self._rows_cache = {}  # per-shield index of the compiled rows (they live with the data)
         self._clear_episode()
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_offsets"] = (None, None, None)  # caches: rebuilt on first use
+        state["_rows_cache"] = {}
+        return state
 
     def _clear_episode(self) -> None:
         self.t: Optional[int] = None
@@ -299,9 +353,45 @@ class Shield:
         """The compiled data of the remaining horizon from t."""
         return self.problem.compile().tail(t)
 
+    def step_rows(self, t: int, plan: Plan):
+        """The compiled rows (:class:`~safety_filters.shields.step_rows.StepRows`) of the plans
+        of ``plan``'s family from time t, or None (then risks come from
+        :meth:`Plan.exact_risk` and steps take the LP path)."""
+        return None
+
+    def _row_offset(self, rows, x) -> np.ndarray:
+        """``rows.offset(x)``, kept while the rows and the state are the same objects (one
+        matrix–vector product per step, however many candidates are checked)."""
+        r0, x0, c0 = self._offsets
+        if r0 is rows and x0 is x:
+            return c0
+        c = rows.offset(x)
+        self._offsets = (rows, x, c)
+        return c
+
     def risk(self, t: int, x, plan: Plan) -> float:
-        """R_t(π; x), the exact Boole risk of a plan (:meth:`Plan.exact_risk`)."""
-        return float(plan.exact_risk(self.data(t), x))
+        """R_t(π; x), the exact Boole risk of a plan: its compiled rows' risk
+        (:meth:`StepRows.risk <safety_filters.shields.step_rows.StepRows.risk>`) where the shield
+        has them, else :meth:`Plan.exact_risk` (the same number, tested to 1e-12)."""
+        rows = self.step_rows(t, plan)
+        if rows is None:
+            return float(plan.exact_risk(self.data(t), x))
+        return float(rows.risk(self._row_offset(rows, x), plan.free))
+
+    def _uses_exact(self) -> bool:
+        return self.step_solver == "exact" or (self.step_solver == "auto" and self.norm == "l2")
+
+    def project_exact(self, t: int, x, u, budget: float, fallback: Plan):
+        """(status, plan or None): the closest admissible first input to u by the exact-risk
+        program on the compiled rows (:meth:`StepRows.project
+        <safety_filters.shields.step_rows.StepRows.project>`), started at the fallback; None
+        when the shield has no compiled rows. A candidate: the caller verifies its risk."""
+        rows = self.step_rows(t, fallback)
+        if rows is None:
+            return "no-rows", None
+        c = self._row_offset(rows, x)
+        code, d = rows.project(c, u, budget, fallback.free, self.weights, self._box_scale2)
+        return f"exact:{exact_status(code)}", fallback.with_free(d)
 
     def risk_blocks(self, t: int, x, plan: Plan):
         """The rows of :meth:`risk` as (margin, σ, tolerance) blocks (:meth:`Plan.risk_blocks`)."""
@@ -352,8 +442,13 @@ class Shield:
         }
 
     def check_state(self, x) -> np.ndarray:
-        """The state as (n,) float64; ``ValueError`` on a wrong size or non-finite entries."""
+        """The state as (n,) float64 (a copy); ``ValueError`` on a wrong size or non-finite
+        entries."""
         n = self.problem.state_dim
+        if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):  # the step path
+            if not all(map(math.isfinite, x.tolist())):
+                raise ValueError(f"x: expected {n} finite numbers, got {x.tolist()!r}")
+            return x.copy()
         arr = np.asarray(x)
         if np.iscomplexobj(arr):
             raise TypeError(f"x: expected {n} real numbers, got a complex array")
@@ -365,10 +460,16 @@ class Shield:
     def check_proposal(self, u_rl) -> np.ndarray:
         """The proposal as (m,) float64; ``ValueError`` on NaN/inf, an overflowing integer or a
         wrong size, ``TypeError`` on complex or non-numeric input (:func:`as_real_array`)."""
+        m = self.m
+        if type(u_rl) is np.ndarray and u_rl.dtype.kind == "f" and u_rl.shape == (m,):  # the step path
+            u = u_rl.astype(np.float64)  # a copy
+            if not all(map(math.isfinite, u.tolist())):
+                raise ValueError(f"action: expected finite numbers, got {u.tolist()!r}")
+            return u
         u = as_real_array(u_rl, "action", "action")
         if u.size != self.m:
             raise ValueError(f"action: expected {self.m} number(s), got shape {np.shape(u_rl)}")
-        u = u.reshape(self.m)
+        u = u.reshape(self.m).copy()
         if not np.all(np.isfinite(u)):
             raise ValueError(f"action: expected finite numbers, got {u.tolist()!r}")
         return u
@@ -384,21 +485,26 @@ class Shield:
             raise RuntimeError(f"shield: the horizon N={self.N} has been reached; call reset()")
         t_start = time.perf_counter()
         u_prop_raw = self.check_proposal(u_rl)
-        u_prop = np.minimum(np.maximum(u_prop_raw, self.u_lo), self.u_hi)  # the env clips too
+        u_prop = np.array([min(max(v, lo), hi) for v, lo, hi in zip(u_prop_raw.tolist(), self._lo_l, self._hi_l)])
         fb, b_eff, fb_risk, exhausted = self._fallback()
-        chosen, status, risk, code = self._choose(u_prop, fb, b_eff, fb_risk, exhausted)
+        rows = self.step_rows(self.t, fb) if not exhausted else None
+        if rows is not None:
+            chosen, status, risk, code = self._choose_rows(rows, u_prop, fb, b_eff, fb_risk)
+        else:
+            chosen, status, risk, code = self._choose(u_prop, fb, b_eff, fb_risk, exhausted)
         if exhausted and status in _FALLBACKS:
             status = ShieldStatus.EXHAUSTED
-        u = np.minimum(np.maximum(chosen.first_input(), self.u_lo), self.u_hi)
-        if not (np.all(np.isfinite(u)) and np.all(u >= self.u_lo) and np.all(u <= self.u_hi)):
-            raise RuntimeError(f"shield: internal error, executed input {u} outside U")  # pragma: no cover
+        ul = [min(max(v, lo), hi) for v, lo, hi in zip(chosen.free[: self.m].tolist(), self._lo_l, self._hi_l)]
+        if not all(map(math.isfinite, ul)):
+            raise RuntimeError(f"shield: internal error, executed input {ul}")  # pragma: no cover
+        u = np.array(ul)  # u_t (clipped: the plan that is verified is the plan that is executed)
         self.chosen, self.chosen_risk, self.last_u = chosen, risk, u
         self.step_budget = b_eff
         return u, {
             "shield/step_budget": b_eff, "shield/plan_risk": risk, "shield/slack": b_eff - risk,
             # an intervention: the shield changed the (box-clipped) proposal
-            "shield/intervened": bool(np.max(np.abs(u - u_prop)) > self.match_tol),
-            "shield/proposed_action": u_prop_raw.copy(), "shield/executed_action": u.copy(),
+            "shield/intervened": max(abs(a - b) for a, b in zip(ul, u_prop.tolist())) > self.match_tol,
+            "shield/proposed_action": u_prop_raw, "shield/executed_action": u.copy(),
             "shield/status": status, "shield/solver": str(code),
             "shield/solve_ms": 1e3 * (time.perf_counter() - t_start), "shield/certified": self.certified,
             "shield/reset_certificate": max(0.0, 1.0 - self.reset_risk),
@@ -412,15 +518,68 @@ class Shield:
         which is then ≥ 1: certificate 0). The fallback is clipped and its exact risk is the
         step budget."""
         fb = self.plan
-        u_fb = fb.first_input()
-        if np.all(u_fb >= self.u_lo) and np.all(u_fb <= self.u_hi):
+        if all(lo <= v <= hi for v, lo, hi in zip(fb.free[: self.m].tolist(), self._lo_l, self._hi_l)):
             return fb, self.budget, self.fb_risk, False
         fb = self.clip(fb)
         r = self.risk(self.t, self.x, fb)
         return fb, r, r, True
 
-    def _choose(self, u_prop, fb, budget, fb_risk, exhausted):
-        """(plan, status, exact risk, solver code): cheapest admissible candidate first."""
+    def _choose_rows(self, rows, u_prop, fb, budget, fb_risk):
+        """:meth:`_choose` for shields with compiled rows (the step path): the same candidates
+        in the same order — the fallback's own input, the proposal followed by the
+        fallback's remainder, the exact-risk projection — in one compiled call
+        (:meth:`StepRows.step <safety_filters.shields.step_rows.StepRows.step>`), each checked by
+        its exact risk before any plan object is made. With ``step_solver="lp"`` the
+        projection is the LP's (:meth:`_choose`)."""
+        m = self.m
+        d_fb = fb.free
+        up = u_prop.tolist()
+        if max(abs(a - b) for a, b in zip(up, d_fb[:m].tolist())) <= self.match_tol:
+            return fb, ShieldStatus.FOLLOWS_PLAN, fb_risk, ""
+        c = self._row_offset(rows, self.x)
+        exact = self._uses_exact()
+        refines = type(self).refine is not Shield.refine
+        if refines:  # the direct candidate with its own free choices (e.g. re-linearised rows)
+            d = d_fb.copy()
+            d[:m] = u_prop
+            cand, R = self._refined(fb.with_free(d, owned=True), rows.risk(c, d))
+            if R <= budget:
+                return cand, ShieldStatus.ACCEPTED, R, "exact"
+        try:
+            code, d, R = rows.step(c, u_prop, d_fb, budget, self.weights, self._box_scale2, exact)
+        except Exception:  # solver trouble: the LP path (every candidate verified there too)
+            return self._choose(u_prop, fb, budget, fb_risk, False, lp_only=True)
+        if code == 1:
+            return fb.with_free(d, owned=True), ShieldStatus.ACCEPTED, R, "exact"
+        if code == 0:  # not solved: the LP path (or, with a budget below MIN_BUDGET, the segment)
+            if exact and budget <= MIN_BUDGET:
+                blend = self._blend(self.t, self.x, fb, (fb.with_free(d, owned=True), R), budget, fb_risk)
+                if blend is not None:
+                    return blend[0], ShieldStatus.PROJECTED_BLEND, blend[1], "segment"
+                return fb, ShieldStatus.FALLBACK_INFEASIBLE, fb_risk, "no budget"
+            return self._choose(u_prop, fb, budget, fb_risk, False, lp_only=True)
+        if code == 2:
+            same = max(abs(a - b) for a, b in zip(d[:m].tolist(), up)) <= self.match_tol
+            plan = fb.with_free(d, owned=True)
+            if refines:
+                plan, R = self._refined(plan, R)
+            return plan, ShieldStatus.ACCEPTED if same else ShieldStatus.PROJECTED, R, "exact"
+        blend = self._blend(self.t, self.x, fb, (fb.with_free(d, owned=True), R), budget, fb_risk)
+        if blend is not None:
+            return blend[0], ShieldStatus.PROJECTED_BLEND, blend[1], "exact"
+        return fb, ShieldStatus.FALLBACK_VERIFY, fb_risk, "exact"
+
+    def _refined(self, plan, risk):
+        """(plan, its risk) after :meth:`refine` when that lowers the exact risk, else as given."""
+        ref = self.refine(self.t, self.x, plan)
+        if ref is plan:
+            return plan, risk
+        r = self.risk(self.t, self.x, ref)
+        return (ref, r) if r < risk else (plan, risk)
+
+    def _choose(self, u_prop, fb, budget, fb_risk, exhausted, lp_only: bool = False):
+        """(plan, status, exact risk, solver code): cheapest admissible candidate first
+        (``lp_only``: the projection by the LP even where the exact solver would be used)."""
         t, x = self.t, self.x
         direct = None  # (plan, exact risk) of the proposal followed by the fallback's remainder
         if not exhausted:
@@ -431,25 +590,42 @@ class Shield:
             direct = (cand, self.risk(t, x, cand))
             if direct[1] <= budget:
                 return cand, ShieldStatus.ACCEPTED, direct[1], "exact"
-        # one LP: the closest admissible first input (distance 0 when the proposal is
-        # admissible), least risk among the closest
+        # the closest admissible first input (distance 0 when the proposal is admissible),
+        # least risk among the closest: the exact-risk program, else one LP
+        if not lp_only and self._uses_exact() and self.step_rows(t, fb) is not None:
+            code, plan = self._safe(self.project_exact, t, x, u_prop, budget, fb)
+            if plan is not None:
+                out = self._verified(t, x, fb, u_prop, plan, code, budget, fb_risk)
+                if out is not None:
+                    return out
+                return fb, ShieldStatus.FALLBACK_VERIFY, fb_risk, code
         code, plan = self._safe(self.project, t, x, u_prop, budget, fb)
         if plan is not None:
-            plan = self.refine(t, x, self.clip(plan))
-            risk = self.risk(t, x, plan)
-            if risk <= budget:
-                same = np.max(np.abs(plan.first_input() - u_prop)) <= self.match_tol
-                return plan, (ShieldStatus.ACCEPTED if same else ShieldStatus.PROJECTED), risk, code
-            target = (plan, risk)
+            out = self._verified(t, x, fb, u_prop, plan, code, budget, fb_risk)
+            if out is not None:
+                return out
             status = ShieldStatus.FALLBACK_VERIFY
         else:  # no LP plan: the segment toward the direct candidate still gives authority
-            target = direct
             status = ShieldStatus.FALLBACK_INFEASIBLE if code is SolveStatus.INFEASIBLE else ShieldStatus.FALLBACK_SOLVER
-        if target is not None:
-            blend = self._blend(t, x, fb, target, budget, fb_risk)
-            if blend is not None:
-                return blend[0], ShieldStatus.PROJECTED_BLEND, blend[1], code
+            if direct is not None:
+                blend = self._blend(t, x, fb, direct, budget, fb_risk)
+                if blend is not None:
+                    return blend[0], ShieldStatus.PROJECTED_BLEND, blend[1], code
         return fb, status, fb_risk, code
+
+    def _verified(self, t, x, fb, u_prop, plan, code, budget, fb_risk):
+        """The solver's candidate, clipped, refined and verified by its exact risk — accepted,
+        projected, or (when it fails the check) the largest verified step toward it on the
+        segment from the fallback; None when nothing was verified."""
+        plan = self.refine(t, x, self.clip(plan))
+        risk = self.risk(t, x, plan)
+        if risk <= budget:
+            same = np.max(np.abs(plan.first_input() - u_prop)) <= self.match_tol
+            return plan, (ShieldStatus.ACCEPTED if same else ShieldStatus.PROJECTED), risk, code
+        blend = self._blend(t, x, fb, (plan, risk), budget, fb_risk)
+        if blend is not None:
+            return blend[0], ShieldStatus.PROJECTED_BLEND, blend[1], code
+        return None
 
     def _blend(self, t, x, fb, target, budget, fb_risk):
         """(plan, exact risk) of (1 − θ)·fb + θ·cand with the largest verified θ ∈ (0, 1)

@@ -54,9 +54,15 @@ Solves: the LP of step t depends on the episode's gain M_t only, so it is built 
 from __future__ import annotations
 
 import hashlib
+import os
 import threading
+import warnings
+from pathlib import Path
+from typing import Optional
 
 import numpy as np
+
+from sreach_gym import __version__
 
 from safety_filters.reach import chance_affine as _ca
 from safety_filters.reach.chance import ChanceRows, affine_sigmas, pwa_quantile
@@ -65,8 +71,23 @@ from safety_filters.reach.chance_open import reference_state
 from .base import Shield
 from .plans import AffinePlan
 from .step_lp import StepLP
+from .step_rows import StepRows
 
-__all__ = ["ChanceAffineShield"]
+__all__ = ["ChanceAffineShield", "GainCacheWarning", "gain_cache_dir"]
+
+
+class GainCacheWarning(UserWarning):
+    """A cached affine gain was ignored (corrupt, foreign or stale) or could not be written."""
+
+
+def gain_cache_dir() -> Path:
+    """Where fixed affine gains are cached: ``$SREACH_GYM_CACHE_DIR`` when set, else
+    ``$XDG_CACHE_HOME/sreach-gym/gains`` (``~/.cache/sreach-gym/gains``)."""
+    env = os.environ.get("SREACH_GYM_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "sreach-gym" / "gains"
 
 
 def problem_fingerprint(problem) -> str:
@@ -108,7 +129,14 @@ class ChanceAffineShield(Shield):
         :meth:`from_env` passes the mean of the env's default starts).
     gain_file : path, optional
         Load the fixed gain from a file written by :meth:`save_gain` (refused, with a clear
-        error, when it was made for another problem or other options).
+        error, when it was made for another problem or other options). It wins over the cache.
+    gain_cache : bool or path
+        Keep fixed gains on disk (default True: :func:`gain_cache_dir`; a path: that
+        directory; False: never): a file per (problem fingerprint, synthesis options, start,
+        package version), plain arrays read with ``allow_pickle=False`` (a planted file cannot
+        run code); one that is corrupt, foreign or stale is ignored with a
+        :class:`GainCacheWarning` and the gain synthesised again. The Dubins N = 50 gain takes
+        ~17 s to synthesise and ~1 ms to load.
     ccp_options : dict, optional
         Extra keyword arguments of :func:`safety_filters.reach.chance_affine.solve`.
     norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget
@@ -118,7 +146,7 @@ class ChanceAffineShield(Shield):
     method = "chance-affine"
 
     def __init__(self, problem, alpha: float = 0.8, *, max_input_viol_prob: float = 0.05, gain: str = "fixed",
-                 gain_state=None, gain_file=None, ccp_options=None, **kwargs):
+                 gain_state=None, gain_file=None, ccp_options=None, gain_cache=True, **kwargs):
         super().__init__(problem, alpha, **kwargs)
         try:
             dui = float(max_input_viol_prob)
@@ -130,6 +158,9 @@ class ChanceAffineShield(Shield):
         if gain not in ("fixed", "per-reset"):
             raise ValueError(f"gain: expected 'fixed' or 'per-reset', got {gain!r}")
         self.gain = gain
+        if not (isinstance(gain_cache, (bool, str, os.PathLike))):
+            raise TypeError(f"gain_cache: expected True, False or a directory, got {gain_cache!r}")
+        self.gain_cache = gain_cache
         self.ccp_options = dict(ccp_options or {})
         self.p = problem.disturbance_dim
         for t, F in enumerate(problem.compile().disturbance_matrices):
@@ -157,14 +188,18 @@ class ChanceAffineShield(Shield):
         return ("affine-gain", self.max_input_viol_prob, self.pwa_accuracy, opts, self.gain_state.tobytes())
 
     def fixed_gain(self):
-        """(M*, info): the gain of the problem, synthesised once per process for every problem
-        with the same fingerprint (:data:`_GAINS`) and kept with the problem's data."""
+        """(M*, info): the gain of the problem — from the process-wide table (:data:`_GAINS`), else
+        from the on-disk cache (:func:`gain_cache_dir`, ``gain_cache=True``), else synthesised
+        (and written to the cache) — kept with the problem's data."""
         def lookup():
             key = (problem_fingerprint(self.problem),) + self._gain_key()
             with _GAINS_LOCK:
                 hit = _GAINS.get(key)
             if hit is None:
-                hit = self._synthesise_gain()
+                hit = self._cached_gain()
+                if hit is None:
+                    hit = self._synthesise_gain()
+                    self._store_gain(*hit)
                 with _GAINS_LOCK:
                     if len(_GAINS) >= 32:
                         _GAINS.clear()
@@ -172,6 +207,56 @@ class ChanceAffineShield(Shield):
             return hit
 
         return self.problem.compile().memo(self._gain_key(), lookup)
+
+    # -------------------------------------------------------------- the on-disk gain cache
+    def _cache_path(self) -> Optional[Path]:
+        if not self.gain_cache:
+            return None
+        root = gain_cache_dir() if self.gain_cache is True else Path(self.gain_cache)
+        name = hashlib.blake2b(repr(self._cache_identity()).encode(), digest_size=16).hexdigest()
+        return root / f"{name}.npz"
+
+    def _cache_identity(self) -> tuple:
+        """What a cached gain must match: the problem, the synthesis options, the package."""
+        return (problem_fingerprint(self.problem), repr(self._gain_key()[:-1]), self.gain_state.tobytes().hex(),
+                __version__)
+
+    def _cached_gain(self):
+        """(M, info) from the cache file, or None; a file that is corrupt, made for another problem
+        or options, or by another version is ignored with a :class:`GainCacheWarning`."""
+        path = self._cache_path()
+        if path is None or not path.exists():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as f:  # plain arrays only: no code is run
+                ident = tuple(str(v) for v in f["identity"])
+                M = np.array(f["M"], dtype=float)
+                info = {"bound": float(f["bound"]), "status": "cached", "seconds": float(f["seconds"]),
+                        "state": np.array(f["gain_state"], dtype=float), "path": str(path)}
+        except Exception as exc:  # a corrupt or foreign file: recompute, say so
+            warnings.warn(f"gain cache: ignoring {path} ({exc!r}); the gain is synthesised again",
+                          GainCacheWarning, stacklevel=3)
+            return None
+        expected = tuple(str(v) for v in self._cache_identity())
+        if ident != expected or M.shape != (self.m * self.N, self.p * self.N) or not np.all(np.isfinite(M)):
+            warnings.warn(f"gain cache: ignoring {path} (made for another problem, options or version); the "
+                          "gain is synthesised again", GainCacheWarning, stacklevel=3)
+            return None
+        return M, info
+
+    def _store_gain(self, M, info) -> None:
+        """Write the gain to the cache (atomically; a read-only or missing directory only warns)."""
+        path = self._cache_path()
+        if path is None:
+            return
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+            np.savez(tmp, M=M, identity=np.array([str(v) for v in self._cache_identity()]),
+                     bound=float(info["bound"]), seconds=float(info["seconds"]), gain_state=self.gain_state)
+            os.replace(tmp, path)
+        except OSError as exc:
+            warnings.warn(f"gain cache: could not write {path} ({exc!r})", GainCacheWarning, stacklevel=3)
 
     def _synthesise_gain(self):
         res = _ca.solve(self.problem, self.gain_state, max_input_viol_prob=self.max_input_viol_prob,
@@ -214,14 +299,42 @@ class ChanceAffineShield(Shield):
             if d is None:
                 return None, f"chance-affine (fixed gain): the bias LP gave {code}"
             data = self.data(t)  # the gain's σ's at time t, kept with the tail data like its LP
-            sig = data.memo(("shield-fixed-gain-sigmas", t, _digest(M)), lambda: affine_sigmas(data, M))
-            return AffinePlan(M, d, self.m, self.p, t, (data, sig)), "chance-affine: fixed gain, bias LP"
+            key = (self._fixed_token(), t)
+            sig = data.memo(("shield-fixed-gain-sigmas",) + key, lambda: affine_sigmas(data, M))
+            return AffinePlan(M, d, self.m, self.p, t, (data, sig), key), "chance-affine: fixed gain, bias LP"
         res = _ca.solve(self.problem.tail_problem(t), x, max_input_viol_prob=self.max_input_viol_prob,
                         pwa_accuracy=self.pwa_accuracy, **self.ccp_options)
         if not res.success:
             return None, f"chance-affine: {res.status}: {res.message}"
         c = res.controller
         return AffinePlan(c.M, c.d, self.m, self.p, t), f"chance-affine bound {res.probability:.6g}"
+
+    def _fixed_token(self) -> str:
+        """A name of the fixed gain (its digest, computed once per shield): with the time offset
+        it keys the plans' per-step rows (``AffinePlan.gain_key``)."""
+        tok = getattr(self, "_gain_token", None)
+        if tok is None:
+            tok = self._gain_token = "fixed:" + _digest(self.fixed_gain()[0]).hex()
+        return tok
+
+    def step_rows(self, t: int, plan=None):
+        """The compiled tube and input rows of the affine plans with ``plan``'s gain from time t
+        (:meth:`StepRows.fixed_gain <safety_filters.shields.step_rows.StepRows.fixed_gain>`), kept with
+        the tail data under the plan's ``gain_key`` (or the gain's digest)."""
+        if plan is None:
+            return None
+        key = plan.gain_key if plan.gain_key is not None else ("gain:" + _digest(plan.M).hex(),)
+        ck = (t, key)
+        rows = self._rows_cache.get(ck)
+        if rows is None:
+            data = self.data(t)
+            M = plan.M
+            rows = data.memo(("shield-step-rows-affine", key, self.window),
+                             lambda: StepRows.fixed_gain(data, M, self.window))
+            if len(self._rows_cache) > 8 * self.N:
+                self._rows_cache.clear()
+            self._rows_cache[ck] = rows
+        return rows
 
     def trivial_plan(self, t, x):
         return AffinePlan.open_loop(np.tile(0.5 * (self.u_lo + self.u_hi), self.N - t), self.m, self.p, t)
@@ -259,6 +372,6 @@ class ChanceAffineShield(Shield):
         return code, (None if d is None else fallback.with_bias(d))
 
     def __getstate__(self):
-        state = self.__dict__.copy()
+        state = super().__getstate__()
         state["_lps"] = {}  # HiGHS models: rebuilt on first use
         return state

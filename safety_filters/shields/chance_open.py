@@ -45,6 +45,7 @@ from safety_filters.reach.chance import ChanceRows, pwa_quantile
 from .base import Shield
 from .plans import OpenLoopPlan
 from .step_lp import StepLP, norm_rows  # noqa: F401  (norm_rows: kept importable here)
+from .step_rows import StepRows
 
 __all__ = ["ChanceOpenShield"]
 
@@ -64,14 +65,42 @@ class ChanceOpenShield(Shield):
     method = "chance-open"
 
     def synthesise(self, t, x):
-        # The max-safety plan at pwa_accuracy. (The per-step LP's coarser least-risk plan
-        # certifies α as well at 60 % of the cost, but its first inputs sit on the box's
-        # faces more often: on CWH a noisy plan follower (10 %) was overridden on 23 % of
-        # steps instead of 12 %, with interventions from t = 0 — authority is worth 1.3 ms.)
+        """The max-safety plan from x at time t: the least *exact* Boole risk over 𝒰^{N−t}
+        (:meth:`StepRows.min_risk <safety_filters.shields.step_rows.StepRows.min_risk>`: log-safety
+        Newton, then the interior-point method on R, from the nominal plan's inputs — no PWA
+        pieces, ~0.1 ms on CWH), or the chance-open LP (5.15) at ``pwa_accuracy`` when that
+        plan does not certify alpha (a start far from the nominal one); the lower risk wins."""
+        start = self._reset_start(t)
+        if start is not None and self._uses_exact():
+            rows = self.step_rows(t)
+            U, risk = rows.min_risk(rows.offset(x), start)
+            if 1.0 - risk >= self.alpha:
+                return OpenLoopPlan(U, self.m, t), f"exact max-safety plan, Boole risk {risk:.6g}"
+        else:
+            U, risk = None, np.inf
         res = _co.solve(self.problem.tail_problem(t), x, pwa_accuracy=self.pwa_accuracy)
         if not res.success:
+            if U is not None:
+                return OpenLoopPlan(U, self.m, t), f"exact max-safety plan, Boole risk {risk:.6g} (LP: {res.status})"
             return None, f"chance-open: {res.status}: {res.message}"
-        return OpenLoopPlan(res.controller.d, self.m, t), f"chance-open LP bound {res.probability:.6g}"
+        plan = OpenLoopPlan(res.controller.d, self.m, t)
+        if U is not None and risk <= self.risk(t, x, self.clip(plan)):
+            return OpenLoopPlan(U, self.m, t), f"exact max-safety plan, Boole risk {risk:.6g}"
+        return plan, f"chance-open LP bound {res.probability:.6g}"
+
+    def _reset_start(self, t):
+        """The nominal plan's inputs from time t (the exact synthesis' start), or None."""
+        nominal = self.nominal()
+        return None if nominal is None else np.ascontiguousarray(nominal[1][t * self.m:])
+
+    def step_rows(self, t: int, plan=None) -> StepRows:
+        """The compiled tube rows of the open-loop plans from time t (kept with the tail data)."""
+        rows = self._rows_cache.get(t)
+        if rows is None:
+            data = self.data(t)
+            rows = data.memo(("shield-step-rows-open", self.window), lambda: StepRows.open_loop(data, self.window))
+            self._rows_cache[t] = rows
+        return rows
 
     def step_lp(self, t: int) -> StepLP:
         """The per-step LPs from time t, kept with the compiled data of the remaining horizon."""

@@ -65,6 +65,7 @@ from safety_filters.reach.chance import ChanceRows, gaussian_tail, pwa_quantile
 from .base import Shield
 from .plans import OpenLoopPlan
 from .step_lp import StepLP
+from .step_rows import StepRows
 
 __all__ = ["ObstacleShield", "ObstaclePlan", "simulate_model_exact"]
 
@@ -119,6 +120,8 @@ class ObstacleShield(Shield):
         self._X_obs = None
         self._pred = None
         self._step_lp = None
+        self._obs_rows = None  # (key, normals, StepRows) of the last plan family
+        self._avoid_risk = None  # (normals, U, t, avoidance tails) of the last refined plan
 
     @classmethod
     def from_env(cls, env, **kwargs) -> "ObstacleShield":
@@ -150,6 +153,7 @@ class ObstacleShield(Shield):
         self._X_obs = X
         self._pred = None
         self._step_lp = None
+        self._obs_rows = None
 
     def _predictions(self, t):
         """(means (K, J, 2), covs (K, J, 2, 2)) of the obstacle positions at times t+1..N."""
@@ -171,7 +175,8 @@ class ObstacleShield(Shield):
         """Mean robot positions (K, 2) at t+1..N, and their covariances (K, 2, 2)."""
         data = self.data(t)
         n, K = data.n, data.N
-        pos = (data.Abar @ x + data.H @ U + data.E @ data.mu_W).reshape(K, n)[:, :2]
+        EmuW = data.memo("E-mu_W", lambda: data.E @ data.mu_W)
+        pos = (data.Abar @ x + data.H @ U + EmuW).reshape(K, n)[:, :2]
 
         def position_cov():
             XS = data.XS.reshape(K, n, -1)[:, :2, :]
@@ -196,8 +201,78 @@ class ObstacleShield(Shield):
         return np.where(nrm > 1e-12, diff / np.maximum(nrm, 1e-300), np.array([1.0, 0.0]))
 
     # -------------------------------------------------------------- plans: (U, normals)
+    def _tube_arrays(self, t):
+        """(A, X, r, σ) of the tube rows from time t (open loop; σ = 0 rows deterministic when
+        the robot is), kept with the tail data."""
+        data = self.data(t)
+
+        def build():
+            rows = ChanceRows.open_loop(data)
+            return (np.ascontiguousarray(rows.coeffs.toarray()), np.ascontiguousarray(data.GA),
+                    np.array(rows.rhs), np.array(rows.sigma))
+
+        return data.memo("shield-obstacle-tube-arrays", build)
+
+    def _avoidance_arrays(self, t, normals):
+        """(A, X, r, σ) of the linearised avoidance rows (module docstring) for ``normals`` and
+        the obstacles' current predictions: margin = r − X x − A U with
+        A = −nᵀ H_pos, X = −nᵀ Ā_pos, r = −r_j − nᵀ μ_j(k) + nᵀ (E μ_W)_pos."""
+        data = self.data(t)
+        n, K, m = data.n, data.N, self.m
+        means, covs = self._predictions(t)
+        _, Sr = self._robot(t, np.zeros(n), np.zeros(m * K))
+        Hpos = data.H.reshape(K, n, m * K)[:, :2, :]
+        Apos = data.Abar.reshape(K, n, n)[:, :2, :]
+        Epos = (data.E @ data.mu_W).reshape(K, n)[:, :2]
+        A = -np.einsum("kjd,kdc->kjc", normals, Hpos).reshape(K * self.J, m * K)
+        X = -np.einsum("kjd,kdc->kjc", normals, Apos).reshape(K * self.J, n)
+        r = (-self.sep[None, :] - np.einsum("kjd,kjd->kj", normals, means)
+             + np.einsum("kjd,kd->kj", normals, Epos)).ravel()
+        sig = np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, covs + Sr[:, None], normals), 0.0)).ravel()
+        return A, X, r, sig
+
+    def step_rows(self, t, plan=None):
+        """The compiled rows of ``plan``'s family from time t: the tube rows and the avoidance
+        rows linearised about ``plan.normals`` with the obstacles' current predictions (built
+        once per step and set of normals: they change with every observation)."""
+        if plan is None or getattr(plan, "normals", None) is None or self._X_obs is None:
+            return None
+        key = (t, id(plan.normals), id(self._X_obs))
+        cached = self._obs_rows
+        if cached is not None and cached[0] == key and cached[1] is plan.normals:
+            return cached[2]
+        data = self.data(t)
+        At, Xt, rt, st = self._tube_arrays(t)
+        Ao, Xo, ro, so = self._avoidance_arrays(t, plan.normals)
+        rows = StepRows.from_arrays(np.vstack([At, Ao]), np.vstack([Xt, Xo]), np.concatenate([rt, ro]),
+                                    np.concatenate([st, so]), data.input_lower, data.input_upper, self.m,
+                                    window=self.window)
+        self._obs_rows = (key, plan.normals, rows)
+        return rows
+
+    def _tube_rows(self, t) -> StepRows:
+        """The tube rows alone, compiled (for the risk of a plan whose normals have no rows yet)."""
+        data = self.data(t)
+
+        def build():
+            At, Xt, rt, st = self._tube_arrays(t)
+            return StepRows.from_arrays(At, Xt, rt, st, data.input_lower, data.input_upper, self.m)
+
+        return data.memo(("shield-obstacle-tube-rows",), build)
+
     def risk(self, t, x, plan):
-        tube = super().risk(t, x, plan)
+        """R_t of (U, normals): the compiled rows' risk when the step's rows are those of the
+        plan's normals, else the tube rows' plus the avoidance rows' exact tails (the same sum)."""
+        cached = self._obs_rows
+        if cached is not None and cached[1] is plan.normals and cached[0][0] == t \
+                and cached[0][2] == id(self._X_obs):
+            rows = cached[2]
+            return float(rows.risk(self._row_offset(rows, x), plan.U))
+        tube_rows = self._tube_rows(t)
+        tube = float(tube_rows.risk(tube_rows.offset(x), plan.U))
+        hit = self._avoid_risk
+        if hit is not None and hit[0] is plan.normals and hit[1] is plan.U and hit[2] == t:
+            return tube + hit[3]
         margin, sig = self._rows(t, x, plan.U, plan.normals)
         return tube + float(np.sum(gaussian_tail(margin.ravel(), sig.ravel())))
 
@@ -265,20 +340,37 @@ class ObstacleShield(Shield):
                     best, best_r = plan, r
         return best, f"successive convexification: exact risk {best_r:.6g}"
 
-    def _best_normals(self, t, x, U, normals):
+    def _best_normals(self, t, x, U, normals, with_risk: bool = False):
         """Per row, the normal (the given one or one re-linearised about U) with the smaller
-        violation probability: both rows contain the touching event, so either is a valid row."""
-        n_new = self._normals_about(t, x, U)
-        m_old, s_old = self._rows(t, x, U, normals)
-        m_new, s_new = self._rows(t, x, U, n_new)
-        p_old = gaussian_tail(m_old.ravel(), s_old.ravel()).reshape(m_old.shape)
-        p_new = gaussian_tail(m_new.ravel(), s_new.ravel()).reshape(m_new.shape)
-        return np.where((p_new < p_old)[..., None], n_new, normals)
+        violation probability: both rows contain the touching event, so either is a valid row.
+        With ``with_risk`` also the chosen rows' summed tails."""
+        means, covs = self._predictions(t)
+        pr, Sr = self._robot(t, x, U)
+        diff = pr[:, None, :] - means
+        nrm = np.linalg.norm(diff, axis=2, keepdims=True)
+        n_new = np.where(nrm > 1e-12, diff / np.maximum(nrm, 1e-300), np.array([1.0, 0.0]))
+        S = covs + Sr[:, None]
+        s00, s01, s11 = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
+        dx, dy = diff[..., 0], diff[..., 1]
+        p = []
+        for nv in (normals, n_new):  # 2-D normals: nᵀ diff and nᵀ S n written out (no einsum)
+            n0, n1 = nv[..., 0], nv[..., 1]
+            mg = n0 * dx + n1 * dy - self.sep[None, :]
+            sg = np.sqrt(np.maximum(n0 * n0 * s00 + 2.0 * n0 * n1 * s01 + n1 * n1 * s11, 0.0))
+            p.append(gaussian_tail(mg.ravel(), sg.ravel()).reshape(mg.shape))
+        better = p[1] < p[0]
+        best = np.where(better[..., None], n_new, normals)
+        if with_risk:
+            return best, float(np.sum(np.where(better, p[1], p[0])))
+        return best
 
     def refine(self, t, x, plan):
         """The candidate's avoidance rows re-linearised about its own trajectory, row by row
         where that lowers the row's probability (the inputs are unchanged)."""
-        return ObstaclePlan(plan.U, self.m, t, self._best_normals(t, x, plan.U, plan.normals))
+        normals, avoid = self._best_normals(t, x, plan.U, plan.normals, with_risk=True)
+        out = ObstaclePlan(plan.U, self.m, t, normals)
+        self._avoid_risk = (out.normals, out.U, t, avoid)  # its avoidance tails, for risk()
+        return out
 
     def shift(self, t, plan, x, u, x_next):
         """Re-linearise each remaining row about the remainder; keep per row the normal (old
@@ -289,8 +381,10 @@ class ObstacleShield(Shield):
         return ObstaclePlan(U1, self.m, t + 1, self._best_normals(t + 1, x_next, U1, plan.normals[1:]))
 
     def __getstate__(self):
-        state = self.__dict__.copy()
+        state = super().__getstate__()
         state["_step_lp"] = None  # HiGHS models: rebuilt on first use
+        state["_obs_rows"] = None
+        state["_avoid_risk"] = None
         return state
 
     def project(self, t, x, u, budget, fallback):

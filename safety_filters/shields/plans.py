@@ -34,6 +34,9 @@ __all__ = ["Plan", "OpenLoopPlan", "AffinePlan"]
 
 
 def _frozen(a) -> np.ndarray:
+    """A read-only float64 array of ``a`` (no copy when it already is one: plans share arrays)."""
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and not a.flags.writeable:
+        return a
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
@@ -45,11 +48,27 @@ def _moment_blocks(mom):
     return [(mom["state_margin"], mom["state_sigma"], 0.0), (mom["input_margin"], mom["input_sigma"], INPUT_TOL)]
 
 
+def _owned(a) -> np.ndarray:
+    """A float64 vector the caller just made (no other reference): frozen in place, no copy."""
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1:
+        a.setflags(write=False)
+        return a
+    return _frozen(a).reshape(-1)
+
+
 class Plan:
     """Interface of a plan for the remaining horizon from time ``t`` (see the module docstring)."""
 
     m: int
     t: int
+
+    def _evolve(self, **changes) -> "Plan":
+        """A copy with some fields replaced, without re-validation: for the step path, where
+        the new fields are made by the plan's own methods (shapes known, arrays frozen)."""
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        new.__dict__.update(changes)
+        return new
 
     @property
     def steps(self) -> int:
@@ -68,6 +87,16 @@ class Plan:
     def blend(self, other: "Plan", theta: float) -> "Plan":
         """(1 − θ)·self + θ·other: the plans' free parts interpolated, everything else (a
         feedback gain, linearisation normals) kept from ``self``."""
+        return self.with_free((1.0 - theta) * self.free + theta * other.free)
+
+    @property
+    def free(self) -> np.ndarray:
+        """The plan's free part d: the vector the step problems optimise (open-loop inputs U,
+        or an affine plan's bias); its first m entries are u_t."""
+        raise NotImplementedError
+
+    def with_free(self, d) -> "Plan":
+        """The same kind of plan with the free part ``d`` (gain, normals … kept)."""
         raise NotImplementedError
 
     def shift(self, data_t, x, u, x_next) -> Optional["Plan"]:
@@ -112,23 +141,37 @@ class OpenLoopPlan(Plan):
     def with_first(self, u) -> "OpenLoopPlan":
         U = np.array(self.U)
         U[: self.m] = u
-        return replace(self, U=U)  # a subclass keeps its own fields (ObstaclePlan's normals)
+        return self.with_free(U, owned=True)
 
     def clip(self, lo, hi) -> "OpenLoopPlan":
         V = self.U.reshape(-1, self.m)
-        if np.all(V >= lo) and np.all(V <= hi):
+        W = np.minimum(np.maximum(V, lo), hi)
+        if np.array_equal(W, V):
             return self
-        return replace(self, U=np.minimum(np.maximum(V, lo), hi).reshape(-1))
+        return self.with_free(W.reshape(-1), owned=True)
 
     def blend(self, other: "OpenLoopPlan", theta: float) -> "OpenLoopPlan":
         if other.U.shape != self.U.shape:
             raise ValueError(f"blend: plans of {self.U.size} and {other.U.size} inputs")
-        return replace(self, U=(1.0 - theta) * self.U + theta * other.U)
+        return self.with_free((1.0 - theta) * self.U + theta * other.U)
+
+    @property
+    def free(self) -> np.ndarray:
+        return self.U
+
+    def with_free(self, d, owned: bool = False) -> "OpenLoopPlan":
+        """The plan with inputs ``d`` (``owned``: d is a fresh array nobody else holds — frozen
+        in place, no copy); a subclass keeps its own fields (ObstaclePlan's normals)."""
+        d = _owned(d) if owned else _frozen(d).reshape(-1)
+        if d.shape != self.U.shape:
+            raise ValueError(f"plan: expected {self.U.size} inputs, got shape {d.shape}")
+        return self._evolve(U=d)
 
     def shift(self, data_t=None, x=None, u=None, x_next=None) -> Optional["OpenLoopPlan"]:
         if self.steps <= 1:
             return None
-        return OpenLoopPlan(self.U[self.m:], self.m, self.t + 1)
+        return self._evolve(U=self.U[self.m:], t=self.t + 1) if type(self) is OpenLoopPlan else \
+            OpenLoopPlan(self.U[self.m:], self.m, self.t + 1)
 
     def controller(self, p: int) -> AffineController:
         return AffineController.open_loop(self.U, self.m, p)
@@ -153,6 +196,9 @@ class AffinePlan(Plan):
     #: (σ_X, σ_U) of M on the tail data it was computed for (``affine_sigmas``); they do not
     #: depend on d, so plans that keep M (``with_first``, ``clip``, ``with_bias``) share them
     _sigmas: Optional[tuple] = field(default=None, compare=False, repr=False)
+    #: a hashable name of the gain (e.g. the shield's fixed gain and this plan's time), kept by
+    #: the plans that keep M and advanced by ``shift``: the shields key their per-step rows by it
+    gain_key: Optional[tuple] = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         object.__setattr__(self, "M", _frozen(self.M))
@@ -177,11 +223,22 @@ class AffinePlan(Plan):
     def with_first(self, u) -> "AffinePlan":
         d = np.array(self.d)
         d[: self.m] = u
-        return self.with_bias(d)
+        return self.with_bias(d, owned=True)
 
-    def with_bias(self, d) -> "AffinePlan":
-        """The plan with the same gain M (and its σ's) and the bias ``d``."""
-        return AffinePlan(self.M, d, self.m, self.p, self.t, self._sigmas)
+    def with_bias(self, d, owned: bool = False) -> "AffinePlan":
+        """The plan with the same gain M (and its σ's) and the bias ``d`` (``owned``: see
+        :meth:`OpenLoopPlan.with_free`)."""
+        d = _owned(d) if owned else _frozen(d).reshape(-1)
+        if d.shape != self.d.shape:
+            raise ValueError(f"plan: expected a bias of {self.d.size} entries, got shape {d.shape}")
+        return self._evolve(d=d)
+
+    @property
+    def free(self) -> np.ndarray:
+        return self.d
+
+    def with_free(self, d, owned: bool = False) -> "AffinePlan":
+        return self.with_bias(d, owned)
 
     def blend(self, other: "AffinePlan", theta: float) -> "AffinePlan":
         """Biases interpolated; the gain (and its σ's) is self's — the shields blend plans of
@@ -202,7 +259,8 @@ class AffinePlan(Plan):
         m, p = self.m, self.p
         Fpinv = data_t.memo("F0-pinv", lambda: np.linalg.pinv(data_t.disturbance_matrices[0]))
         w = Fpinv @ (np.asarray(x_next, float) - data_t.state_matrices[0] @ x - data_t.input_matrices[0] @ u)
-        return AffinePlan(self.M[m:, p:], self.d[m:] + self.M[m:, :p] @ w, m, p, self.t + 1)
+        key = None if self.gain_key is None else self.gain_key[:-1] + (self.gain_key[-1] + 1,)
+        return AffinePlan(self.M[m:, p:], self.d[m:] + self.M[m:, :p] @ w, m, p, self.t + 1, None, key)
 
     def controller(self, p: Optional[int] = None) -> AffineController:
         return AffineController(self.M, self.d, self.m, self.p)

@@ -1,0 +1,200 @@
+"""The shield's step path: per-step cost against the bare env step, old code vs new, same run.
+
+Usage::
+
+    python benchmarks/bench_step.py                          # this checkout only
+    python benchmarks/bench_step.py --baseline /tmp/old      # + a worktree of an older commit
+    git worktree add /tmp/old d87ef54                         # (how to make one)
+    python benchmarks/bench_step.py --profile                 # + where a shielded step's time goes
+
+Each case runs in its own subprocess per code version (``PYTHONPATH`` = that checkout), the
+versions alternate for ``--rounds`` rounds and the table reports medians over all of a case's
+steps (first episode of each round discarded: models built, kernels compiled). Columns:
+``bare`` the env step without a shield (µs), ``shielded`` the ShieldWrapper step (µs; env +
+shield), ``x bare`` their ratio, ``reset`` the ShieldWrapper reset (µs), ``interv.`` the
+interventions per step, ``accepted`` the share of steps whose proposal passed unchanged.
+
+Cases (issue [M] targets in brackets): CWH with uniformly random proposals [≤ 5× bare], CWH
+with the near-plan agent — the certified plan computed once at reset from x0
+(``sreach_point(problem, x0, "chance-open")``) plus Gaussian noise of 2 % of the input box's
+half-width, proposed open loop [≤ 5 % of steps overridden; accepted steps ≤ 2× bare], and
+with 10 % noise [≤ 20 %], Dubins N = 50 with random
+proposals (default affine shield) [≤ 20×], the obstacle scene with the agent that chases the
+nearest obstacle [≤ 1.5 ms per shielded step].
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CASES = {
+    "cwh-random": ("sreach_gym/CwhRendezvous-v0", {}, "random", 300),
+    "cwh-near-plan-2%": ("sreach_gym/CwhRendezvous-v0", {}, "near-plan:0.02", 300),
+    "cwh-near-plan-10%": ("sreach_gym/CwhRendezvous-v0", {}, "near-plan:0.10", 300),
+    "dubins50-random": ("sreach_gym/DubinsTube-v0", {}, "random", 12),
+    "obstacles-chase": ("sreach_gym/StochasticObstacles-v0", {}, "chase", 4),
+}
+
+
+def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
+    """Run one case in this process (the code on sys.path) and return its raw timings."""
+    import time
+    import warnings
+
+    warnings.simplefilter("ignore")
+    import gymnasium as gym
+
+    import sreach_gym  # noqa: F401
+    from safety_filters import ShieldWrapper
+    from safety_filters.reach import sreach_point
+
+    env_id, kw, policy, _ = CASES[case]
+    rng = np.random.default_rng(seed)
+
+    def propose(env, plan):
+        a = env.action_space
+        lo, hi = np.asarray(a.low, float), np.asarray(a.high, float)
+        if policy == "random":
+            return rng.uniform(lo, hi)
+        if policy == "chase":
+            base = env.unwrapped
+            x, X = base.state, np.asarray(base.obstacle_states, float)
+            dv = X[np.argmin(np.linalg.norm(X[:, :2] - x[:2], axis=1)), :2] - x[:2]
+            return np.clip(hi.min() * dv / max(np.linalg.norm(dv), 1e-9), lo, hi)
+        t, m = env.unwrapped.t, lo.size
+        noise = float(policy.split(":")[1])
+        return plan[t * m:(t + 1) * m] + rng.normal(0.0, noise * 0.5 * (hi - lo))
+
+    def reset_plan(env):
+        if not policy.startswith("near-plan"):
+            return None
+        base = env.unwrapped
+        return np.asarray(sreach_point(base.problem, base.state, "chance-open").controller.d, float)
+
+    def run(env, shielded, E):
+        steps, resets, interv, acc, statuses = [], [], 0, 0, {}
+        for ep in range(E):
+            t0 = time.perf_counter()
+            env.reset(seed=1000 + ep)
+            resets.append(time.perf_counter() - t0)
+            plan = reset_plan(env)
+            done = False
+            while not done:
+                a = propose(env, plan)
+                t0 = time.perf_counter()
+                _, _, term, trunc, info = env.step(a)
+                dt = time.perf_counter() - t0
+                done = term or trunc
+                if ep == 0:
+                    continue  # warm-up episode: models built, kernels compiled
+                steps.append(dt)
+                if shielded:
+                    interv += int(info["shield/intervened"])
+                    st = str(info["shield/status"])
+                    statuses[st] = statuses.get(st, 0) + 1
+                    acc += int(st in ("accepted", "accepted-plan"))
+        return {"steps": steps, "resets": resets[1:], "interventions": interv, "accepted": acc,
+                "statuses": statuses}
+
+    bare = run(gym.make(env_id, **kw), False, max(2, episodes // 3))
+    env = ShieldWrapper(gym.make(env_id, **kw))
+    if profile:
+        import cProfile
+        import io
+        import pstats
+
+        run(env, True, 1)
+        pr = cProfile.Profile()
+        pr.enable()
+        sh = run(env, True, episodes)
+        pr.disable()
+        buf = io.StringIO()
+        pstats.Stats(pr, stream=buf).sort_stats("tottime").print_stats(14)
+        sh["profile"] = buf.getvalue()
+    else:
+        sh = run(env, True, episodes)
+    return {"bare": bare["steps"], "shielded": sh["steps"], "resets": sh["resets"],
+            "interventions": sh["interventions"], "accepted": sh["accepted"], "statuses": sh["statuses"],
+            "profile": sh.get("profile", "")}
+
+
+def _run_in(root: Path, case: str, episodes: int, seed: int, profile: bool) -> dict:
+    code = ("import json, sys; sys.path.insert(0, %r); sys.path.insert(0, %r); import bench_step; "
+            "print('@@' + json.dumps(bench_step._measure(%r, %d, %d, %r)))"
+            % (str(root), str(ROOT / "benchmarks"), case, episodes, seed, profile))
+    env = dict(os.environ, PYTHONPATH=str(root), MPLBACKEND="Agg")
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True)
+    line = [ln for ln in out.stdout.splitlines() if ln.startswith("@@")]
+    if not line:
+        raise RuntimeError(f"{case} in {root} failed:\n{out.stderr[-2000:]}")
+    return json.loads(line[-1][2:])
+
+
+def _merge(parts):
+    out = {"bare": [], "shielded": [], "resets": [], "interventions": 0, "accepted": 0, "statuses": {}}
+    for p in parts:
+        for k in ("bare", "shielded", "resets"):
+            out[k] += p[k]
+        out["interventions"] += p["interventions"]
+        out["accepted"] += p["accepted"]
+        for s, n in p["statuses"].items():
+            out["statuses"][s] = out["statuses"].get(s, 0) + n
+    return out
+
+
+def _row(r):
+    bare, sh = 1e6 * np.median(r["bare"]), 1e6 * np.median(r["shielded"])
+    n = max(len(r["shielded"]), 1)
+    return bare, sh, sh / bare, 1e6 * np.median(r["resets"]), r["interventions"] / n, r["accepted"] / n
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--baseline", type=Path, help="a checkout of older code (e.g. a git worktree) to compare with")
+    ap.add_argument("--cases", nargs="*", choices=list(CASES), default=list(CASES))
+    ap.add_argument("--rounds", type=int, default=2, help="alternating rounds per version")
+    ap.add_argument("--scale", type=float, default=1.0, help="multiply every case's episodes")
+    ap.add_argument("--profile", action="store_true", help="print a cProfile of the new code's shielded steps")
+    args = ap.parse_args(argv)
+    from tqdm import tqdm
+
+    versions = [("new", ROOT)] + ([("old", args.baseline.resolve())] if args.baseline else [])
+    results = {}
+    jobs = [(case, r, name, root) for case in args.cases for r in range(args.rounds) for name, root in versions]
+    for case, r, name, root in tqdm(jobs, desc="bench_step"):
+        E = max(2, int(round(CASES[case][3] * args.scale)))
+        results.setdefault((case, name), []).append(_run_in(root, case, E, seed=r, profile=False))
+    print(f"\n{'case':18s} {'code':4s} {'bare us':>8s} {'shielded us':>12s} {'x bare':>7s} {'reset us':>9s} "
+          f"{'interv.':>8s} {'accepted':>9s}")
+    for case in args.cases:
+        rows = {}
+        for name, _ in versions:
+            r = _merge(results[(case, name)])
+            rows[name] = _row(r)
+            b, s, x, rs, iv, acc = rows[name]
+            print(f"{case:18s} {name:4s} {b:8.1f} {s:12.1f} {x:7.1f} {rs:9.0f} {iv:8.3f} {acc:9.3f}")
+        if "old" in rows:
+            print(f"{'':18s} {'old/new':8s} {'':>8s} {rows['old'][1] / rows['new'][1]:12.1f} "
+                  f"{rows['old'][2] / rows['new'][2]:7.1f} {rows['old'][3] / rows['new'][3]:9.1f}")
+        statuses = _merge(results[(case, "new")])["statuses"]
+        tot = max(sum(statuses.values()), 1)
+        print(f"{'':18s} new statuses: " + ", ".join(f"{k} {v / tot:.2f}" for k, v in sorted(statuses.items())))
+    if args.profile:
+        for case in args.cases:
+            E = max(2, int(round(CASES[case][3] * args.scale)))
+            prof = _run_in(ROOT, case, E, seed=0, profile=True)["profile"]
+            print(f"\n--- profile of the shielded steps: {case} (new code) ---")
+            print("\n".join(prof.splitlines()[:40]))
+
+
+if __name__ == "__main__":
+    main()

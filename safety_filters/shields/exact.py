@@ -1,0 +1,827 @@
+r"""Compiled kernels of the shields' step path: exact Boole risks and the exact-risk step problems.
+
+A plan from time t has a free part d (open-loop inputs, or the bias of an affine plan with its
+gain fixed); every chance row of the remaining horizon is affine in d,
+
+.. math::
+
+    \text{margin}_i(d) = c_i - a_i^\top d, \qquad c_i = r_i - (\text{the row's offset at } x_t),
+
+with a standard deviation σ_i ≥ 0 that does not depend on d. The exact Boole risk (5.7) of
+the plan is
+
+.. math::
+
+    R(d) = \sum_{\sigma_i > 0} \Phi(-\text{margin}_i/\sigma_i)
+         + \#\{\sigma_i = 0:\ \text{margin}_i < -\text{tol}_i\}
+         + \#\{j:\ d_j \notin [\ell_j - \text{tol}_b, u_j + \text{tol}_b]\},
+
+the last term counting deterministic input rows outside the box (open-loop plans). With
+z_i = margin_i/σ_i, ∇R = Σ φ(z_i)/σ_i · a_i and ∇²R = Σ z_i φ(z_i)/σ_i² · a_i a_iᵀ; each tail
+is convex in d where z_i ≥ 0, so on {R ≤ b} with b ≤ 0.5 (every row's risk ≤ 0.5, i.e. every
+z_i ≥ 0) the exact-risk sublevel set is convex.
+
+Two step problems, solved here without PWA pieces (DESIGN.md, "The step path"):
+
+* :func:`project` — the closest first input: minimise
+  ½ Σ_{j<m} w_j (d_j − r_j)² + ε R(d) + ½ ρ Σ_j (d_j − d̂_j)² subject to R(d) ≤ b and the
+  box, by a sequential quadratic programme with the exact Hessian of R (a projected Newton
+  step on the box, one linearised risk row, an ℓ1 merit line search). ε is the least-risk
+  tie-break among equally close inputs (as in the LP), ρ a proximal term toward d̂ (the
+  fallback) that makes the remainder unique.
+* :func:`min_risk` — the least exact risk R(d) + ½ ρ ‖d − d̂‖² over the box (projected Newton):
+  the max-safety plan at a reset, or with u_t fixed (lo = hi on its entries) the best
+  remainder for a given first input.
+
+Every returned point is only a candidate: the shield verifies it by its exact risk
+(:func:`risk`, the same function its budget uses), so the solver's tolerance never enters a
+certificate. Deterministic: fixed iteration rules, no randomness, no state between calls.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["risk", "risk_parts", "project", "min_risk", "STATUS"]
+
+_SQRT1_2 = 1.0 / math.sqrt(2.0)
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+from .step_rows import SOLVER_STATUS as STATUS  # noqa: E402  (the status codes, defined without numba)
+
+
+@njit(cache=True, nogil=True)
+def _matvec(A, d, out):
+    """out = A d (plain loops: numba's np.dot costs seconds of compilation per call site)."""
+    L, n = A.shape
+    for i in range(L):
+        s = 0.0
+        for j in range(n):
+            s += A[i, j] * d[j]
+        out[i] = s
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _rank_update(A, w, H):
+    """H += Σ_i w_i a_i a_iᵀ over the rows with w_i ≠ 0."""
+    L, n = A.shape
+    for i in range(L):
+        wi = w[i]
+        if wi == 0.0:
+            continue
+        for j in range(n):
+            aij = wi * A[i, j]
+            for k in range(n):
+                H[j, k] += aij * A[i, k]
+
+
+@njit(cache=True, nogil=True)
+def _tails(A, c, sig, tol, lo, hi, btol, d, z):
+    """R(d); fills z (margin/σ for random rows, the margin for deterministic ones)."""
+    L, n = A.shape
+    Ad = _matvec(A, d, np.empty(L))
+    total = 0.0
+    for i in range(L):
+        mg = c[i] - Ad[i]
+        if sig[i] > 0.0:
+            zi = mg / sig[i]
+            z[i] = zi
+            total += 0.5 * math.erfc(zi * _SQRT1_2)
+        else:
+            z[i] = mg
+            if mg < -tol[i]:
+                total += 1.0
+    for j in range(n):
+        if d[j] < lo[j] - btol or d[j] > hi[j] + btol:
+            total += 1.0
+    return total
+
+
+# Numba specialises a compiled function on literal arguments and on read-only arrays: the calls
+# below pass np.int64 / np.bool_ values and writable arrays, so every kernel is compiled once
+# (the first use in a fresh cache costs ~10 s, later processes load it from __pycache__).
+
+#: Inside the interior-point iterations (never in a risk that is reported or verified), rows
+#: whose standardised margin exceeds this contribute nothing: Φ(−8.5) ≈ 9.5e-18.
+_FAR = 8.5
+
+
+@njit(cache=True, nogil=True)
+def _tails_fast(A, c, sig, d, z):
+    """Σ Φ(−z_i) over the random rows with z_i ≤ :data:`_FAR` (the solver's working value of R;
+    deterministic rows are not the solver's constraints); fills z."""
+    L, n = A.shape
+    Ad = _matvec(A, d, np.empty(L))
+    total = 0.0
+    for i in range(L):
+        mg = c[i] - Ad[i]
+        if sig[i] > 0.0:
+            zi = mg / sig[i]
+            z[i] = zi
+            if zi < _FAR:
+                total += 0.5 * math.erfc(zi * _SQRT1_2)
+        else:
+            z[i] = 1e300
+    return total
+
+
+@njit(cache=True, nogil=True)
+def risk(A, c, sig, tol, lo, hi, btol, d):
+    """The exact Boole risk R(d) (module docstring)."""
+    z = np.empty(A.shape[0])
+    return _tails(A, c, sig, tol, lo, hi, btol, d, z)
+
+
+@njit(cache=True, nogil=True)
+def risk_parts(A, c, sig, tol, d):
+    """Per-row risks (exact tails; 0/1 for deterministic rows) — for tests and diagnostics."""
+    L, n = A.shape
+    out = np.empty(L)
+    for i in range(L):
+        s = 0.0
+        for j in range(n):
+            s += A[i, j] * d[j]
+        mg = c[i] - s
+        if sig[i] > 0.0:
+            out[i] = 0.5 * math.erfc(mg / sig[i] * _SQRT1_2)
+        else:
+            out[i] = 1.0 if mg < -tol[i] else 0.0
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _grad_hess(A, sig, z, g, H, want_h, far=38.0):
+    """g = ∇R = Σ φ(z_i)/σ_i a_i and H = ∇²R = Σ max(z_i, 0) φ(z_i)/σ_i² a_i a_iᵀ (random rows;
+    z clamped at 0: a convex model; rows beyond ``far`` left out)."""
+    L, n = A.shape
+    wg = np.zeros(L)
+    wh = np.zeros(L)
+    for i in range(L):
+        if sig[i] <= 0.0:
+            continue
+        zi = z[i]
+        if zi > far:  # φ(z) negligible (or underflows): the row contributes nothing
+            continue
+        ph = math.exp(-0.5 * zi * zi) * _INV_SQRT_2PI
+        wg[i] = ph / sig[i]
+        if zi > 0.0:
+            wh[i] = zi * ph / (sig[i] * sig[i])
+    for j in range(n):
+        g[j] = 0.0
+    for i in range(L):
+        wi = wg[i]
+        if wi != 0.0:
+            for j in range(n):
+                g[j] += wi * A[i, j]
+    if want_h:
+        for j in range(n):
+            for k in range(n):
+                H[j, k] = 0.0
+        _rank_update(A, wh, H)
+
+
+@njit(cache=True, nogil=True)
+def _factor(K, free, nf, C, ridge):
+    """Cholesky factor (lower, in C[:nf, :nf]) of K restricted to ``free`` plus a relative
+    ridge; False when not numerically positive definite."""
+    scale = 0.0
+    for a in range(nf):
+        scale = max(scale, abs(K[free[a], free[a]]))
+    eps = ridge * max(scale, 1e-300)
+    for a in range(nf):
+        for b_ in range(a + 1):
+            C[a, b_] = K[free[a], free[b_]]
+        C[a, a] += eps
+    for a in range(nf):
+        s = C[a, a]
+        for k in range(a):
+            s -= C[a, k] * C[a, k]
+        if not (s > 0.0):
+            return False
+        C[a, a] = math.sqrt(s)
+        for b_ in range(a + 1, nf):
+            t = K[free[b_], free[a]]
+            for k in range(a):
+                t -= C[b_, k] * C[a, k]
+            C[b_, a] = t / C[a, a]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _solve(C, nf, rhs, y):
+    """y[:nf] = (C Cᵀ)⁻¹ rhs[:nf] (forward and back substitution)."""
+    for a in range(nf):
+        t = rhs[a]
+        for k in range(a):
+            t -= C[a, k] * y[k]
+        y[a] = t / C[a, a]
+    for a in range(nf - 1, -1, -1):
+        t = y[a]
+        for k in range(a + 1, nf):
+            t -= C[k, a] * y[k]
+        y[a] = t / C[a, a]
+
+
+@njit(cache=True, nogil=True)
+def _clip(x, lo, hi):
+    for j in range(x.size):
+        if x[j] < lo[j]:
+            x[j] = lo[j]
+        elif x[j] > hi[j]:
+            x[j] = hi[j]
+
+
+@njit(cache=True, nogil=True)
+def _log_phi(z):
+    """(log Φ(z), φ(z)/Φ(z)) without underflow (asymptotic series below z = −30)."""
+    if z > -30.0:
+        P = 0.5 * math.erfc(-z * _SQRT1_2)
+        return math.log(P), math.exp(-0.5 * z * z) * _INV_SQRT_2PI / P
+    z2 = z * z
+    corr = 1.0 - 1.0 / z2 + 3.0 / (z2 * z2)
+    return -0.5 * z2 - math.log(-z) - 0.5 * math.log(2.0 * math.pi) + math.log(corr), -z / corr
+
+
+@njit(cache=True, nogil=True)
+def _value(A, c, sig, tol, lo, hi, d, z, logsafe):
+    """The descent's objective at d: R(d), or the log-safety Σ −log Φ(z_i) over the random rows
+    (convex everywhere, ≥ R, nonvanishing gradient where rows are violated); fills z."""
+    if not logsafe:
+        return _tails(A, c, sig, tol, lo, hi, 0.0, d, z)
+    L, n = A.shape
+    total = 0.0
+    for i in range(L):
+        s = 0.0
+        for j in range(n):
+            s += A[i, j] * d[j]
+        mg = c[i] - s
+        if sig[i] > 0.0:
+            z[i] = mg / sig[i]
+            lp, _ = _log_phi(z[i])
+            total -= lp
+        else:
+            z[i] = mg
+    return total
+
+
+@njit(cache=True, nogil=True)
+def _grad_hess_log(A, sig, z, g, H):
+    """Gradient and Hessian of Σ −log Φ(z_i): λ_i a_i/σ_i and λ_i(λ_i + z_i) a_i a_iᵀ/σ_i²."""
+    L, n = A.shape
+    for j in range(n):
+        g[j] = 0.0
+        for k in range(n):
+            H[j, k] = 0.0
+    for i in range(L):
+        if sig[i] <= 0.0 or z[i] > 38.0:
+            continue
+        _, lam = _log_phi(z[i])
+        gi = lam / sig[i]
+        hw = lam * (lam + z[i]) / (sig[i] * sig[i])
+        for j in range(n):
+            g[j] += gi * A[i, j]
+            aij = hw * A[i, j]
+            if aij != 0.0:
+                for k in range(j, n):
+                    H[j, k] += aij * A[i, k]
+    for j in range(n):
+        for k in range(j + 1, n):
+            H[k, j] = H[j, k]
+
+
+@njit(cache=True, nogil=True)
+def _descend(A, c, sig, tol, lo, hi, d, m, dhat, rho, maxit, z, zt, g, H, C, free, step, trial, rhs, y, logsafe,
+             target=-1.0):
+    """Projected Newton on V(d) + ½ρ Σ_{j≥m} (d_j − d̂_j)² over d[m:] in the box (d[:m] kept),
+    in place, V = R or the log-safety (:func:`_value`); returns (V(d), iterations); stops as
+    soon as V ≤ ``target`` (when given). Bounds the gradient pushes against within ε take a
+    scaled gradient step (Bertsekas' two-metric projection), the others a Newton step; an
+    Armijo search along the projection arc."""
+    L, n = A.shape
+    V = _value(A, c, sig, tol, lo, hi, d, z, logsafe)
+    if V <= target:
+        return V, 0
+    obj = V
+    for j in range(m, n):
+        obj += 0.5 * rho * (d[j] - dhat[j]) ** 2
+    it = 0
+    while it < maxit:
+        it += 1
+        if logsafe:
+            _grad_hess_log(A, sig, z, g, H)
+        else:
+            _grad_hess(A, sig, z, g, H, True)
+        for j in range(m, n):
+            g[j] += rho * (d[j] - dhat[j])
+            H[j, j] += rho
+        wk = 0.0
+        for j in range(m, n):
+            wk = max(wk, abs(d[j] - min(max(d[j] - g[j], lo[j]), hi[j])))
+        nf = 0
+        for j in range(n):
+            step[j] = 0.0
+        for j in range(m, n):
+            if not (lo[j] < hi[j]):
+                continue
+            span = hi[j] - lo[j]
+            eps_j = min(1e-3 * (span if span < 1e300 else 1.0), wk)
+            if (d[j] <= lo[j] + eps_j and g[j] > 0.0) or (d[j] >= hi[j] - eps_j and g[j] < 0.0):
+                step[j] = -g[j] / max(H[j, j], 1e-300)
+            else:
+                free[nf] = j
+                nf += 1
+        if nf > 0:
+            if not _factor(H, free, nf, C, 1e-13):
+                break
+            for a in range(nf):
+                rhs[a] = -g[free[a]]
+            _solve(C, nf, rhs, y)
+            for a in range(nf):
+                step[free[a]] = y[a]
+        dec = 0.0  # the (two-metric) Newton decrement −gᵀΔ
+        for j in range(m, n):
+            dec -= g[j] * step[j]
+        if dec <= 1e-12 * abs(obj) + 1e-18:
+            break
+        alpha = 1.0
+        ok = False
+        ot = obj
+        Vt = V
+        for _ in range(30):
+            for j in range(n):
+                trial[j] = d[j] + alpha * step[j]
+            _clip(trial, lo, hi)
+            Vt = _value(A, c, sig, tol, lo, hi, trial, zt, logsafe)
+            ot = Vt
+            for j in range(m, n):
+                ot += 0.5 * rho * (trial[j] - dhat[j]) ** 2
+            lin = 0.0
+            for j in range(n):
+                lin += g[j] * (trial[j] - d[j])
+            if ot <= obj + 1e-4 * lin:
+                ok = True
+                break
+            alpha *= 0.5
+        if not ok:
+            break
+        rel = (obj - ot) / max(abs(obj), 1e-300)
+        for j in range(n):
+            d[j] = trial[j]
+        for i in range(L):
+            z[i] = zt[i]
+        V, obj = Vt, ot
+        if rel <= 1e-9 or V <= target:
+            break
+    return V, it
+
+
+@njit(cache=True, nogil=True)
+def _objective(q, rbar, eps, R, d):
+    F = eps * R
+    for j in range(d.size):
+        F += 0.5 * q[j] * (d[j] - rbar[j]) ** 2
+    return F
+
+
+@njit(cache=True, nogil=True)
+def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit):
+    r"""(status, d, R(d), iterations): the plan closest to the proposal r in its first input
+    among plans with R ≤ b (module docstring), from the fallback's free part ``d_fb``.
+
+    A primal-dual interior-point method (Mehrotra's predictor–corrector) on
+
+        minimise ½ Σ_{j<m} w_j (d_j − r_j)² + ε R(d) + ½ ρ Σ_{j≥m} (d_j − d̂_j)²
+        subject to R(d) + s = b·(1 − 1e-12), s ≥ 0,
+                   a_iᵀ d ≤ c_i for the deterministic rows (σ_i = 0), ℓ ≤ d ≤ u,
+
+    with the exact gradient and Hessian of R over the random rows (each Newton system is one
+    n × n Cholesky factor: the Lagrangian's Hessian, the risk row's rank-one term
+    λ/s ∇R∇Rᵀ, the deterministic rows' Σ λ_i/s_i a_i a_iᵀ and the box's diagonal). The start
+    is the fallback moved 5 % of each bound's span into the box; the risk row and the
+    deterministic rows may start infeasible (their slacks are variables). Steps: 0.995 of the
+    longest keeping slacks and duals positive, halved while the risk row's residual would
+    grow beyond its slack (R is nonlinear: a long step's linearisation can be far off).
+    Stops when u_t moves less than 1e-5 of the box with the row met. Status: 0 converged,
+    1 iteration limit, 3 a singular system. The result is moved to an admissible neighbour
+    (:func:`_admissible`) and is a candidate: the shield verifies its exact risk."""
+    L, n = A.shape
+    bt = b * (1.0 - 1e-12) - 1e-15
+    row = b < 1e299  # False: no risk row (min_risk's phase 2)
+    q = np.empty(n)
+    rbar = np.empty(n)
+    for j in range(n):
+        if j < m:
+            q[j], rbar[j] = w[j], min(max(r[j], lo[j]), hi[j])
+        else:
+            q[j], rbar[j] = rho, d_fb[j]
+    has_lo = np.empty(n, dtype=np.bool_)
+    has_hi = np.empty(n, dtype=np.bool_)
+    fixed = np.empty(n, dtype=np.bool_)
+    d = d_fb.copy()
+    _clip(d, lo, hi)
+    nb = 0
+    for j in range(n):
+        fixed[j] = not (lo[j] < hi[j])
+        has_lo[j] = (not fixed[j]) and lo[j] > -1e300
+        has_hi[j] = (not fixed[j]) and hi[j] < 1e300
+        span = hi[j] - lo[j] if (has_lo[j] and has_hi[j]) else 1.0
+        if has_lo[j]:
+            d[j] = max(d[j], lo[j] + 0.05 * span)
+            nb += 1
+        if has_hi[j]:
+            d[j] = min(d[j], hi[j] - 0.05 * span)
+            nb += 1
+    # deterministic rows: linear constraints with slacks sd > 0 and duals ld > 0
+    ndet = 0
+    for i in range(L):
+        if not (sig[i] > 0.0):
+            ndet += 1
+    det = np.empty(ndet, dtype=np.int64)
+    k_ = 0
+    for i in range(L):
+        if not (sig[i] > 0.0):
+            det[k_] = i
+            k_ += 1
+    Adet = np.empty((ndet, n))
+    for k in range(ndet):
+        for j in range(n):
+            Adet[k, j] = A[det[k], j]
+    sd, ld, rdet, dsd, dld = np.empty(ndet), np.empty(ndet), np.empty(ndet), np.empty(ndet), np.empty(ndet)
+    z, zt = np.empty(L), np.empty(L)
+    gR, gF, rhs, y = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    dd, trial, adv = np.empty(n), np.empty(n), np.empty(ndet)
+    HR, M, C = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    wdet = np.empty(ndet)
+    allidx = np.arange(n)
+    zl, zu = np.zeros(n), np.zeros(n)
+    R = _tails_fast(A, c, sig, d, z)
+    s0 = max(bt - R, 1e-3 * b) if row else 1.0
+    # scale the initial duals to the objective: a unit of risk costs about |∇F|/|∇R|
+    _grad_hess(A, sig, z, gR, HR, True, _FAR)
+    gfn, grn = 0.0, 0.0
+    for j in range(n):
+        gfn += (q[j] * (d[j] - rbar[j])) ** 2
+        grn += gR[j] ** 2
+    # initial duals on the objective's scale: a unit of risk costs about |∇F|/|∇R|, capped at
+    # |∇F| × (the boxes' mean span) / b (where the start's rows are far, |∇R| ~ 1e-13 would
+    # give a dual that takes the method many iterations to unlearn)
+    spans, nsp = 0.0, 0
+    for j in range(n):
+        if has_lo[j] and has_hi[j]:
+            spans += hi[j] - lo[j]
+            nsp += 1
+    span_mean = spans / nsp if nsp > 0 else 1.0
+    lam0 = 0.0
+    if row:
+        lam0 = max(math.sqrt(gfn) / max(math.sqrt(grn), 1e-300), 1e-8)
+        lam0 = min(lam0, max(math.sqrt(gfn) * span_mean / max(b, 1e-300), 1e-8))
+    zscale = max(math.sqrt(gfn), 1e-8)
+    for j in range(n):
+        if has_lo[j]:
+            zl[j] = zscale
+        if has_hi[j]:
+            zu[j] = zscale
+    Ad = _matvec(Adet, d, np.empty(ndet))
+    for k in range(ndet):
+        mg = c[det[k]] - Ad[k]
+        sd[k] = max(mg, 1e-6 * (1.0 + abs(c[det[k]])))
+        ld[k] = zscale
+    ncomp = max(nb + ndet + (1 if row else 0), 1)
+    status = 1
+    it = 0
+    for it in range(maxit):
+        if it > 0:
+            _grad_hess(A, sig, z, gR, HR, True, _FAR)
+        # residuals: the risk row's, the deterministic rows' (a·d − c + s), complementarity
+        rp = R - bt + s0 if row else 0.0
+        mu_avg = lam0 * s0 if row else 0.0
+        for j in range(n):
+            gF[j] = q[j] * (d[j] - rbar[j]) + eps * gR[j]
+            if has_lo[j]:
+                mu_avg += zl[j] * (d[j] - lo[j])
+            if has_hi[j]:
+                mu_avg += zu[j] * (hi[j] - d[j])
+        if ndet > 0:
+            _matvec(Adet, d, Ad)
+        for k in range(ndet):
+            rdet[k] = Ad[k] - c[det[k]] + sd[k]
+            mu_avg += ld[k] * sd[k]
+        mu_avg /= ncomp
+        # M = ∇²F + λ0 ∇²R + (λ0/s0) ∇R∇Rᵀ + Σ (λ_i/s_i) a_i a_iᵀ + diag(zl/sl + zu/su)
+        for j in range(n):
+            for k in range(n):
+                M[j, k] = (eps + lam0) * HR[j, k] + ((lam0 / s0) * gR[j] * gR[k] if row else 0.0)
+            M[j, j] += q[j]
+            if has_lo[j]:
+                M[j, j] += zl[j] / (d[j] - lo[j])
+            if has_hi[j]:
+                M[j, j] += zu[j] / (hi[j] - d[j])
+        if ndet > 0:
+            for k in range(ndet):
+                wdet[k] = ld[k] / sd[k]
+            _rank_update(Adet, wdet, M)
+        for j in range(n):
+            if fixed[j]:
+                for k in range(n):
+                    M[j, k] = 0.0
+                    M[k, j] = 0.0
+                M[j, j] = 1.0
+        if not _factor(M, allidx, n, C, 1e-14):
+            status = 3
+            break
+        # predictor (τ = 0) and corrector (Mehrotra):
+        # M Δd = −∇F + τ(1/sl − 1/su) − ∇R (τ + λ0 rp)/s0 − Σ a_i (τ + λ_i r_i)/s_i
+        tau = 0.0
+        ap, ad = 1.0, 1.0
+        ds0, dlam0 = 0.0, 0.0
+        for phase in range(2):
+            for j in range(n):
+                v = -gF[j]
+                if row:
+                    v -= gR[j] * (tau + lam0 * rp) / s0
+                if has_lo[j]:
+                    v += tau / (d[j] - lo[j])
+                if has_hi[j]:
+                    v -= tau / (hi[j] - d[j])
+                rhs[j] = v
+            for k in range(ndet):
+                f_k = (tau + ld[k] * rdet[k]) / sd[k]
+                for j in range(n):
+                    rhs[j] -= Adet[k, j] * f_k
+            for j in range(n):
+                if fixed[j]:
+                    rhs[j] = 0.0
+            _solve(C, n, rhs, dd)
+            # slack and dual steps, and the largest step keeping them positive
+            gdd = 0.0
+            for j in range(n):
+                gdd += gR[j] * dd[j]
+            ds0 = -rp - gdd if row else 0.0
+            dlam0 = (tau - lam0 * s0 - lam0 * ds0) / s0 if row else 0.0
+            ap, ad = 1.0, 1.0
+            if ds0 < 0.0:
+                ap = min(ap, -s0 / ds0)
+            if dlam0 < 0.0:
+                ad = min(ad, -lam0 / dlam0)
+            if ndet > 0:
+                _matvec(Adet, dd, adv)
+            for k in range(ndet):
+                dsd[k] = -rdet[k] - adv[k]
+                dld[k] = (tau - ld[k] * sd[k] - ld[k] * dsd[k]) / sd[k]
+                if dsd[k] < 0.0:
+                    ap = min(ap, -sd[k] / dsd[k])
+                if dld[k] < 0.0:
+                    ad = min(ad, -ld[k] / dld[k])
+            for j in range(n):
+                if has_lo[j]:
+                    sl = d[j] - lo[j]
+                    if dd[j] < 0.0:
+                        ap = min(ap, -sl / dd[j])
+                    dzl = (tau - zl[j] * sl - zl[j] * dd[j]) / sl
+                    if dzl < 0.0:
+                        ad = min(ad, -zl[j] / dzl)
+                if has_hi[j]:
+                    su = hi[j] - d[j]
+                    if dd[j] > 0.0:
+                        ap = min(ap, su / dd[j])
+                    dzu = (tau - zu[j] * su + zu[j] * dd[j]) / su
+                    if dzu < 0.0:
+                        ad = min(ad, -zu[j] / dzu)
+            if phase == 0:
+                # Mehrotra's centring: τ = σ μ with σ = (μ_aff / μ)³
+                mu_aff = (lam0 + ad * dlam0) * (s0 + ap * ds0) if row else 0.0
+                for k in range(ndet):
+                    mu_aff += (ld[k] + ad * dld[k]) * (sd[k] + ap * dsd[k])
+                for j in range(n):
+                    if has_lo[j]:
+                        sl = d[j] - lo[j]
+                        dzl = (0.0 - zl[j] * sl - zl[j] * dd[j]) / sl
+                        mu_aff += (zl[j] + ad * dzl) * (sl + ap * dd[j])
+                    if has_hi[j]:
+                        su = hi[j] - d[j]
+                        dzu = (0.0 - zu[j] * su + zu[j] * dd[j]) / su
+                        mu_aff += (zu[j] + ad * dzu) * (su - ap * dd[j])
+                mu_aff /= ncomp
+                sigma = min(max((mu_aff / max(mu_avg, 1e-300)) ** 3, 1e-4), 0.9)
+                tau = sigma * mu_avg
+                if row and rp > 0.0:
+                    # while the risk row is violated its slack must not collapse before the
+                    # row is met (a step blocked by s0 → 0 against a bound stalls the method)
+                    tau = max(tau, 0.1 * lam0 * rp)
+        ap = min(0.995 * ap, 1.0)
+        ad = min(0.995 * ad, 1.0)
+        Rt = R
+        F0 = _objective(q, rbar, eps, R, d)
+        for _ls in range(20):
+            for j in range(n):
+                trial[j] = d[j] + ap * dd[j]
+            Rt = _tails_fast(A, c, sig, trial, zt)
+            if row:
+                rpt = Rt - bt + (s0 + ap * ds0)
+                if abs(rpt) <= max(abs(rp), 1e-3 * b) + (s0 + ap * ds0) or ap < 1e-8:
+                    break
+            elif _objective(q, rbar, eps, Rt, trial) <= F0 + 1e-12 * abs(F0) or ap < 1e-8:
+                break
+            ap *= 0.5
+        for j in range(n):
+            if has_lo[j]:
+                sl = d[j] - lo[j]
+                zl[j] += ad * (tau - zl[j] * sl - zl[j] * dd[j]) / sl
+            if has_hi[j]:
+                su = hi[j] - d[j]
+                zu[j] += ad * (tau - zu[j] * su + zu[j] * dd[j]) / su
+        for k in range(ndet):
+            sd[k] = max(sd[k] + ap * dsd[k], 1e-300)
+            ld[k] += ad * dld[k]
+        if row:
+            lam0 += ad * dlam0
+            s0 = max(s0 + ap * ds0, 1e-300)
+        du = 0.0  # the first input's move (every entry's when there is no distance: m = 0)
+        for j in range(n):
+            step_j = trial[j] - d[j]
+            d[j] = trial[j]
+            # keep a representable distance to the bounds (round-off would reach them)
+            span = hi[j] - lo[j] if (has_lo[j] and has_hi[j]) else 1.0
+            if has_lo[j] and d[j] - lo[j] < 1e-15 * span:
+                d[j] = lo[j] + 1e-15 * span
+            if has_hi[j] and hi[j] - d[j] < 1e-15 * span:
+                d[j] = hi[j] - 1e-15 * span
+            if j < m or m == 0:
+                du = max(du, abs(step_j) / span)
+        for i in range(L):
+            z[i] = zt[i]
+        R = Rt
+        if du <= 1e-5 and (not row or R <= bt + 1e-5 * b) and it >= 1:
+            status = 0
+            break
+    _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial)
+    return status, d, _tails(A, c, sig, tol, lo, hi, 0.0, d, z), it + 1
+
+
+@njit(cache=True, nogil=True)
+def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial):
+    """The interior point's admissible neighbour (in place in d, also returned): u_t snapped to
+    r when that keeps R ≤ bt (the proposal accepted exactly); otherwise, when R(d) > b, the
+    point of the segment toward the fallback (R(d_fb) ≤ b; R convex along it) where R = b
+    (regula falsi, from the feasible side)."""
+    n = d.size
+    # snap the first input onto r when it is near (the barrier and the risk tie-break keep the
+    # interior point a little off r; the snapped plan is kept only when its risk fits)
+    close = True
+    for j in range(m):
+        span = hi[j] - lo[j] if (lo[j] > -1e300 and hi[j] < 1e300) else 1.0
+        if abs(d[j] - min(max(r[j], lo[j]), hi[j])) > 1e-2 * span:
+            close = False
+    if close:
+        for j in range(n):
+            trial[j] = d[j]
+        for j in range(m):
+            trial[j] = min(max(r[j], lo[j]), hi[j])
+        for j in range(m, n):  # entries the barrier holds just off a bound start on it
+            if lo[j] > -1e300 and hi[j] < 1e300:
+                span = hi[j] - lo[j]
+                if trial[j] - lo[j] < 1e-3 * span:
+                    trial[j] = lo[j]
+                elif hi[j] - trial[j] < 1e-3 * span:
+                    trial[j] = hi[j]
+        if n > m:
+            # a few Newton steps on the remainder with u_t = r: the least risk among the plans
+            # that accept r (the squared distance has no kink at r, so the interior point
+            # trades a little distance for risk; with the remainder re-optimised r may fit)
+            L = A.shape[0]
+            g, step, rhs, y, tr2 = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+            H, C = np.empty((n, n)), np.empty((n, n))
+            free = np.empty(n, dtype=np.int64)
+            z2 = np.empty(L)
+            _descend(A, c, sig, tol, lo, hi, trial, m, trial, 0.0, np.int64(12), zt, z2, g, H, C, free, step, tr2, rhs,
+                     y, np.bool_(False), -1.0)
+        Rs = _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt)
+        if Rs <= bt:
+            for j in range(n):
+                d[j] = trial[j]
+            return d
+    R = _tails(A, c, sig, tol, lo, hi, 0.0, d, z)
+    if R <= b:
+        return d
+    L = A.shape[0]
+    if n > m:
+        # a slightly inadmissible interior point: first the remainder alone (u_t kept, so the
+        # distance does not change) — a few Newton steps on R over it
+        for j in range(n):
+            trial[j] = d[j]
+        g2, st2, rh2, y2, tr2 = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        H2, C2 = np.empty((n, n)), np.empty((n, n))
+        fr2 = np.empty(n, dtype=np.int64)
+        z3 = np.empty(L)
+        _descend(A, c, sig, tol, lo, hi, trial, m, trial, 0.0, np.int64(4), zt, z3, g2, H2, C2, fr2, st2, tr2, rh2, y2,
+                 np.bool_(False), -1.0)
+        if _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt) <= b:
+            for j in range(n):
+                d[j] = trial[j]
+            return d
+    # then a short step down the risk's gradient (the linear model's step, 1 % beyond,
+    # doubled up to 4 times)
+    g = np.empty(n)
+    Hd = np.empty((n, n))
+    _grad_hess(A, sig, z, g, Hd, False)
+    gg = 0.0
+    for j in range(n):
+        gg += g[j] * g[j]
+    if gg > 0.0:
+        s_ = 1.01 * (R - bt) / gg
+        for _k in range(5):
+            for j in range(n):
+                trial[j] = d[j] - s_ * g[j]
+            _clip(trial, lo, hi)
+            if _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt) <= b:
+                for j in range(n):
+                    d[j] = trial[j]
+                return d
+            s_ *= 2.0
+    fb = d_fb.copy()
+    _clip(fb, lo, hi)
+    # θ: share of the fallback; f(0) = R(d) − b > 0, f(1) ≤ 0
+    t_in, f_in = 1.0, _tails(A, c, sig, tol, lo, hi, 0.0, fb, zt) - b
+    if f_in > 0.0:
+        return d  # the fallback itself is not admissible: nothing to pull back to
+    t_out, f_out = 0.0, R - b
+    side = 0
+    for _k in range(30):
+        th = (t_out * f_in - t_in * f_out) / (f_in - f_out)
+        th = min(max(th, t_out + 1e-3 * (t_in - t_out)), t_in - 1e-3 * (t_in - t_out))
+        for j in range(n):
+            trial[j] = (1.0 - th) * d[j] + th * fb[j]
+        ft = _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt) - b
+        if ft <= 0.0:
+            t_in, f_in = th, ft
+            if side == -1:
+                f_out *= 0.5
+            side = -1
+            if f_in > -1e-9 * (b + 1e-300) or t_in - t_out < 1e-12:
+                break
+        else:
+            t_out, f_out = th, ft
+            if side == 1:
+                f_in *= 0.5
+            side = 1
+    for j in range(n):
+        d[j] = (1.0 - t_in) * d[j] + t_in * fb[j]
+    return d
+
+
+@njit(cache=True, nogil=True)
+def min_risk(A, c, sig, tol, lo, hi, d0, n_fixed, rho, maxit):
+    """(d, R(d), iterations): the least exact risk over the box with the first ``n_fixed``
+    entries kept at d0's (n_fixed = 0: the max-safety plan of a reset; n_fixed = m: the best
+    remainder of a first input). Two phases from d0: projected Newton on the log-safety
+    Σ −log Φ(z_i) (convex everywhere, so rows that are violated still pull — a start far from
+    any safe plan is fine), then the interior-point method of :func:`project` on R itself
+    (no risk row, no distance: objective R + ½ρ‖d − d_1‖²) from that point, where R is convex."""
+    L, n = A.shape
+    lo2, hi2 = lo.copy(), hi.copy()
+    d = d0.copy()
+    _clip(d, lo, hi)
+    for j in range(min(n_fixed, n)):
+        lo2[j] = hi2[j] = d[j]
+    z, zt = np.empty(L), np.empty(L)
+    g, step, trial, rhs, y = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    H, C = np.empty((n, n)), np.empty((n, n))
+    free = np.empty(n, dtype=np.int64)
+    _, it1 = _descend(A, c, sig, tol, lo2, hi2, d, np.int64(0), d, 0.0, np.int64(15), z, zt, g, H, C, free, step, trial,
+                      rhs, y, np.bool_(True), -1.0)
+    empty = np.empty(0)
+    _, d2, R2, it2 = project(A, c, sig, tol, lo2, hi2, np.int64(0), empty, empty, 1e300, d, 1.0, rho, maxit)
+    R1 = _tails(A, c, sig, tol, lo, hi, 0.0, d, z)
+    if R2 <= R1:
+        return d2, R2, it1 + it2
+    return d, R1, it1 + it2
+
+
+@njit(cache=True, nogil=True)
+def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve):
+    """One shield step's candidates in one call, cheapest first (the risks are :func:`risk`'s):
+
+    1. the proposal u followed by the fallback's remainder — (1, d, R(d)) when R(d) ≤ b;
+    2. when ``solve``: the projection (:func:`project`) — (2, d, R(d)) when R(d) ≤ b (the
+       proposal accepted if d[:m] = u, else projected), (3, d, R(d)) when its candidate is
+       still above b (the caller searches the segment toward it);
+    3. (0, direct candidate, its risk) when nothing was solved.
+    """
+    L, n = A.shape
+    d = d_fb.copy()
+    for j in range(m):
+        d[j] = u[j]
+    z = np.empty(L)
+    R = _tails(A, c, sig, tol, lo, hi, btol, d, z)
+    if R <= b:
+        return 1, d, R, 0
+    if not solve:
+        return 0, d, R, 0
+    dfb = d_fb.copy()  # writable: one specialisation of the solver for every caller
+    status, d2, _, it = project(A, c, sig, tol, lo, hi, m, w, u, b, dfb, eps, rho, maxit)
+    R2 = _tails(A, c, sig, tol, lo, hi, btol, d2, z)
+    return (2 if R2 <= b else 3), d2, R2, it

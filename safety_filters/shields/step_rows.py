@@ -1,0 +1,232 @@
+r"""The step path's compiled rows: one time step's chance rows as dense arrays, laid out once.
+
+A shield's plans from time t have a free part d (open-loop inputs, or the bias of an affine
+plan with its gain fixed). Every chance row of the remaining horizon — the tube rows, and for
+feedback plans the random input rows — is affine in d and in the state x_t:
+
+.. math::
+
+    \text{margin}_i = r_i - X_i x_t - a_i^\top d, \qquad \sigma_i \ge 0,
+
+which is :class:`~safety_filters.reach.chance.ChanceRows` (the one place the chance rows are
+formulated: ``open_loop`` (5.15), ``fixed_gain`` (5.6f)–(5.6g) with M fixed) densified, with
+the rows' dependence on x made explicit. :class:`StepRows` keeps them per (time, gain) with the
+problem's compiled data, so a step is
+
+* ``c = rows.offset(x)`` — one matrix–vector product per observed state (kept for the step);
+* ``rows.risk(c, d)`` — the exact Boole risk (5.7) of a plan: one compiled pass over the rows
+  (:func:`safety_filters.shields.exact.risk`: exact Gaussian tails, deterministic rows 0/1,
+  inputs outside the box counted as violated input rows), the function the budget uses;
+* ``rows.project(c, ...)`` / ``rows.min_risk(c, ...)`` — the exact-risk step problems on the
+  first ``window`` entries of d (the rest kept), :mod:`.exact`.
+
+The risk equals :func:`~safety_filters.reach.chance.boole_risk` ``.total`` of the plan's
+controller (tested to 1e-12): open loop — the tube rows plus the deterministic input rows
+(the box, tolerance :data:`~safety_filters.reach.chance.INPUT_TOL`); fixed-gain affine —
+tube rows, the random input rows of times ≥ 1 (tolerance INPUT_TOL when one is deterministic)
+and u_t's box.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+from safety_filters.reach.chance import INPUT_TOL, ChanceRows
+
+__all__ = ["StepRows", "RISK_TIE_BREAK", "SOLVER_ITERATIONS", "SOLVER_STATUS", "kernels"]
+
+#: Status codes of the compiled step problems (:mod:`.exact`).
+SOLVER_STATUS = {0: "optimal", 1: "iteration-limit", 2: "line-search", 3: "numerical"}
+
+_KERNELS = None
+
+
+def kernels():
+    """The compiled kernels (:mod:`.exact`), imported on first use: numba and its compilation
+    cost nothing to a process that never steps a shield (e.g. ``sreach-verify``)."""
+    global _KERNELS
+    if _KERNELS is None:
+        from . import exact
+
+        _KERNELS = exact
+    return _KERNELS
+
+#: Weight ε of the exact risk in the projection's objective, relative to the squared weighted
+#: size of the input box: among equally close first inputs the least-risk plan (as the LPs'
+#: Σδ tie-break).
+RISK_TIE_BREAK = 1e-7
+
+#: Iteration limit of the interior-point projection (measured on CWH: median 10).
+SOLVER_ITERATIONS = 40
+
+#: Budgets below this leave nothing to project (the fallback is all there is).
+MIN_BUDGET = 1e-12
+
+#: Relative budget margin of a windowed projection (its right-hand sides are c − A_rest d_rest).
+WINDOW_MARGIN = 1e-7
+
+#: Random rows whose margin stays above this many standard deviations over the window's box
+#: are left out of the window's problem (Φ(−10) ≈ 7.6e-24 each).
+SCREEN_SIGMAS = 10.0
+
+
+def _dense(M) -> np.ndarray:
+    M = M.toarray() if hasattr(M, "toarray") else np.asarray(M, dtype=float)
+    return np.ascontiguousarray(M, dtype=float)
+
+
+class StepRows:
+    """The chance rows of the plans from one time step, as dense arrays (module docstring).
+
+    Parameters
+    ----------
+    rows : ChanceRows
+        The rows in the plan's free part d (``coeffs``) with right-hand sides r.
+    x_coeffs : (L, n) array
+        X: the rows' dependence on the state x_t (G Ā_t for tube rows, 0 for input rows).
+    d_lower, d_upper : (n_d,) arrays
+        The box of d (u_t's entries: the input box; ±inf where d is unbounded).
+    m : int
+        Input dimension (u_t = d[:m]).
+    row_tol : (L,) array, optional
+        Tolerance of the deterministic (σ = 0) rows: violated when margin < −tol (0 default).
+    window : int, optional
+        Entries of d the step problems optimise (the rest kept from the start point); all by
+        default.
+    """
+
+    __slots__ = ("A", "X", "rhs", "sigma", "tol", "lo", "hi", "m", "n_d", "window", "A_w", "A_rest", "lo_w",
+                 "hi_w", "_zeros", "_gain", "_pos")
+
+    def __init__(self, rows: ChanceRows, x_coeffs, d_lower, d_upper, m: int, row_tol=None,
+                 window: Optional[int] = None):
+        self._init(_dense(rows.coeffs), x_coeffs, rows.rhs, rows.sigma, d_lower, d_upper, m, row_tol, window)
+
+    @classmethod
+    def from_arrays(cls, A, X, rhs, sigma, d_lower, d_upper, m: int, row_tol=None, window=None) -> "StepRows":
+        """The rows from dense arrays (coefficients A of d, X of x, right-hand sides, σ's)."""
+        self = object.__new__(cls)
+        self._init(np.ascontiguousarray(A, dtype=float), X, rhs, sigma, d_lower, d_upper, m, row_tol, window)
+        return self
+
+    def _init(self, A, x_coeffs, rhs, sigma, d_lower, d_upper, m, row_tol, window):
+        self.A = np.array(A, dtype=float, order="C")
+        self.X = np.array(_dense(x_coeffs), order="C")
+        self.rhs = np.array(rhs, dtype=float)
+        self.sigma = np.array(sigma, dtype=float)
+        L, n_d = self.A.shape
+        if self.X.shape[0] != L:
+            raise ValueError(f"x_coeffs: expected {L} rows, got {self.X.shape[0]}")
+        self.tol = np.zeros(L) if row_tol is None else np.array(row_tol, dtype=float)
+        self.lo = np.array(d_lower, dtype=float)  # copies: writable (see __init__'s note below)
+        self.hi = np.array(d_upper, dtype=float)
+        self.m, self.n_d = int(m), n_d
+        k = n_d if window is None else max(self.m, min(n_d, int(window)))
+        self.window = k
+        self.A_w = np.array(self.A[:, :k], order="C")
+        self.A_rest = np.array(self.A[:, k:], order="C")
+        self.lo_w, self.hi_w = np.array(self.lo[:k]), np.array(self.hi[:k])
+        self._zeros = np.zeros(L)
+        # the largest a_iᵀ d_w over the window's box (interval arithmetic; +inf where a row has
+        # weight on an unbounded entry): a row whose margin stays large over the whole box
+        # cannot matter to the window's problem (screened out of it, never out of a risk)
+        with np.errstate(invalid="ignore"):
+            gain = np.where(self.A_w > 0, self.A_w * self.hi_w, 0.0) + np.where(self.A_w < 0, self.A_w * self.lo_w, 0.0)
+        self._gain = np.where(np.isnan(gain), np.inf, gain).sum(axis=1)
+        self._pos = self.sigma > 0
+        # (kept writable: the compiled kernels see one array type — a read-only flag is another
+        # numba specialisation — and nothing outside this object holds them)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def open_loop(cls, data, window=None) -> "StepRows":
+        """The tube rows of open-loop plans from the tail data ``data`` (``problem.compile().tail(t)``)."""
+        return cls(ChanceRows.open_loop(data), data.GA, data.input_lower, data.input_upper, data.m, window=window)
+
+    @classmethod
+    def fixed_gain(cls, data, M, window=None) -> "StepRows":
+        """Tube and input rows of affine plans with the gain M fixed (u_t boxed, the rest free)."""
+        rows = ChanceRows.fixed_gain(data, M)
+        n_u = rows.n_rows - data.L
+        X = np.vstack([data.GA, np.zeros((n_u, data.n))])
+        tol = np.concatenate([np.zeros(data.L), np.full(n_u, INPUT_TOL)])
+        lo, hi = np.full(data.m * data.N, -np.inf), np.full(data.m * data.N, np.inf)
+        lo[: data.m], hi[: data.m] = data.input_lower[: data.m], data.input_upper[: data.m]
+        return cls(rows, X, lo, hi, data.m, row_tol=tol, window=window)
+
+    # ------------------------------------------------------------------ the step
+    def offset(self, x) -> np.ndarray:
+        """c = r − X x: the rows' right-hand sides at the state x (margin = c − A d)."""
+        return self.rhs - self.X @ x
+
+    def risk(self, c, d) -> float:
+        """The exact Boole risk of the plan with free part d (module docstring)."""
+        return kernels().risk(self.A, c, self.sigma, self.tol, self.lo, self.hi, INPUT_TOL, d)
+
+    def margins(self, c, d) -> np.ndarray:
+        """Per-row margins c − A d."""
+        return c - self.A @ d
+
+    def _window(self, c, d):
+        """(c for the window's rows, with the kept entries of d moved to the right-hand side)."""
+        if self.window == self.n_d:
+            return c
+        return c - self.A_rest @ d[self.window:]
+
+    def project(self, c, r, budget, d_start, weights, eps_scale: float = 1.0):
+        """(status, d): the closest first input to r among plans with exact risk ≤ budget (the
+        interior-point projection of :func:`~safety_filters.shields.exact.project` on the
+        window, from d_start; the entries beyond the window kept). ``eps_scale``: the squared
+        weighted size of the input box (the tie-break ε and the remainder's proximal weight
+        ρ are relative to it). A candidate: verify it."""
+        k = self.window
+        cw = self._window(c, d_start)
+        A, sig, tol = self.A_w, self.sigma, self.tol
+        # screening: deterministic rows that hold over the whole box, random rows whose margin
+        # stays above SCREEN_SIGMAS standard deviations there (tail < 1e-23) — the window's
+        # problem without them is the same to within that (its candidate is verified on all rows)
+        worst = cw - self._gain
+        keep = np.where(self._pos, worst < SCREEN_SIGMAS * sig, worst < 0.0)
+        if not keep.all():
+            A, sig, tol, cw = A[keep], sig[keep], tol[keep], cw[keep]
+        status, dw, _, _ = kernels().project(A, cw, sig, tol, self.lo_w, self.hi_w, self.m, weights,
+                                         r, budget, np.array(d_start[:k]), RISK_TIE_BREAK * eps_scale,
+                                         1e-8 * eps_scale, SOLVER_ITERATIONS)
+        if k == self.n_d:
+            return status, dw
+        return status, np.concatenate([dw, d_start[k:]])
+
+    def step(self, c, u, d_fb, budget, weights, eps_scale: float, solve: bool):
+        """(code, d, R(d)) of :func:`safety_filters.shields.exact.step` (the direct candidate, then
+        the projection), R always the exact risk of the full free part d (window included)."""
+        k = self.window
+        solve = solve and budget > MIN_BUDGET
+        if k == self.n_d:
+            code, d, R, _ = kernels().step(self.A, c, self.sigma, self.tol, self.lo, self.hi, INPUT_TOL, self.m, weights,
+                                       u, d_fb, budget, RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale,
+                                       SOLVER_ITERATIONS, solve)
+            return code, d, R
+        d = d_fb.copy()
+        d[: self.m] = u
+        R = self.risk(c, d)
+        if R <= budget:
+            return 1, d, R
+        if not solve:
+            return 0, d, R
+        # the window's offset c − A_rest d_rest carries its own round-off (~1e-9 of the risk on
+        # Dubins N = 50): the window is solved for a budget that much smaller
+        _, d2 = self.project(c, u, budget * (1.0 - WINDOW_MARGIN), d_fb, weights, eps_scale)
+        R2 = self.risk(c, d2)
+        return (2 if R2 <= budget else 3), d2, R2
+
+    def min_risk(self, c, d_start, n_fixed: int = 0, maxit: int = 60):
+        """(d, its risk): the least exact risk over the box from d_start, the first ``n_fixed``
+        entries kept (the window's entries optimised; projected Newton)."""
+        k = self.window
+        cw = self._window(c, d_start)
+        dw, _, _ = kernels().min_risk(self.A_w, cw, self.sigma, self.tol, self.lo_w, self.hi_w,
+                                      np.array(d_start[:k], dtype=float), int(n_fixed), 0.0, int(maxit))
+        d = dw if k == self.n_d else np.concatenate([dw, d_start[k:]])
+        return d, self.risk(c, d)
