@@ -47,7 +47,7 @@ def test_console_commands_are_declared():
 #: extras that ``make test`` installs). The tests use them unguarded — no importorskip, no
 #: skipif — so a packaging regression fails here by name instead of skipping tests silently.
 IMPORTS = {
-    "numpy": "numpy", "scipy": "scipy", "cvxpy": "cvxpy", "clarabel": "clarabel", "highspy": "highspy",
+    "numpy": "numpy", "scipy": "scipy", "cvxpy": "cvxpy", "clarabel": "clarabel", "highspy": "highspy", "numba": "numba",
     "scikit-learn": "sklearn", "gymnasium": "gymnasium", "stable-baselines3": "stable_baselines3",
     "torch": "torch", "pymunk": "pymunk", "matplotlib": "matplotlib", "tqdm": "tqdm",
     "tensorboard": "tensorboard", "moviepy": "moviepy", "pytest": "pytest", "hypothesis": "hypothesis",
