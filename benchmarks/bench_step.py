@@ -11,14 +11,17 @@ Each case runs in its own subprocess per code version (``PYTHONPATH`` = that che
 versions alternate for ``--rounds`` rounds and the table reports medians over all of a case's
 steps (first episode of each round discarded: models built, kernels compiled). Columns:
 ``bare`` the env step without a shield (µs), ``shielded`` the ShieldWrapper step (µs; env +
-shield), ``x bare`` their ratio, ``reset`` the ShieldWrapper reset (µs), ``interv.`` the
-interventions per step, ``accepted`` the share of steps whose proposal passed unchanged.
+shield), ``x bare`` their ratio, ``reset`` the ShieldWrapper reset (µs; the env's reset included), ``interv.`` the
+interventions per step, ``accepted`` the share of steps whose proposal passed unchanged,
+``direct x`` the median cost of the steps accepted without a solve (the plan's own input, or
+the proposal with the previous remainder) as a multiple of the bare step.
 
 Cases (issue [M] targets in brackets): CWH with uniformly random proposals [≤ 5× bare], CWH
 with the near-plan agent — the certified plan computed once at reset from x0
 (``sreach_point(problem, x0, "chance-open")``) plus Gaussian noise of 2 % of the input box's
 half-width, proposed open loop [≤ 5 % of steps overridden; accepted steps ≤ 2× bare], and
-with 10 % noise [≤ 20 %], Dubins N = 50 with random
+with 10 % noise [≤ 20 %], CWH with a follower of the shield's own current plan (+ 2 %
+noise: the accept path without a solve) [accepted steps ≤ 2× bare], Dubins N = 50 with random
 proposals (default affine shield) [≤ 20×], the obstacle scene with the agent that chases the
 nearest obstacle [≤ 1.5 ms per shielded step].
 """
@@ -40,6 +43,7 @@ CASES = {
     "cwh-random": ("sreach_gym/CwhRendezvous-v0", {}, "random", 300),
     "cwh-near-plan-2%": ("sreach_gym/CwhRendezvous-v0", {}, "near-plan:0.02", 300),
     "cwh-near-plan-10%": ("sreach_gym/CwhRendezvous-v0", {}, "near-plan:0.10", 300),
+    "cwh-plan-follower-2%": ("sreach_gym/CwhRendezvous-v0", {}, "follower:0.02", 300),
     "dubins50-random": ("sreach_gym/DubinsTube-v0", {}, "random", 12),
     "obstacles-chase": ("sreach_gym/StochasticObstacles-v0", {}, "chase", 4),
 }
@@ -72,6 +76,11 @@ def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
             return np.clip(hi.min() * dv / max(np.linalg.norm(dv), 1e-9), lo, hi)
         t, m = env.unwrapped.t, lo.size
         noise = float(policy.split(":")[1])
+        if policy.startswith("follower"):  # the shield's own current plan (the box centre bare)
+            try:
+                plan, t = np.asarray(env.get_wrapper_attr("shield").plan.first_input(), float), 0
+            except AttributeError:
+                plan, t = 0.5 * (lo + hi), 0
         return plan[t * m:(t + 1) * m] + rng.normal(0.0, noise * 0.5 * (hi - lo))
 
     def reset_plan(env):
@@ -81,7 +90,7 @@ def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
         return np.asarray(sreach_point(base.problem, base.state, "chance-open").controller.d, float)
 
     def run(env, shielded, E):
-        steps, resets, interv, acc, statuses = [], [], 0, 0, {}
+        steps, resets, interv, acc, statuses, direct = [], [], 0, 0, {}, []
         for ep in range(E):
             t0 = time.perf_counter()
             env.reset(seed=1000 + ep)
@@ -102,8 +111,10 @@ def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
                     st = str(info["shield/status"])
                     statuses[st] = statuses.get(st, 0) + 1
                     acc += int(st in ("accepted", "accepted-plan"))
+                    if st == "accepted-plan" or (st == "accepted" and str(info["shield/solver"]) == "exact"):
+                        direct.append(dt)  # accepted without a solve (own input / old remainder)
         return {"steps": steps, "resets": resets[1:], "interventions": interv, "accepted": acc,
-                "statuses": statuses}
+                "statuses": statuses, "direct": direct}
 
     bare = run(gym.make(env_id, **kw), False, max(2, episodes // 3))
     env = ShieldWrapper(gym.make(env_id, **kw))
@@ -124,7 +135,7 @@ def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
         sh = run(env, True, episodes)
     return {"bare": bare["steps"], "shielded": sh["steps"], "resets": sh["resets"],
             "interventions": sh["interventions"], "accepted": sh["accepted"], "statuses": sh["statuses"],
-            "profile": sh.get("profile", "")}
+            "direct": sh["direct"], "profile": sh.get("profile", "")}
 
 
 def _run_in(root: Path, case: str, episodes: int, seed: int, profile: bool) -> dict:
@@ -140,9 +151,10 @@ def _run_in(root: Path, case: str, episodes: int, seed: int, profile: bool) -> d
 
 
 def _merge(parts):
-    out = {"bare": [], "shielded": [], "resets": [], "interventions": 0, "accepted": 0, "statuses": {}}
+    out = {"bare": [], "shielded": [], "resets": [], "direct": [], "interventions": 0, "accepted": 0,
+           "statuses": {}}
     for p in parts:
-        for k in ("bare", "shielded", "resets"):
+        for k in ("bare", "shielded", "resets", "direct"):
             out[k] += p[k]
         out["interventions"] += p["interventions"]
         out["accepted"] += p["accepted"]
@@ -154,7 +166,8 @@ def _merge(parts):
 def _row(r):
     bare, sh = 1e6 * np.median(r["bare"]), 1e6 * np.median(r["shielded"])
     n = max(len(r["shielded"]), 1)
-    return bare, sh, sh / bare, 1e6 * np.median(r["resets"]), r["interventions"] / n, r["accepted"] / n
+    direct = 1e6 * np.median(r["direct"]) / bare if r["direct"] else float("nan")
+    return bare, sh, sh / bare, 1e6 * np.median(r["resets"]), r["interventions"] / n, r["accepted"] / n, direct
 
 
 def main(argv=None):
@@ -173,21 +186,21 @@ def main(argv=None):
     for case, r, name, root in tqdm(jobs, desc="bench_step"):
         E = max(2, int(round(CASES[case][3] * args.scale)))
         results.setdefault((case, name), []).append(_run_in(root, case, E, seed=r, profile=False))
-    print(f"\n{'case':18s} {'code':4s} {'bare us':>8s} {'shielded us':>12s} {'x bare':>7s} {'reset us':>9s} "
-          f"{'interv.':>8s} {'accepted':>9s}")
+    print(f"\n{'case':20s} {'code':4s} {'bare us':>8s} {'shielded us':>12s} {'x bare':>7s} {'reset us':>9s} "
+          f"{'interv.':>8s} {'accepted':>9s} {'direct x':>9s}")
     for case in args.cases:
         rows = {}
         for name, _ in versions:
             r = _merge(results[(case, name)])
             rows[name] = _row(r)
-            b, s, x, rs, iv, acc = rows[name]
-            print(f"{case:18s} {name:4s} {b:8.1f} {s:12.1f} {x:7.1f} {rs:9.0f} {iv:8.3f} {acc:9.3f}")
+            b, s, x, rs, iv, acc, dx = rows[name]
+            print(f"{case:20s} {name:4s} {b:8.1f} {s:12.1f} {x:7.1f} {rs:9.0f} {iv:8.3f} {acc:9.3f} {dx:9.1f}")
         if "old" in rows:
-            print(f"{'':18s} {'old/new':8s} {'':>8s} {rows['old'][1] / rows['new'][1]:12.1f} "
+            print(f"{'':20s} {'old/new':8s} {'':>8s} {rows['old'][1] / rows['new'][1]:12.1f} "
                   f"{rows['old'][2] / rows['new'][2]:7.1f} {rows['old'][3] / rows['new'][3]:9.1f}")
         statuses = _merge(results[(case, "new")])["statuses"]
         tot = max(sum(statuses.values()), 1)
-        print(f"{'':18s} new statuses: " + ", ".join(f"{k} {v / tot:.2f}" for k, v in sorted(statuses.items())))
+        print(f"{'':20s} new statuses: " + ", ".join(f"{k} {v / tot:.2f}" for k, v in sorted(statuses.items())))
     if args.profile:
         for case in args.cases:
             E = max(2, int(round(CASES[case][3] * args.scale)))

@@ -212,8 +212,9 @@ class ShieldWrapper(gym.Wrapper):
             raise RuntimeError(
                 f"ShieldWrapper: the env applied {last} instead of the shield's input {u}: something "
                 "below the shield changed the action")
-        info = dict(info)
-        info.update(sinfo)
+        if type(info) is not dict:
+            info = dict(info)
+        info.update(sinfo)  # the env made this dict for this step: it is ours to extend
         sh.sync(self.env)
         info.update(sh.observe(self._state_of(base)))
         if not self.executed_action_in_info:

@@ -130,8 +130,19 @@ def _tails_fast(A, c, sig, d, z):
 
 
 @njit(cache=True, nogil=True)
+def _check_shapes(A, c, sig, tol, lo, hi, d):
+    """Refuse inconsistent arrays (the kernels do not bounds-check their loops)."""
+    L, n = A.shape
+    if c.size != L or sig.size != L or tol.size != L:
+        raise ValueError("exact: c, sigma and tol need one entry per row of A")
+    if lo.size != n or hi.size != n or d.size != n:
+        raise ValueError("exact: the box and the free part need one entry per column of A")
+
+
+@njit(cache=True, nogil=True)
 def risk(A, c, sig, tol, lo, hi, btol, d):
     """The exact Boole risk R(d) (module docstring)."""
+    _check_shapes(A, c, sig, tol, lo, hi, d)
     z = np.empty(A.shape[0])
     return _tails(A, c, sig, tol, lo, hi, btol, d, z)
 
@@ -409,6 +420,9 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit):
     1 iteration limit, 3 a singular system. The result is moved to an admissible neighbour
     (:func:`_admissible`) and is a candidate: the shield verifies its exact risk."""
     L, n = A.shape
+    _check_shapes(A, c, sig, tol, lo, hi, d_fb)
+    if r.size < m or w.size < m or m > n:
+        raise ValueError("exact: r and w need m <= n entries")
     bt = b * (1.0 - 1e-12) - 1e-15
     row = b < 1e299  # False: no risk row (min_risk's phase 2)
     q = np.empty(n)
@@ -782,6 +796,7 @@ def min_risk(A, c, sig, tol, lo, hi, d0, n_fixed, rho, maxit):
     any safe plan is fine), then the interior-point method of :func:`project` on R itself
     (no risk row, no distance: objective R + ½ρ‖d − d_1‖²) from that point, where R is convex."""
     L, n = A.shape
+    _check_shapes(A, c, sig, tol, lo, hi, d0)
     lo2, hi2 = lo.copy(), hi.copy()
     d = d0.copy()
     _clip(d, lo, hi)
@@ -812,6 +827,9 @@ def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve)
     3. (0, direct candidate, its risk) when nothing was solved.
     """
     L, n = A.shape
+    _check_shapes(A, c, sig, tol, lo, hi, d_fb)
+    if u.size != m or w.size != m or m > n:
+        raise ValueError("exact: u and w need m <= n entries")
     d = d_fb.copy()
     for j in range(m):
         d[j] = u[j]
