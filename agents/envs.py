@@ -382,6 +382,43 @@ def make_single_env(
     return AgentActionWrapper(env, rescale=rescale_action)
 
 
+_FRESH_INFO_VEC_ENV = None
+
+
+def fresh_info_dummy_vec_env():
+    """SB3's ``DummyVecEnv`` without the deep copy of every step's ``infos``.
+
+    ``DummyVecEnv.step_wait`` deep-copies the list of info dicts at every step; behind a
+    shield an info holds ~30 entries (arrays among them) and the copy cost ~60 µs per env
+    step — more than the shield's own step on CWH (measured: 300 → 240 µs per env step through
+    4 shielded CWH copies). The envs here build a new info dict, with new arrays, at every step
+    (``ReachEnv.step``; the wrappers only add keys), so a shallow copy of each dict is as safe:
+    nothing the agent keeps is ever written again. The class is made on first use (SB3 is
+    imported lazily)."""
+    global _FRESH_INFO_VEC_ENV
+    if _FRESH_INFO_VEC_ENV is None:
+        import numpy as _np
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        class FreshInfoDummyVecEnv(DummyVecEnv):
+            def step_wait(self):
+                for i in range(self.num_envs):
+                    obs, self.buf_rews[i], terminated, truncated, self.buf_infos[i] = self.envs[i].step(
+                        self.actions[i])
+                    self.buf_dones[i] = terminated or truncated
+                    self.buf_infos[i]["TimeLimit.truncated"] = truncated and not terminated
+                    if self.buf_dones[i]:
+                        self.buf_infos[i]["terminal_observation"] = obs
+                        obs, self.reset_infos[i] = self.envs[i].reset()
+                    self._save_obs(i, obs)
+                return (self._obs_from_buf(), _np.copy(self.buf_rews), _np.copy(self.buf_dones),
+                        [dict(info) for info in self.buf_infos])
+
+        FreshInfoDummyVecEnv.__qualname__ = "FreshInfoDummyVecEnv"
+        _FRESH_INFO_VEC_ENV = FreshInfoDummyVecEnv
+    return _FRESH_INFO_VEC_ENV
+
+
 def make_env(
     env_id: EnvSource,
     shield: ShieldSpec = None,
@@ -415,7 +452,8 @@ def make_env(
     seed : int or None
         Copy ``i`` is seeded with ``seed + i`` (SB3's ``make_vec_env`` convention).
     vec_env : {"dummy", "subproc"}
-        ``DummyVecEnv`` (in-process; the right choice for these cheap envs) or
+        ``DummyVecEnv`` (in-process, without its per-step deep copy of the infos:
+        :func:`fresh_info_dummy_vec_env`; the right choice for these cheap envs) or
         ``SubprocVecEnv`` (one process per copy; the envs and shields pickle).
     monitor_dir : str, optional
         Folder for the Monitor CSV files.
@@ -432,7 +470,7 @@ def make_env(
     VecEnv
     """
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from stable_baselines3.common.vec_env import SubprocVecEnv
 
     if vec_env not in ("dummy", "subproc"):
         raise ValueError(f"vec_env: expected 'dummy' or 'subproc', got {vec_env!r}")
@@ -447,7 +485,7 @@ def make_env(
     def build() -> gym.Env:
         return make_single_env(env_id, shield, rescale_action=rescale_action, **kwargs)
 
-    cls = DummyVecEnv if vec_env == "dummy" else SubprocVecEnv
+    cls = fresh_info_dummy_vec_env() if vec_env == "dummy" else SubprocVecEnv
     return make_vec_env(
         build,
         n_envs=int(n_envs),

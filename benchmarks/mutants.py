@@ -180,6 +180,9 @@ class _Recorder:
         self.markers, self.outcomes = {}, {}
 
     def pytest_collection_modifyitems(self, session, config, items):
+        if os.environ.get("SREACH_MUTANT_SELECTED"):  # selected by -k: one pseudo-marker
+            self.markers = {it.nodeid: ["selected"] for it in items}
+            return
         self.markers = {it.nodeid: [m for m in MARKERS if it.get_closest_marker(m)] for it in items}
 
     def pytest_runtest_logreport(self, report):
@@ -208,19 +211,25 @@ def pytest_configure(config):
 # ============================================================================================
 # the tool
 # ============================================================================================
-def run_marked(mutant, markexpr: str, timeout: int = 3600) -> dict:
-    """nodeid → {"markers", "outcome"} of the marked tests under ``mutant`` (None: unmutated)."""
+def run_marked(mutant, markexpr: str, timeout: int = 3600, root: Path = ROOT, keyword=None) -> dict:
+    """nodeid → {"markers", "outcome"} of the marked tests under ``mutant`` (None: unmutated),
+    of the checkout ``root`` (its library and its tests; this module is the plugin). With
+    ``keyword`` the tests are selected by ``pytest -k`` instead of markers (a checkout from
+    before the markers) and reported under the marker ``"selected"``."""
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
         env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=os.pathsep.join(
-            [str(ROOT / "benchmarks"), str(ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+            [str(ROOT / "benchmarks"), str(root)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
         env.pop(ENV_VAR, None)
         if mutant is not None:
             env[ENV_VAR] = mutant
         env[REPORT_VAR] = str(report)
-        cmd = [sys.executable, "-m", "pytest", str(ROOT / "tests"), "-m", markexpr, "-p", "mutants", "-q",
+        if keyword is not None:
+            env["SREACH_MUTANT_SELECTED"] = "1"
+        select = ["-k", keyword] if keyword is not None else ["-m", markexpr]
+        cmd = [sys.executable, "-m", "pytest", str(root / "tests"), *select, "-p", "mutants", "-q",
                "-p", "no:cacheprovider", "-W", "ignore"]
-        subprocess.run(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        subprocess.run(cmd, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                        timeout=timeout)
         return json.loads(report.read_text()) if report.exists() else {}
 
@@ -294,6 +303,10 @@ def main(argv=None):
     ap.add_argument("--demo-episodes", type=int, default=2000)
     ap.add_argument("--markers", default=" or ".join(MARKERS), help="pytest -m expression of the cases")
     ap.add_argument("--skip-baseline", action="store_true", help="do not run the unmutated library first")
+    ap.add_argument("--root", type=Path, default=ROOT, help="the checkout to test (its library and tests)")
+    ap.add_argument("--select-k", default=None,
+                    help="select the cases with pytest -k instead of markers (e.g. for a checkout from before "
+                         "the markers: 'sound or certif or monte')")
     args = ap.parse_args(argv)
     from tqdm import tqdm
 
@@ -306,12 +319,15 @@ def main(argv=None):
     names = ([] if args.skip_baseline else [None]) + list(args.mutants)
     for name in tqdm(names, desc="mutants", leave=False):
         t0 = time.perf_counter()
-        rows[name] = (run_marked(name, args.markers), time.perf_counter() - t0)
-    print(f"\nMarked cases failing under each mutant ('caught'); markers: {args.markers}")
-    print(f"{'mutant':24s} {'kind':12s} " + " ".join(f"{m:>18s}" for m in MARKERS) + f" {'all':>12s} {'s':>6s}")
+        rows[name] = (run_marked(name, args.markers, root=args.root.resolve(), keyword=args.select_k),
+                      time.perf_counter() - t0)
+    groups = ("selected",) if args.select_k else MARKERS
+    what = f"-k {args.select_k!r}" if args.select_k else f"markers: {args.markers}"
+    print(f"\nMarked cases failing under each mutant ('caught'); {what}; checkout {args.root}")
+    print(f"{'mutant':24s} {'kind':12s} " + " ".join(f"{m:>18s}" for m in groups) + f" {'all':>12s} {'s':>6s}")
     for name, (res, secs) in rows.items():
         cells = []
-        for m in MARKERS + ("all",):
+        for m in groups + ("all",):
             sel = [v for v in res.values() if m == "all" or m in v["markers"]]
             caught = sum(v["outcome"] != "passed" for v in sel)
             cells.append(f"{caught}/{len(sel)}" + (f" ({100 * caught / len(sel):.0f} %)" if sel else ""))

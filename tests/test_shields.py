@@ -838,3 +838,39 @@ def test_fixed_gain_disk_cache(tmp_path, monkeypatch):
     assert np.array_equal(M1, M4)
     off = shield(gain_cache=False)
     assert off._cache_path() is None
+
+
+def test_unknown_shield_option_names_the_valid_ones():
+    """The options rule of sreach_point for shields too: a misspelt option is a TypeError that
+    names it, the close match and every valid option (Python's own error names none)."""
+    with pytest.raises(TypeError, match=r"reset_budjet.*did you mean 'reset_budget'.*step_solver"):
+        ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), reset_budjet="plan")
+    with pytest.raises(TypeError, match="max_input_viol_prob"):  # affine-only option on chance-open
+        ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), method="chance-open", max_input_viol_prob=0.1)
+    sh = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), reset_plan="chance-open").shield
+    assert sh.reset_plan == "chance-open"
+    with pytest.raises(ValueError, match="reset_plan"):
+        ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), reset_plan="lp")
+
+
+def test_reset_plan_chance_open_is_sreach_points_plan():
+    """reset_plan="chance-open": the episode's first plan is the open-loop controller
+    sreach_point(problem, x0, "chance-open") returns (same PWA accuracy), and the reset
+    certificate is that plan's exact Boole bound, ≥ α; the default plan is at least as safe."""
+    from safety_filters.reach import sreach_point
+
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), reset_plan="chance-open")
+    obs, info = env.reset(seed=3)
+    sh = env.shield
+    x0 = np.asarray(sh.x, dtype=float)
+    res = sreach_point(sh.problem, x0, "chance-open", pwa_accuracy=sh.pwa_accuracy)
+    assert res.success
+    from safety_filters.shields.plans import OpenLoopPlan
+
+    expected = sh.clip(OpenLoopPlan(res.controller.d, sh.m, 0)).U
+    np.testing.assert_allclose(sh.plan.U, expected, atol=1e-9)
+    lp_risk = sh.risk(0, x0, sh.plan)
+    assert 1.0 - lp_risk >= sh.alpha
+    default = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0")).shield
+    default.reset(x0)
+    assert default.risk(0, x0, default.plan) <= lp_risk + 1e-9

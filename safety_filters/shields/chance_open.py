@@ -58,11 +58,24 @@ class ChanceOpenShield(Shield):
     problem : ReachProblem
     alpha : float
         Certification threshold at reset (default 0.8).
-    norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget
+    reset_plan : {"exact", "chance-open"}
+        The episode's first plan: ``"exact"`` (default) the max-safety plan of the exact Boole
+        risk (~0.2 ms on CWH); ``"chance-open"`` the chance-open LP's plan (5.15) at
+        ``pwa_accuracy`` — the plan ``sreach_point(problem, x0, "chance-open")`` returns, ~2 ms —
+        for agents that follow that certified plan: their proposals then pass as the plan's
+        own remainder (measured on CWH with the plan plus 2 % noise: overridden on 4.3 % of
+        steps instead of 7.5 %; with 10 % noise 33 % either way).
+    norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget, step_solver, step_window
         See :class:`~safety_filters.shields.base.Shield`.
     """
 
     method = "chance-open"
+
+    def __init__(self, problem, alpha: float = 0.8, *, reset_plan: str = "exact", **kwargs):
+        super().__init__(problem, alpha, **kwargs)
+        if reset_plan not in ("exact", "chance-open"):
+            raise ValueError(f"reset_plan: expected 'exact' or 'chance-open', got {reset_plan!r}")
+        self.reset_plan = reset_plan
 
     def synthesise(self, t, x):
         """The max-safety plan from x at time t: the least *exact* Boole risk over 𝒰^{N−t}
@@ -70,7 +83,7 @@ class ChanceOpenShield(Shield):
         Newton, then the interior-point method on R, from the nominal plan's inputs — no PWA
         pieces, ~0.1 ms on CWH), or the chance-open LP (5.15) at ``pwa_accuracy`` when that
         plan does not certify alpha (a start far from the nominal one); the lower risk wins."""
-        start = self._reset_start(t)
+        start = self._reset_start(t) if self.reset_plan == "exact" else None
         if start is not None and self._uses_exact():
             rows = self.step_rows(t)
             U, risk = rows.min_risk(rows.offset(x), start)

@@ -80,21 +80,26 @@ def _rank_update(A, w, H):
 
 
 @njit(cache=True, nogil=True)
-def _tails(A, c, sig, tol, lo, hi, btol, d, z):
-    """R(d); fills z (margin/σ for random rows, the margin for deterministic ones)."""
-    L, n = A.shape
+def _zscores(A, c, sig, d, z):
+    """z_i = margin_i/σ_i for the random rows, the margin itself for the deterministic ones."""
+    L = A.shape[0]
     Ad = _matvec(A, d, np.empty(L))
-    total = 0.0
     for i in range(L):
         mg = c[i] - Ad[i]
+        z[i] = mg / sig[i] if sig[i] > 0.0 else mg
+
+
+@njit(cache=True, nogil=True)
+def _tails(A, c, sig, tol, lo, hi, btol, d, z):
+    """R(d); fills z (:func:`_zscores`)."""
+    L, n = A.shape
+    _zscores(A, c, sig, d, z)
+    total = 0.0
+    for i in range(L):
         if sig[i] > 0.0:
-            zi = mg / sig[i]
-            z[i] = zi
-            total += 0.5 * math.erfc(zi * _SQRT1_2)
-        else:
-            z[i] = mg
-            if mg < -tol[i]:
-                total += 1.0
+            total += 0.5 * math.erfc(z[i] * _SQRT1_2)
+        elif z[i] < -tol[i]:
+            total += 1.0
     for j in range(n):
         if d[j] < lo[j] - btol or d[j] > hi[j] + btol:
             total += 1.0
@@ -113,17 +118,14 @@ _FAR = 8.5
 @njit(cache=True, nogil=True)
 def _tails_fast(A, c, sig, d, z):
     """Σ Φ(−z_i) over the random rows with z_i ≤ :data:`_FAR` (the solver's working value of R;
-    deterministic rows are not the solver's constraints); fills z."""
-    L, n = A.shape
-    Ad = _matvec(A, d, np.empty(L))
+    deterministic rows are not the solver's constraints: their z is set to +∞); fills z."""
+    L = A.shape[0]
+    _zscores(A, c, sig, d, z)
     total = 0.0
     for i in range(L):
-        mg = c[i] - Ad[i]
         if sig[i] > 0.0:
-            zi = mg / sig[i]
-            z[i] = zi
-            if zi < _FAR:
-                total += 0.5 * math.erfc(zi * _SQRT1_2)
+            if z[i] < _FAR:
+                total += 0.5 * math.erfc(z[i] * _SQRT1_2)
         else:
             z[i] = 1e300
     return total

@@ -12,13 +12,15 @@ from typing import Dict, Optional, Tuple, Type
 
 import numpy as np
 
+from sreach_gym.models.problems import check_keywords, keyword_names
+
 from .base import Shield, check_alpha
 from .chance_affine import ChanceAffineShield
 from .chance_open import ChanceOpenShield
 from .obstacles import ObstacleShield
 
 __all__ = ["SHIELDS", "SHIELD_METHODS", "env_kind", "shield_class", "make_shield", "shield_for_env",
-           "default_starts", "choose_method"]
+           "default_starts", "choose_method", "shield_options", "check_shield_options"]
 
 #: (method, env kind) → shield class.
 SHIELDS: Dict[Tuple[str, str], Type[Shield]] = {
@@ -48,8 +50,11 @@ def shield_class(method: str, kind: str = "linear") -> Type[Shield]:
 
 
 def make_shield(problem, method: str = "chance-open", **kwargs) -> Shield:
-    """The shield of ``method`` for a linear ``problem`` (keyword options are the class's)."""
-    return shield_class(method, "linear")(problem, **kwargs)
+    """The shield of ``method`` for a linear ``problem`` (keyword options are the class's;
+    an unknown one is a ``TypeError`` naming the valid ones)."""
+    cls = shield_class(method, "linear")
+    check_shield_options(cls, kwargs)
+    return cls(problem, **kwargs)
 
 
 def default_starts(env, n: int = 8) -> np.ndarray:
@@ -95,11 +100,30 @@ def choose_method(env, alpha: float, n_starts: int = 8) -> Tuple[str, Dict[str, 
     return ("chance-open" if info["chance-open mean certificate"] >= alpha else "chance-affine"), info
 
 
+def shield_options(cls: Type[Shield]) -> Tuple[str, ...]:
+    """The keyword options a shield class takes (its own and every base class's)."""
+    names = set()
+    for klass in cls.__mro__:
+        if klass is object or "__init__" not in vars(klass):
+            continue
+        names.update(keyword_names(klass.__init__))
+    names -= {"self", "problem", "obstacle_models", "separations"}
+    return tuple(sorted(names))
+
+
+def check_shield_options(cls: Type[Shield], options) -> None:
+    """Unknown options raise ``TypeError`` naming the valid ones (the rule of ``sreach_point``)."""
+    check_keywords(f"{cls.__name__} (method {cls.method!r})", options, shield_options(cls))
+
+
 def shield_for_env(env, method: Optional[str] = "chance-open", **kwargs) -> Shield:
     """The shield of ``method`` for ``env`` (its kind decides the class; ``method=None``
-    chooses with :func:`choose_method`)."""
+    chooses with :func:`choose_method`); an unknown option is a ``TypeError`` naming the
+    valid ones."""
     if getattr(env.unwrapped, "problem", None) is None:
         raise TypeError("env: the unwrapped env must expose `problem` (a sreach_gym ReachEnv)")
     if method is None:
         method, _ = choose_method(env, kwargs.get("alpha", 0.8))
-    return shield_class(method, env_kind(env)).from_env(env, **kwargs)
+    cls = shield_class(method, env_kind(env))
+    check_shield_options(cls, kwargs)
+    return cls.from_env(env, **kwargs)
