@@ -113,12 +113,14 @@ def profile(timesteps: int) -> None:
     prof.disable()
     stats = pstats.Stats(prof).stats  # (file, line, name) → (cc, nc, tt, ct, callers)
 
-    def cum(suffix: str, func: str) -> float:
+    def cum(suffix, func: str) -> float:
         return sum(v[3] for (file, _, name), v in stats.items() if file.endswith(suffix) and name == func)
 
     shield_step = cum("safety_filters/wrappers.py", "step")
     shield_reset = cum("safety_filters/wrappers.py", "reset")
-    env_steps = cum("vec_env/dummy_vec_env.py", "step_wait")  # the envs, their wrappers, auto-resets
+    # the envs, their wrappers, auto-resets (SB3's DummyVecEnv, or make_env's own without the
+    # per-step deep copy of the infos, agents/envs.py)
+    env_steps = cum(("vec_env/dummy_vec_env.py", "agents/envs.py"), "step_wait")
     collect = cum("common/on_policy_algorithm.py", "collect_rollouts")
     updates = cum("stable_baselines3/ppo/ppo.py", "train")
     parts = [

@@ -60,6 +60,8 @@ from scipy.special import ndtr, ndtri
 
 from sreach_gym.models.highs import highs_model, new_highs
 
+from .risk_models import GAUSSIAN, RiskModel, get_risk_model, model_of
+
 __all__ = [
     "quantile",
     "quantile_hessian",
@@ -68,6 +70,7 @@ __all__ = [
     "as_data",
     "chance_data",
     "gaussian_tail",
+    "tail_risk",
     "pwa_risk",
     "BooleRisk",
     "boole_risk",
@@ -129,6 +132,9 @@ class PWAQuantile:
     knots : (N_Φ + 1,) array
         δ_lb = z_0 < z_1 < ... < z_{N_Φ} = max_delta.
     accuracy, delta_lb, max_delta : float
+    model : RiskModel
+        The risk model whose quantile T⁻¹ is over-approximated (Φ⁻¹(1 − ·) for the Gaussian
+        model; :mod:`.risk_models`): ℓ⁺ ≥ T⁻¹ on the domain.
     """
 
     slopes: np.ndarray
@@ -137,6 +143,7 @@ class PWAQuantile:
     accuracy: float
     delta_lb: float
     max_delta: float
+    model: RiskModel = GAUSSIAN
 
     @property
     def n_pieces(self) -> int:
@@ -152,8 +159,8 @@ class PWAQuantile:
         r"""Smallest δ ∈ [δ_lb, max_delta] with ℓ⁺(δ) ≤ z; ``inf`` where there is none.
 
         Because ℓ⁺ is convex and decreasing, ℓ⁺(δ) ≤ z ⇔ δ ≥ (c_j − z)/(−m_j) for every j.
-        Any δ returned satisfies Φ⁻¹(1 − δ) ≤ ℓ⁺(δ) ≤ z, i.e. 1 − Φ(z) ≤ δ: it is a valid
-        upper bound on the tail of a standardised margin z.
+        Any δ returned satisfies T⁻¹(δ) ≤ ℓ⁺(δ) ≤ z, i.e. T(z) ≤ δ (T(z) = 1 − Φ(z) for the
+        Gaussian model): it is a valid upper bound on the tail of a standardised margin z.
         """
         z = np.asarray(z, dtype=float)
         # need_j = (c_j − z) / (−m_j): the smallest δ satisfying piece j
@@ -165,32 +172,43 @@ class PWAQuantile:
         return float(delta) if np.ndim(delta) == 0 else delta
 
 
-def _pwa_knots(accuracy: float, n_rows: int, max_delta: float) -> PWAQuantile:
+def _pwa_knots(accuracy: float, n_rows: int, max_delta: float, model: RiskModel = GAUSSIAN) -> PWAQuantile:
     delta_lb = max(accuracy / n_rows / 10.0, 1e-8)
     if not delta_lb < max_delta:
         raise ValueError(
             f"max_delta: expected a value above the domain lower bound {delta_lb:.3g}, got {max_delta!r}"
         )
     knots = [delta_lb]
-    # Alg. 5: h = min(sqrt(8 η / ∇²Φ⁻¹(1 − z_j)), max_delta − z_j)              (5.5)
+    kinks = [k for k in model.kinks if delta_lb < k < max_delta]  # a knot where T⁻¹'' jumps
+    # Alg. 5: h = min(sqrt(8 η_j / ∇²T⁻¹(z_j)), max_delta − z_j)                  (5.5)
+    # η_j = η for the Gaussian model; for the distribution-free models η_j = η max(1, T⁻¹(z_j))
+    # (a relative error in the margin: their quantiles reach hundreds of σ at small risks, where
+    # an absolute η would need ~10× the pieces for a risk error below 1e-9; relative, the
+    # error in risk units stays ≤ η/2, since |T'(z)| z ≤ 1/2 for both)
+    relative = model is not GAUSSIAN
     while knots[-1] < max_delta:
         zj = knots[-1]
-        h = math.sqrt(8.0 * accuracy / float(quantile_hessian(zj)))
+        eta = accuracy * max(1.0, float(model.quantile(zj))) if relative else accuracy
+        h = math.sqrt(8.0 * eta / float(model.quantile_hessian(zj)))
         nxt = zj + h
         if nxt >= max_delta or max_delta - nxt <= 1e-15:
             nxt = max_delta
+        if kinks and zj < kinks[0] <= nxt:
+            nxt = kinks.pop(0)
         knots.append(nxt)
     z = np.array(knots)
-    f = quantile(z)
+    f = model.quantile(z)
     slopes = np.diff(f) / np.diff(z)
     intercepts = f[:-1] - slopes * z[:-1] + _PWA_MARGIN
     for arr in (slopes, intercepts, z):
         arr.setflags(write=False)
-    return PWAQuantile(slopes, intercepts, z, float(accuracy), float(delta_lb), float(max_delta))
+    return PWAQuantile(slopes, intercepts, z, float(accuracy), float(delta_lb), float(max_delta), model)
 
 
-def pwa_quantile(accuracy: float = 1e-3, n_rows: int = 1, max_delta: float = 0.5) -> PWAQuantile:
-    r"""Piecewise-affine over-approximation of Φ⁻¹(1 − δ) (Alg. 5, sreachtools.md §3.1).
+def pwa_quantile(accuracy: float = 1e-3, n_rows: int = 1, max_delta: float = 0.5,
+                 risk_model=None) -> PWAQuantile:
+    r"""Piecewise-affine over-approximation of Φ⁻¹(1 − δ) (Alg. 5, sreachtools.md §3.1), or of
+    the quantile T⁻¹ of another risk model (:mod:`.risk_models`; convex on the same domain).
 
     Parameters
     ----------
@@ -202,6 +220,9 @@ def pwa_quantile(accuracy: float = 1e-3, n_rows: int = 1, max_delta: float = 0.5
         1 − accuracy / 10 (SReachTools' convention).
     max_delta : float
         Right end of the domain, in (δ_lb, 0.5] (convexity of Φ⁻¹(1 − ·) needs ≤ 0.5).
+    risk_model : {"gaussian", "moment", "unimodal"} or RiskModel, optional
+        Whose quantile (default Gaussian). The knots of the unimodal model include its kink
+        δ = 1/6.
 
     Returns
     -------
@@ -224,13 +245,30 @@ def pwa_quantile(accuracy: float = 1e-3, n_rows: int = 1, max_delta: float = 0.5
     max_delta = float(max_delta)
     if not 0 < max_delta <= 0.5:
         raise ValueError(f"max_delta: expected a value in (0, 0.5], got {max_delta!r}")
-    return _pwa_knots(accuracy, int(n_rows), max_delta)
+    return _pwa_knots(accuracy, int(n_rows), max_delta, GAUSSIAN if risk_model is None else get_risk_model(risk_model))
 
 
 
 # ============================================================================================
 # risks: exact Gaussian tails, PWA-consistent a-posteriori allocations, Boole
 # ============================================================================================
+def tail_risk(margin, sigma, det_tol: float = 0.0, risk_model: Optional[RiskModel] = None):
+    r"""Per-row risks T(margin_i/σ_i) of a risk model (:mod:`.risk_models`; the Gaussian model's
+    is the exact :func:`gaussian_tail`). Rows with σ_i = 0 are deterministic: 0 when
+    margin ≥ −det_tol, else 1."""
+    model = model_of(risk_model)
+    if model is GAUSSIAN:
+        return gaussian_tail(margin, sigma, det_tol)
+    margin = np.asarray(margin, dtype=float)
+    sigma = np.asarray(sigma, dtype=float)
+    pos = sigma > 0
+    out = np.where(margin >= -det_tol, 0.0, 1.0)
+    if pos.any():
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+            out[pos] = model.tail(margin[pos] / sigma[pos])
+    return out
+
+
 def gaussian_tail(margin, sigma, det_tol: float = 0.0):
     r"""Exact P{g_iᵀX > h_i} = 1 − Φ(margin_i / σ_i) per row, margin = h − gᵀμ.
 
@@ -267,7 +305,7 @@ def pwa_risk(margin, sigma, pwa: PWAQuantile, det_tol: float = 0.0):
         with np.errstate(over="ignore"):  # a z-score beyond float64 is ±inf (see below)
             z = margin[pos] / sigma[pos]
         d = np.atleast_1d(pwa.inverse(z))
-        exact = ndtr(-z)
+        exact = ndtr(-z) if pwa.model is GAUSSIAN else pwa.model.tail(z)
         out[pos] = np.where(np.isfinite(d), np.maximum(d, exact), exact)
     return out
 
@@ -353,8 +391,9 @@ def affine_moments(problem, x0, controller, sigmas=None):
     }
 
 
-def boole_risk(problem, x0, controller, sigmas=None) -> BooleRisk:
-    r"""Exact Boole risk of a plan from x0: Σ_i (1 − Φ((h_i − g_iᵀμ_X)/σ_i)) (+ input rows).
+def boole_risk(problem, x0, controller, sigmas=None, risk_model=None) -> BooleRisk:
+    r"""Exact Boole risk of a plan from x0: Σ_i (1 − Φ((h_i − g_iᵀμ_X)/σ_i)) (+ input rows), or
+    Σ_i T(z_i) of another risk model (``risk_model``, :mod:`.risk_models`).
 
     This is the function the shields call every step (risk-budget tracking): for an open-loop
     plan it costs two small matrix–vector products (σ_i are cached per problem).
@@ -374,13 +413,13 @@ def boole_risk(problem, x0, controller, sigmas=None) -> BooleRisk:
         for the saturated closed loop (input violations counted as failures).
     """
     mom = affine_moments(problem, x0, controller, sigmas)
-    state = gaussian_tail(mom["state_margin"], mom["state_sigma"])
-    inp = gaussian_tail(mom["input_margin"], mom["input_sigma"], det_tol=INPUT_TOL)
+    state = tail_risk(mom["state_margin"], mom["state_sigma"], risk_model=risk_model)
+    inp = tail_risk(mom["input_margin"], mom["input_sigma"], det_tol=INPUT_TOL, risk_model=risk_model)
     return BooleRisk(state, inp, mom["state_margin"], mom["state_sigma"])
 
 
 
-def open_loop_risk(problem, x0, U) -> float:
+def open_loop_risk(problem, x0, U, risk_model=None) -> float:
     r"""``boole_risk(problem, x0, U).total`` for an open-loop U, without the intermediate
     objects (the shields evaluate it several times per step): Σ_i (1 − Φ(margin_i/σ_i)) over
     the tube rows plus the number of input rows with p_jᵀU > q_j + tolerance (deterministic)."""
@@ -388,7 +427,7 @@ def open_loop_risk(problem, x0, U) -> float:
     U = np.asarray(U, dtype=float).reshape(-1)
     if U.size != data.m * data.N:
         raise ValueError(f"controller: expected {data.m * data.N} inputs, got {U.size}")
-    state = float(np.sum(gaussian_tail(data.open_loop_margins(x0, U), data.sigma_open)))
+    state = float(np.sum(tail_risk(data.open_loop_margins(x0, U), data.sigma_open, risk_model=risk_model)))
     if data.P.shape[0] == 0:
         return state
     return state + float(np.count_nonzero(data.q - data.P @ U < -INPUT_TOL))
@@ -418,7 +457,7 @@ def _opposite_pairs(data):
     return data.memo("opposite-row-pairs", build)
 
 
-def open_loop_risk_lower_bound(problem, x0) -> float:
+def open_loop_risk_lower_bound(problem, x0, risk_model=None) -> float:
     r"""A lower bound of Σ_i P{row i violated} over every open-loop U ∈ 𝒰^N from x0 (exact
     tails), computed without an LP — used to skip the LP (5.15) when its Boole bound must be
     trivial (Σ > 1, certificate 0 whatever U).
@@ -426,7 +465,9 @@ def open_loop_risk_lower_bound(problem, x0) -> float:
     Rows g_i and g_j = −c g_i (c > 0) of the same time (the faces of a box) have margins with
     W = margin_i + margin_j / c independent of U (the width of the slab) and σ_j = c σ_i, so
     their risks sum to at least 2(1 − Φ(W / 2σ_i)) (the sum of two Gaussian tails with a fixed
-    total standardised margin is least at equal margins). A row in no pair contributes 1 − Φ(M_i/σ_i) with M_i its largest margin
+    total standardised margin is least at equal margins; the same holds for every risk model
+    of :mod:`.risk_models` — but their bounds are not convex below z = 1/√3, so for them the
+    pairs are left out, which keeps the result a lower bound). A row in no pair contributes 1 − Φ(M_i/σ_i) with M_i its largest margin
     over the input box (interval arithmetic; 0 when 𝒰 is not a bounded box).
     """
     data = as_data(problem)
@@ -439,10 +480,11 @@ def open_loop_risk_lower_bound(problem, x0) -> float:
     if i.size:
         W = base[i] + base[j] / c  # g_j = −c g_i: margin_i + margin_j / c is independent of U
         ok = s_pair > 0
-        total += float(np.sum(2.0 * ndtr(-W[ok] / (2.0 * s_pair[ok]))))
+        if model_of(risk_model) is GAUSSIAN:
+            total += float(np.sum(2.0 * ndtr(-W[ok] / (2.0 * s_pair[ok]))))
         total += float(np.sum(W[~ok] < 0))  # deterministic pairs: both hold only if W >= 0
     if rows.size:
-        total += float(np.sum(gaussian_tail(base[rows] + box_gain, s_single)))
+        total += float(np.sum(tail_risk(base[rows] + box_gain, s_single, risk_model=risk_model)))
     return total
 
 
@@ -891,6 +933,8 @@ class ChanceOpenLP(ChanceLP):
     x0_variable, budget_row, form : see :class:`ChanceLP`
     max_delta : float
         Upper end of each δ_i's domain (≤ 0.5).
+    risk_model : {"gaussian", "moment", "unimodal"} or RiskModel, optional
+        Whose quantile the PWA pieces over-approximate (default Gaussian, :mod:`.risk_models`).
     rows : ChanceRows, optional
         A (screened or mapped) version of the open-loop rows to use instead.
     extra_cols, extra_rows : see :class:`ChanceLP`
@@ -898,10 +942,10 @@ class ChanceOpenLP(ChanceLP):
 
     def __init__(self, problem, pwa_accuracy: float = 1e-3, *, x0_variable: bool = False,
                  budget_row: bool = False, max_delta: float = 0.5, form: str = "lambda", rows=None,
-                 extra_cols: int = 0, extra_rows=()):
+                 extra_cols: int = 0, extra_rows=(), risk_model=None):
         data = as_data(problem)
         self.data = data
-        pwa = pwa_quantile(pwa_accuracy, max(data.L, 1), max_delta)
+        pwa = pwa_quantile(pwa_accuracy, max(data.L, 1), max_delta, risk_model)
         if rows is None:
             rows = ChanceRows.open_loop(data, x0_variable=x0_variable)
         extra_rows = list(extra_rows)

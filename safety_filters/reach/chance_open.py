@@ -32,6 +32,7 @@ from sreach_gym.models.highs import SolveStatus, check_time_limit
 from sreach_gym.models.validation import as_vector, check_probability
 
 from .chance import ChanceOpenLP, as_data, boole_risk, open_loop_risk_lower_bound
+from .risk_models import GAUSSIAN, resolve_risk_model
 from .result import PointResult, Status, outside_initial_set
 
 __all__ = ["solve", "ChanceOpenModel", "get_model", "clear_cache", "check_pwa_accuracy", "reference_state"]
@@ -56,9 +57,10 @@ class ChanceOpenModel:
         Seconds spent assembling the LP and passing it to HiGHS.
     """
 
-    def __init__(self, problem, pwa_accuracy: float, form: str = "lambda", time_limit: Optional[float] = None):
+    def __init__(self, problem, pwa_accuracy: float, form: str = "lambda", time_limit: Optional[float] = None,
+                 risk_model=None):
         t0 = time.perf_counter()
-        self.builder = ChanceOpenLP(problem, pwa_accuracy, form=form)
+        self.builder = ChanceOpenLP(problem, pwa_accuracy, form=form, risk_model=risk_model)
         self.lp = self.builder.model(time_limit=time_limit)
         self._rows = np.arange(self.builder.rows_tube.start, self.builder.rows_tube.stop)
         # every solve starts from the optimal basis at a reference state (the Chebyshev centre
@@ -90,13 +92,15 @@ def reference_state(problem) -> np.ndarray:
     return np.zeros(data.n)
 
 
-def get_model(problem, pwa_accuracy: float = 1e-3, form: str = "lambda", time_limit: Optional[float] = None):
+def get_model(problem, pwa_accuracy: float = 1e-3, form: str = "lambda", time_limit: Optional[float] = None,
+              risk_model=None):
     """(model, cache_hit): the :class:`ChanceOpenModel` kept with ``problem.compile()``
-    (``time_limit`` bounds its reference solve when it is built)."""
+    (``time_limit`` bounds its reference solve when it is built), one per risk model."""
     data = as_data(problem)
-    key = ("chance-open-model", float(pwa_accuracy), form)
+    model = GAUSSIAN if risk_model is None else risk_model
+    key = ("chance-open-model", float(pwa_accuracy), form) + (() if model is GAUSSIAN else (model.name,))
     hit = data.has(key)
-    return data.memo(key, lambda: ChanceOpenModel(data, pwa_accuracy, form, time_limit)), hit
+    return data.memo(key, lambda: ChanceOpenModel(data, pwa_accuracy, form, time_limit, model)), hit
 
 
 def clear_cache(problem) -> None:
@@ -105,17 +109,26 @@ def clear_cache(problem) -> None:
 
 
 def solve(problem, x0, *, pwa_accuracy: float = 1e-3, time_limit: Optional[float] = None,
-          rng=None, verbose: bool = False) -> PointResult:
+          risk_model=None, rng=None, verbose: bool = False) -> PointResult:
     r"""Chance-open point synthesis: the LP (5.15) solved with HiGHS.
 
     Parameters
     ----------
     problem : ReachProblem
-        Gaussian disturbance required (any disturbance matrix F; W enters through E).
+        A disturbance with a finite covariance (any disturbance matrix F; W enters through E).
+        Gaussian: the certificate is the Gaussian one. Any other law: a distribution-free
+        risk model (below).
     x0 : (n,) array
         Initial state.
     pwa_accuracy : float
         Over-approximation error η of Φ⁻¹(1 − ·) (Alg. 5); default 1e-3.
+    risk_model : {"gaussian", "moment", "unimodal"}, optional
+        The bound on each row's tail (:mod:`~safety_filters.reach.risk_models`): default the
+        tightest valid one for the disturbance (Gaussian for a Gaussian, unimodal
+        (Vysochanskij–Petunin) when every linear functional of the law is unimodal, moment
+        (Cantelli) otherwise). The LP (5.15) then uses that model's quantile T⁻¹(δ) in place
+        of Φ⁻¹(1 − δ); ``"gaussian"`` on a non-Gaussian law warns
+        (:class:`~safety_filters.reach.risk_models.ModelMismatchWarning`).
     time_limit : float, optional
         Seconds for HiGHS (default :data:`~sreach_gym.models.highs.DEFAULT_TIME_LIMIT`);
         reaching it gives status ``time-limit`` and probability 0.
@@ -131,7 +144,7 @@ def solve(problem, x0, *, pwa_accuracy: float = 1e-3, time_limit: Optional[float
         the open loop U* (M = 0); ``risk_allocation`` = those δ_i. ``extra``:
         ``lp_bound`` (1 − the LP objective), ``boole_exact`` (1 − Σ exact Gaussian tails of
         U*, ≥ the bound), ``cache_hit``, ``build_time``, ``simplex_iterations``,
-        ``n_pwa_pieces``, ``delta_lb``. An infeasible LP (some row cannot be met with risk
+        ``n_pwa_pieces``, ``delta_lb``, ``risk_model`` (its name). An infeasible LP (some row cannot be met with risk
         ≤ 0.5) gives status ``infeasible`` and probability 0 (SReachTools: −1 → 0); solver
         errors give ``solver-failed`` and probability 0 — never an exception from the solver.
     """
@@ -139,23 +152,24 @@ def solve(problem, x0, *, pwa_accuracy: float = 1e-3, time_limit: Optional[float
     x0 = as_vector(x0, "x0", dim=problem.state_dim)
     pwa_accuracy = check_pwa_accuracy(pwa_accuracy)
     time_limit = check_time_limit(time_limit)
-    data = as_data(problem).require_gaussian("chance-constrained methods")
+    data = as_data(problem)
+    rmodel = resolve_risk_model(data.problem.system.disturbance, risk_model, what=METHOD)
     out = outside_initial_set(METHOD, problem, x0, t0)
     if out is not None:
         return out
-    extra = {}
-    lower = open_loop_risk_lower_bound(data, x0)
+    extra = {"risk_model": rmodel.name}
+    lower = open_loop_risk_lower_bound(data, x0, rmodel)
     if lower > 1.0:  # every open-loop U has a Boole risk sum > 1: certificate 0, no LP needed
         mid = 0.5 * (data.input_lower + data.input_upper)
         U = np.where(np.isfinite(mid), mid, 0.0)
         ctrl = AffineController.open_loop(U, data.m, data.p) if data.m else AffineController(None, np.zeros(0), 0, data.p)
         return PointResult.solved(
             METHOD, problem, x0, 0.0, ctrl, t0, is_lower_bound=True,
-            extra={"risk_lower_bound": lower, "boole_exact": boole_risk(data, x0, U).certificate},
+            extra={**extra, "risk_lower_bound": lower, "boole_exact": boole_risk(data, x0, U, risk_model=rmodel).certificate},
             message=f"the Boole bound is trivial for every open-loop input: the risks of the tube rows sum "
                     f"to at least {lower:.3g} > 1 (paired faces / best margins), so (5.15) is not solved")
     try:
-        model, hit = get_model(data, pwa_accuracy, time_limit=time_limit)
+        model, hit = get_model(data, pwa_accuracy, time_limit=time_limit, risk_model=rmodel)
         extra.update(cache_hit=hit, build_time=0.0 if hit else model.build_time,
                      n_pwa_pieces=model.builder.pwa.n_pieces, delta_lb=model.builder.pwa.delta_lb)
         sol = model.solve(x0, time_limit)
@@ -176,7 +190,7 @@ def solve(problem, x0, *, pwa_accuracy: float = 1e-3, time_limit: Optional[float
     # basic variables may sit 1e-9 outside their bounds: clip, then certify what is returned
     U = np.clip(builder.unpack(sol.x)["U"], data.input_lower, data.input_upper)
     bound, risk = builder.certificate(x0, U)
-    extra.update(lp_bound=1.0 - sol.objective, boole_exact=boole_risk(data, x0, U).certificate,
+    extra.update(lp_bound=1.0 - sol.objective, boole_exact=boole_risk(data, x0, U, risk_model=rmodel).certificate,
                  objective=sol.objective)
     controller = (AffineController.open_loop(U, data.m, data.p) if data.m
                   else AffineController(None, np.zeros(0), 0, data.p))

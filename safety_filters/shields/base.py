@@ -98,8 +98,27 @@ was violated), so clipping after such an event never breaks the bound (optional 
 τ). The same argument conditioned on F_t gives P{rows after t violated | F_t} ≤ b_t, the
 running certificate 1 − b_t reported in ``info["shield/certificate"]``.
 
-What it does not cover: model mismatch (other noise laws, unmodelled contacts), rows outside
-the tube (the env's reward), or anything after the horizon N.
+Risk models other than the Gaussian (``risk_model=``, :mod:`safety_filters.reach.risk_models`).
+(A1) becomes: the w_t are independent with the stated mean and covariance, of any law. R_t
+is then a sum of row *bounds* B_i = T(margin_i/σ_i) with T the one-sided Cantelli bound
+1/(1 + z²) (continued linearly below z = 1/√3, where it is ≥ the bound): B_i is the supremum
+of P{row i violated} over every law of the remaining disturbances with those moments. The
+martingale equality becomes an inequality, and it holds: fix π_t and a row i of a later time.
+For each value of w_t let Q_w be any law of the rows' remaining disturbance with its moments;
+the mixture "draw w_t, then Q_{w_t}" is again a law of the row with mean g_iᵀμ and variance
+σ_i² (the conditional mean of the remainder is 0 and its conditional variance is fixed, so
+the variances add), hence E_{w_t}[sup_Q P{row i | w_t}] ≤ sup over the mixtures ≤ B_i(t),
+i.e. E[B_i(t+1) | F_t] ≤ B_i(t); a row of time t+1 is violated with probability at most its
+own bound. So E[b_{t+1} + c_{t+1} | F_t] ≤ b_t, Y_t is a supermartingale and the bound
+P{leave the tube} ≤ b_0 follows as above, now for every law with those moments. The
+one-sided Vysochanskij–Petunin bound (unimodal laws) is *not* used here: the unimodal laws
+are not closed under such mixtures (a mixture of unimodal laws with different modes need not
+be unimodal), so the step E[B(t+1)] ≤ B(t) is not proved for it; it certifies fixed
+controllers only (``sreach_point(..., risk_model="unimodal")``). Only the chance-open shield
+takes the moment model (:attr:`Shield.risk_models`); the others refuse a non-Gaussian law.
+
+What it does not cover: model mismatch (other noise laws than the risk model's, unmodelled
+contacts), rows outside the tube (the env's reward), or anything after the horizon N.
 
 Numerics: the conservative risk (PWA ℓ⁺ ≥ Φ⁻¹(1−·), (5.2)–(5.5)) upper-bounds the exact risk
 *for the LP's own solution*, but solvers have tolerances; the exact verification makes the
@@ -120,7 +139,8 @@ import numpy as np
 from sreach_gym.models import ReachProblem
 from sreach_gym.models.highs import SolveStatus
 from sreach_gym.models.validation import as_real_array, check_probability
-from safety_filters.reach.chance import gaussian_tail
+from safety_filters.reach.chance import tail_risk
+from safety_filters.reach.risk_models import GAUSSIAN, resolve_risk_model
 
 from .step_rows import MIN_BUDGET
 from .step_rows import SOLVER_STATUS as _EXACT_STATUS
@@ -243,13 +263,22 @@ class Shield:
     """
 
     method = "base"
+    #: The risk models this shield certifies with (:mod:`safety_filters.reach.risk_models`).
+    risk_models = ("gaussian",)
 
     def __init__(self, problem: ReachProblem, alpha: float = 0.8, *, norm: str = "l2", weights=None,
                  pwa_accuracy: float = 1e-3, step_pwa_accuracy: float = 3e-2, match_tol: float = 1e-9,
-                 reset_budget: str = "alpha", step_solver: str = "auto", step_window: Optional[int] = None):
+                 reset_budget: str = "alpha", step_solver: str = "auto", step_window: Optional[int] = None,
+                 risk_model=None):
         if not isinstance(problem, ReachProblem):
             raise TypeError(f"problem: expected a ReachProblem, got {type(problem).__name__}")
-        problem.compile().require_gaussian("the shields")
+        self.risk_model = resolve_risk_model(problem.system.disturbance, risk_model, feedback_safe=True,
+                                             what="the shields")
+        if self.risk_model.name not in self.risk_models:
+            raise ValueError(
+                f"risk_model: the {self.method} shield supports {list(self.risk_models)}, got "
+                f"{self.risk_model.name!r} (the disturbance is {type(problem.system.disturbance).__name__}; "
+                "the chance-open shield certifies any law with a finite covariance by the moment model)")
         self.problem = problem
         self.alpha = check_alpha(alpha)
         if norm not in ("l2", "l1", "linf"):
@@ -375,7 +404,7 @@ class Shield:
         has them, else :meth:`Plan.exact_risk` (the same number, tested to 1e-12)."""
         rows = self.step_rows(t, plan)
         if rows is None:
-            return float(plan.exact_risk(self.data(t), x))
+            return float(plan.exact_risk(self.data(t), x, self.risk_model))
         return float(rows.risk(self._row_offset(rows, x), plan.free))
 
     def _uses_exact(self) -> bool:
@@ -438,7 +467,7 @@ class Shield:
             "shield/certificate": cert, "shield/reset_certificate": cert, "shield/budget": self.budget,
             "shield/plan_risk": risk, "shield/certified": self.certified, "shield/status": status,
             "shield/message": msg, "shield/solve_ms": 1e3 * (time.perf_counter() - t_start),
-            "shield/method": self.method,
+            "shield/method": self.method, "shield/risk_model": self.risk_model.name,
         }
 
     def check_state(self, x) -> np.ndarray:
@@ -670,10 +699,11 @@ class Shield:
                 return plan, r
         return None
 
-    @staticmethod
-    def _segment(blocks_a, blocks_b):
+    def _segment(self, blocks_a, blocks_b):
         """θ ↦ R_t on the rows (1 − θ)·a + θ·b (same σ's): the exact tails of
-        :func:`~safety_filters.reach.chance.gaussian_tail`, block by block."""
+        :func:`~safety_filters.reach.chance.gaussian_tail` (or the risk model's bounds,
+        :func:`~safety_filters.reach.chance.tail_risk`), block by block."""
+        model = self.risk_model
         parts = []
         for (ma, sa, tol), (mb, sb, _) in zip(blocks_a, blocks_b):
             if ma.shape != mb.shape or not np.array_equal(sa, sb):
@@ -682,7 +712,7 @@ class Shield:
                 parts.append((ma, mb - ma, sa, tol))
 
         def risk(theta: float) -> float:
-            return float(sum(np.sum(gaussian_tail(ma + theta * dm, sa, tol)) for ma, dm, sa, tol in parts))
+            return float(sum(np.sum(tail_risk(ma + theta * dm, sa, tol, model)) for ma, dm, sa, tol in parts))
 
         return risk
 

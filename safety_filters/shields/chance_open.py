@@ -36,11 +36,14 @@ plan is still synthesised with ``pwa_accuracy`` (1e-3).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from safety_filters.reach import chance_open as _co
 from safety_filters.reach.chance_open import reference_state
 from safety_filters.reach.chance import ChanceRows, pwa_quantile
+from safety_filters.reach.risk_models import GAUSSIAN, ModelMismatchWarning
 
 from .base import Shield
 from .plans import OpenLoopPlan
@@ -70,6 +73,7 @@ class ChanceOpenShield(Shield):
     """
 
     method = "chance-open"
+    risk_models = ("gaussian", "moment")
 
     def __init__(self, problem, alpha: float = 0.8, *, reset_plan: str = "exact", **kwargs):
         super().__init__(problem, alpha, **kwargs)
@@ -91,7 +95,7 @@ class ChanceOpenShield(Shield):
                 return OpenLoopPlan(U, self.m, t), f"exact max-safety plan, Boole risk {risk:.6g}"
         else:
             U, risk = None, np.inf
-        res = _co.solve(self.problem.tail_problem(t), x, pwa_accuracy=self.pwa_accuracy)
+        res = self._chance_open(self.problem.tail_problem(t), x)
         if not res.success:
             if U is not None:
                 return OpenLoopPlan(U, self.m, t), f"exact max-safety plan, Boole risk {risk:.6g} (LP: {res.status})"
@@ -111,17 +115,20 @@ class ChanceOpenShield(Shield):
         rows = self._rows_cache.get(t)
         if rows is None:
             data = self.data(t)
-            rows = data.memo(("shield-step-rows-open", self.window), lambda: StepRows.open_loop(data, self.window))
+            model = self.risk_model
+            key = ("shield-step-rows-open", self.window) + (() if model is GAUSSIAN else (model.name,))
+            rows = data.memo(key, lambda: StepRows.open_loop(data, self.window, model))
             self._rows_cache[t] = rows
         return rows
 
     def step_lp(self, t: int) -> StepLP:
         """The per-step LPs from time t, kept with the compiled data of the remaining horizon."""
         data = self.data(t)
-        key = ("shield-step-open", self.step_pwa_accuracy, self.norm, tuple(self.weights.tolist()))
+        key = ("shield-step-open", self.step_pwa_accuracy, self.norm, tuple(self.weights.tolist()),
+               self.risk_model.name)
 
         def build():
-            pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L, 1), 0.5)
+            pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L, 1), 0.5, self.risk_model)
             refs = []
             nominal = self.nominal()
             if nominal is not None:  # x̄_t and ū_t of the nominal plan: a reference at every t
@@ -141,14 +148,21 @@ class ChanceOpenShield(Shield):
 
         def build():
             x0 = reference_state(data)
-            res = _co.solve(self.problem, x0, pwa_accuracy=self.pwa_accuracy)
+            res = self._chance_open(self.problem, x0)
             if not res.success:
                 return None
             U = np.asarray(res.controller.d, dtype=float)
             mean = data.Abar @ x0 + data.H @ U + data.E @ data.mu_W  # (2.27)
             return np.vstack([x0, mean.reshape(data.N, data.n)]), U
 
-        return data.memo(("shield-nominal", self.pwa_accuracy), build)
+        return data.memo(("shield-nominal", self.pwa_accuracy, self.risk_model.name), build)
+
+    def _chance_open(self, problem, x):
+        """The chance-open point method (5.15) with this shield's risk model (a mismatch of the
+        model and the law was warned about when the shield was built, not at every reset)."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ModelMismatchWarning)
+            return _co.solve(problem, x, pwa_accuracy=self.pwa_accuracy, risk_model=self.risk_model)
 
     def project(self, t, x, u, budget, fallback):
         lp, offset = self.step_lp(t), self.data(t).GA @ x

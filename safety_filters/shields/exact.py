@@ -53,6 +53,61 @@ _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 from .step_rows import SOLVER_STATUS as STATUS  # noqa: E402  (the status codes, defined without numba)
 
 
+#: Risk models (:mod:`safety_filters.reach.risk_models`): 0 Gaussian Φ(−z); 1 moment (Cantelli)
+#: 1/(1 + z²); 2 unimodal (Vysochanskij–Petunin); the last two continued linearly below
+#: z = 1/√3 by their tangent there (convex everywhere, still bounds).
+_ZC = 1.0 / math.sqrt(3.0)
+_CANTELLI_SLOPE = 3.0 * math.sqrt(3.0) / 8.0
+_VP_SLOPE = math.sqrt(3.0) / 2.0
+
+
+@njit(cache=True, nogil=True)
+def _tail(z, model):
+    """T(z) of the risk model: the bound on a standardised row's violation probability that
+    risks account (1 for z ≤ 0 for the distribution-free models)."""
+    if model == 0:
+        return 0.5 * math.erfc(z * _SQRT1_2)
+    if z <= 0.0:
+        return 1.0
+    u = 1.0 + z * z
+    if model == 1:
+        return 1.0 / u
+    if z * z >= 5.0 / 3.0:
+        return 4.0 / (9.0 * u)
+    return 4.0 / (3.0 * u) - 1.0 / 3.0
+
+
+@njit(cache=True, nogil=True)
+def _tail_convex(z, model):
+    """The solvers' convex surrogate of :func:`_tail` (≥ it; the tangent at 1/√3 continued
+    linearly below it for the distribution-free models)."""
+    if model == 0:
+        return 0.5 * math.erfc(z * _SQRT1_2)
+    if z >= _ZC:
+        u = 1.0 + z * z
+        if model == 1:
+            return 1.0 / u
+        if z * z >= 5.0 / 3.0:
+            return 4.0 / (9.0 * u)
+        return 4.0 / (3.0 * u) - 1.0 / 3.0
+    if model == 1:
+        return 0.75 - _CANTELLI_SLOPE * (z - _ZC)
+    return 2.0 / 3.0 - _VP_SLOPE * (z - _ZC)
+
+
+@njit(cache=True, nogil=True)
+def _tail_slope_curvature(z, model):
+    """(−T'(z), max(T''(z), 0)) — for the Gaussian φ(z) and z φ(z) (0 for z ≤ 0: a convex model)."""
+    if model == 0:
+        ph = math.exp(-0.5 * z * z) * _INV_SQRT_2PI
+        return ph, (z * ph if z > 0.0 else 0.0)
+    if z >= _ZC:
+        u = 1.0 + z * z
+        k = 1.0 if model == 1 else (4.0 / 9.0 if z * z >= 5.0 / 3.0 else 4.0 / 3.0)
+        return k * 2.0 * z / (u * u), k * (6.0 * z * z - 2.0) / (u * u * u)
+    return (_CANTELLI_SLOPE if model == 1 else _VP_SLOPE), 0.0
+
+
 @njit(cache=True, nogil=True)
 def _matvec(A, d, out):
     """out = A d (plain loops: numba's np.dot costs seconds of compilation per call site)."""
@@ -90,14 +145,14 @@ def _zscores(A, c, sig, d, z):
 
 
 @njit(cache=True, nogil=True)
-def _tails(A, c, sig, tol, lo, hi, btol, d, z):
+def _tails(A, c, sig, tol, lo, hi, btol, d, z, model):
     """R(d); fills z (:func:`_zscores`)."""
     L, n = A.shape
     _zscores(A, c, sig, d, z)
     total = 0.0
     for i in range(L):
         if sig[i] > 0.0:
-            total += 0.5 * math.erfc(z[i] * _SQRT1_2)
+            total += _tail(z[i], model)
         elif z[i] < -tol[i]:
             total += 1.0
     for j in range(n):
@@ -116,7 +171,7 @@ _FAR = 8.5
 
 
 @njit(cache=True, nogil=True)
-def _tails_fast(A, c, sig, d, z):
+def _tails_fast(A, c, sig, d, z, model):
     """Σ Φ(−z_i) over the random rows with z_i ≤ :data:`_FAR` (the solver's working value of R;
     deterministic rows are not the solver's constraints: their z is set to +∞); fills z."""
     L = A.shape[0]
@@ -124,8 +179,8 @@ def _tails_fast(A, c, sig, d, z):
     total = 0.0
     for i in range(L):
         if sig[i] > 0.0:
-            if z[i] < _FAR:
-                total += 0.5 * math.erfc(z[i] * _SQRT1_2)
+            if model != 0 or z[i] < _FAR:  # (the distribution-free bounds are never negligible)
+                total += _tail_convex(z[i], model)
         else:
             z[i] = 1e300
     return total
@@ -142,15 +197,15 @@ def _check_shapes(A, c, sig, tol, lo, hi, d):
 
 
 @njit(cache=True, nogil=True)
-def risk(A, c, sig, tol, lo, hi, btol, d):
+def risk(A, c, sig, tol, lo, hi, btol, d, model):
     """The exact Boole risk R(d) (module docstring)."""
     _check_shapes(A, c, sig, tol, lo, hi, d)
     z = np.empty(A.shape[0])
-    return _tails(A, c, sig, tol, lo, hi, btol, d, z)
+    return _tails(A, c, sig, tol, lo, hi, btol, d, z, model)
 
 
 @njit(cache=True, nogil=True)
-def risk_parts(A, c, sig, tol, d):
+def risk_parts(A, c, sig, tol, d, model):
     """Per-row risks (exact tails; 0/1 for deterministic rows) — for tests and diagnostics."""
     L, n = A.shape
     out = np.empty(L)
@@ -160,14 +215,14 @@ def risk_parts(A, c, sig, tol, d):
             s += A[i, j] * d[j]
         mg = c[i] - s
         if sig[i] > 0.0:
-            out[i] = 0.5 * math.erfc(mg / sig[i] * _SQRT1_2)
+            out[i] = _tail(mg / sig[i], model)
         else:
             out[i] = 1.0 if mg < -tol[i] else 0.0
     return out
 
 
 @njit(cache=True, nogil=True)
-def _grad_hess(A, sig, z, g, H, want_h, far=38.0):
+def _grad_hess(A, sig, z, g, H, want_h, model, far=38.0):
     """g = ∇R = Σ φ(z_i)/σ_i a_i and H = ∇²R = Σ max(z_i, 0) φ(z_i)/σ_i² a_i a_iᵀ (random rows;
     z clamped at 0: a convex model; rows beyond ``far`` left out)."""
     L, n = A.shape
@@ -177,12 +232,11 @@ def _grad_hess(A, sig, z, g, H, want_h, far=38.0):
         if sig[i] <= 0.0:
             continue
         zi = z[i]
-        if zi > far:  # φ(z) negligible (or underflows): the row contributes nothing
+        if model == 0 and zi > far:  # φ(z) negligible (or underflows): the row contributes nothing
             continue
-        ph = math.exp(-0.5 * zi * zi) * _INV_SQRT_2PI
+        ph, hh = _tail_slope_curvature(zi, model)
         wg[i] = ph / sig[i]
-        if zi > 0.0:
-            wh[i] = zi * ph / (sig[i] * sig[i])
+        wh[i] = hh / (sig[i] * sig[i])
     for j in range(n):
         g[j] = 0.0
     for i in range(L):
@@ -260,11 +314,17 @@ def _log_phi(z):
 
 
 @njit(cache=True, nogil=True)
-def _value(A, c, sig, tol, lo, hi, d, z, logsafe):
+def _value(A, c, sig, tol, lo, hi, d, z, logsafe, model):
     """The descent's objective at d: R(d), or the log-safety Σ −log Φ(z_i) over the random rows
     (convex everywhere, ≥ R, nonvanishing gradient where rows are violated); fills z."""
     if not logsafe:
-        return _tails(A, c, sig, tol, lo, hi, 0.0, d, z)
+        if model == 0:
+            return _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model)
+        total = _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model)  # fills z; the deterministic parts
+        for i in range(A.shape[0]):  # the random rows on the convex surrogate instead
+            if sig[i] > 0.0:
+                total += _tail_convex(z[i], model) - _tail(z[i], model)
+        return total
     L, n = A.shape
     total = 0.0
     for i in range(L):
@@ -308,14 +368,14 @@ def _grad_hess_log(A, sig, z, g, H):
 
 @njit(cache=True, nogil=True)
 def _descend(A, c, sig, tol, lo, hi, d, m, dhat, rho, maxit, z, zt, g, H, C, free, step, trial, rhs, y, logsafe,
-             target=-1.0):
+             model, target=-1.0):
     """Projected Newton on V(d) + ½ρ Σ_{j≥m} (d_j − d̂_j)² over d[m:] in the box (d[:m] kept),
     in place, V = R or the log-safety (:func:`_value`); returns (V(d), iterations); stops as
     soon as V ≤ ``target`` (when given). Bounds the gradient pushes against within ε take a
     scaled gradient step (Bertsekas' two-metric projection), the others a Newton step; an
     Armijo search along the projection arc."""
     L, n = A.shape
-    V = _value(A, c, sig, tol, lo, hi, d, z, logsafe)
+    V = _value(A, c, sig, tol, lo, hi, d, z, logsafe, model)
     if V <= target:
         return V, 0
     obj = V
@@ -327,7 +387,7 @@ def _descend(A, c, sig, tol, lo, hi, d, m, dhat, rho, maxit, z, zt, g, H, C, fre
         if logsafe:
             _grad_hess_log(A, sig, z, g, H)
         else:
-            _grad_hess(A, sig, z, g, H, True)
+            _grad_hess(A, sig, z, g, H, True, model)
         for j in range(m, n):
             g[j] += rho * (d[j] - dhat[j])
             H[j, j] += rho
@@ -368,7 +428,7 @@ def _descend(A, c, sig, tol, lo, hi, d, m, dhat, rho, maxit, z, zt, g, H, C, fre
             for j in range(n):
                 trial[j] = d[j] + alpha * step[j]
             _clip(trial, lo, hi)
-            Vt = _value(A, c, sig, tol, lo, hi, trial, zt, logsafe)
+            Vt = _value(A, c, sig, tol, lo, hi, trial, zt, logsafe, model)
             ot = Vt
             for j in range(m, n):
                 ot += 0.5 * rho * (trial[j] - dhat[j]) ** 2
@@ -401,7 +461,7 @@ def _objective(q, rbar, eps, R, d):
 
 
 @njit(cache=True, nogil=True)
-def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit):
+def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit, model):
     r"""(status, d, R(d), iterations): the plan closest to the proposal r in its first input
     among plans with R ≤ b (module docstring), from the fallback's free part ``d_fb``.
 
@@ -474,10 +534,10 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit):
     wdet = np.empty(ndet)
     allidx = np.arange(n)
     zl, zu = np.zeros(n), np.zeros(n)
-    R = _tails_fast(A, c, sig, d, z)
+    R = _tails_fast(A, c, sig, d, z, model)
     s0 = max(bt - R, 1e-3 * b) if row else 1.0
     # scale the initial duals to the objective: a unit of risk costs about |∇F|/|∇R|
-    _grad_hess(A, sig, z, gR, HR, True, _FAR)
+    _grad_hess(A, sig, z, gR, HR, True, model, _FAR)
     gfn, grn = 0.0, 0.0
     for j in range(n):
         gfn += (q[j] * (d[j] - rbar[j])) ** 2
@@ -511,7 +571,7 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit):
     it = 0
     for it in range(maxit):
         if it > 0:
-            _grad_hess(A, sig, z, gR, HR, True, _FAR)
+            _grad_hess(A, sig, z, gR, HR, True, model, _FAR)
         # residuals: the risk row's, the deterministic rows' (a·d − c + s), complementarity
         rp = R - bt + s0 if row else 0.0
         mu_avg = lam0 * s0 if row else 0.0
@@ -635,7 +695,7 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit):
         for _ls in range(20):
             for j in range(n):
                 trial[j] = d[j] + ap * dd[j]
-            Rt = _tails_fast(A, c, sig, trial, zt)
+            Rt = _tails_fast(A, c, sig, trial, zt, model)
             if row:
                 rpt = Rt - bt + (s0 + ap * ds0)
                 if abs(rpt) <= max(abs(rp), 1e-3 * b) + (s0 + ap * ds0) or ap < 1e-8:
@@ -674,12 +734,12 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit):
         if du <= 1e-5 and (not row or R <= bt + 1e-5 * b) and it >= 1:
             status = 0
             break
-    _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial)
-    return status, d, _tails(A, c, sig, tol, lo, hi, 0.0, d, z), it + 1
+    _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, model)
+    return status, d, _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model), it + 1
 
 
 @njit(cache=True, nogil=True)
-def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial):
+def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, model):
     """The interior point's admissible neighbour (in place in d, also returned): u_t snapped to
     r when that keeps R ≤ bt (the proposal accepted exactly); otherwise, when R(d) > b, the
     point of the segment toward the fallback (R(d_fb) ≤ b; R convex along it) where R = b
@@ -714,13 +774,13 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial):
             free = np.empty(n, dtype=np.int64)
             z2 = np.empty(L)
             _descend(A, c, sig, tol, lo, hi, trial, m, trial, 0.0, np.int64(12), zt, z2, g, H, C, free, step, tr2, rhs,
-                     y, np.bool_(False), -1.0)
-        Rs = _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt)
+                     y, np.bool_(False), model, -1.0)
+        Rs = _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt, model)
         if Rs <= bt:
             for j in range(n):
                 d[j] = trial[j]
             return d
-    R = _tails(A, c, sig, tol, lo, hi, 0.0, d, z)
+    R = _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model)
     if R <= b:
         return d
     L = A.shape[0]
@@ -734,8 +794,8 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial):
         fr2 = np.empty(n, dtype=np.int64)
         z3 = np.empty(L)
         _descend(A, c, sig, tol, lo, hi, trial, m, trial, 0.0, np.int64(4), zt, z3, g2, H2, C2, fr2, st2, tr2, rh2, y2,
-                 np.bool_(False), -1.0)
-        if _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt) <= b:
+                 np.bool_(False), model, -1.0)
+        if _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt, model) <= b:
             for j in range(n):
                 d[j] = trial[j]
             return d
@@ -743,7 +803,7 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial):
     # doubled up to 4 times)
     g = np.empty(n)
     Hd = np.empty((n, n))
-    _grad_hess(A, sig, z, g, Hd, False)
+    _grad_hess(A, sig, z, g, Hd, False, model)
     gg = 0.0
     for j in range(n):
         gg += g[j] * g[j]
@@ -753,7 +813,7 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial):
             for j in range(n):
                 trial[j] = d[j] - s_ * g[j]
             _clip(trial, lo, hi)
-            if _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt) <= b:
+            if _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt, model) <= b:
                 for j in range(n):
                     d[j] = trial[j]
                 return d
@@ -761,7 +821,7 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial):
     fb = d_fb.copy()
     _clip(fb, lo, hi)
     # θ: share of the fallback; f(0) = R(d) − b > 0, f(1) ≤ 0
-    t_in, f_in = 1.0, _tails(A, c, sig, tol, lo, hi, 0.0, fb, zt) - b
+    t_in, f_in = 1.0, _tails(A, c, sig, tol, lo, hi, 0.0, fb, zt, model) - b
     if f_in > 0.0:
         return d  # the fallback itself is not admissible: nothing to pull back to
     t_out, f_out = 0.0, R - b
@@ -771,7 +831,7 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial):
         th = min(max(th, t_out + 1e-3 * (t_in - t_out)), t_in - 1e-3 * (t_in - t_out))
         for j in range(n):
             trial[j] = (1.0 - th) * d[j] + th * fb[j]
-        ft = _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt) - b
+        ft = _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt, model) - b
         if ft <= 0.0:
             t_in, f_in = th, ft
             if side == -1:
@@ -790,7 +850,7 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial):
 
 
 @njit(cache=True, nogil=True)
-def min_risk(A, c, sig, tol, lo, hi, d0, n_fixed, rho, maxit):
+def min_risk(A, c, sig, tol, lo, hi, d0, n_fixed, rho, maxit, model):
     """(d, R(d), iterations): the least exact risk over the box with the first ``n_fixed``
     entries kept at d0's (n_fixed = 0: the max-safety plan of a reset; n_fixed = m: the best
     remainder of a first input). Two phases from d0: projected Newton on the log-safety
@@ -809,17 +869,17 @@ def min_risk(A, c, sig, tol, lo, hi, d0, n_fixed, rho, maxit):
     H, C = np.empty((n, n)), np.empty((n, n))
     free = np.empty(n, dtype=np.int64)
     _, it1 = _descend(A, c, sig, tol, lo2, hi2, d, np.int64(0), d, 0.0, np.int64(15), z, zt, g, H, C, free, step, trial,
-                      rhs, y, np.bool_(True), -1.0)
+                      rhs, y, np.bool_(model == 0), model, -1.0)
     empty = np.empty(0)
-    _, d2, R2, it2 = project(A, c, sig, tol, lo2, hi2, np.int64(0), empty, empty, 1e300, d, 1.0, rho, maxit)
-    R1 = _tails(A, c, sig, tol, lo, hi, 0.0, d, z)
+    _, d2, R2, it2 = project(A, c, sig, tol, lo2, hi2, np.int64(0), empty, empty, 1e300, d, 1.0, rho, maxit, model)
+    R1 = _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model)
     if R2 <= R1:
         return d2, R2, it1 + it2
     return d, R1, it1 + it2
 
 
 @njit(cache=True, nogil=True)
-def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve):
+def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve, model):
     """One shield step's candidates in one call, cheapest first (the risks are :func:`risk`'s):
 
     1. the proposal u followed by the fallback's remainder — (1, d, R(d)) when R(d) ≤ b;
@@ -836,12 +896,12 @@ def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve)
     for j in range(m):
         d[j] = u[j]
     z = np.empty(L)
-    R = _tails(A, c, sig, tol, lo, hi, btol, d, z)
+    R = _tails(A, c, sig, tol, lo, hi, btol, d, z, model)
     if R <= b:
         return 1, d, R, 0
     if not solve:
         return 0, d, R, 0
     dfb = d_fb.copy()  # writable: one specialisation of the solver for every caller
-    status, d2, _, it = project(A, c, sig, tol, lo, hi, m, w, u, b, dfb, eps, rho, maxit)
-    R2 = _tails(A, c, sig, tol, lo, hi, btol, d2, z)
+    status, d2, _, it = project(A, c, sig, tol, lo, hi, m, w, u, b, dfb, eps, rho, maxit, model)
+    R2 = _tails(A, c, sig, tol, lo, hi, btol, d2, z, model)
     return (2 if R2 <= b else 3), d2, R2, it

@@ -105,9 +105,10 @@ class Plan:
     def controller(self, p: int):
         raise NotImplementedError
 
-    def exact_risk(self, data_t, x) -> float:
-        """R_t(π; x): exact Boole risk from x under the tail data ``data_t`` (states + inputs)."""
-        return boole_risk(data_t, x, self.controller(data_t.p)).total
+    def exact_risk(self, data_t, x, risk_model=None) -> float:
+        """R_t(π; x): exact Boole risk from x under the tail data ``data_t`` (states + inputs),
+        or the bound of another risk model (:mod:`safety_filters.reach.risk_models`)."""
+        return boole_risk(data_t, x, self.controller(data_t.p), risk_model=risk_model).total
 
     def risk_blocks(self, data_t, x):
         """The rows behind :meth:`exact_risk` as blocks (margin, σ, tolerance of the σ = 0 rows):
@@ -176,8 +177,8 @@ class OpenLoopPlan(Plan):
     def controller(self, p: int) -> AffineController:
         return AffineController.open_loop(self.U, self.m, p)
 
-    def exact_risk(self, data_t, x) -> float:
-        return open_loop_risk(data_t, x, self.U)  # open loop: input rows are deterministic
+    def exact_risk(self, data_t, x, risk_model=None) -> float:
+        return open_loop_risk(data_t, x, self.U, risk_model)  # open loop: input rows are deterministic
 
     def risk_blocks(self, data_t, x):
         return [(data_t.open_loop_margins(x, self.U), data_t.sigma_open, 0.0),
@@ -281,8 +282,8 @@ class AffinePlan(Plan):
             object.__setattr__(self, "_sigmas", sig)
         return sig[1]
 
-    def exact_risk(self, data_t, x) -> float:
-        return boole_risk(data_t, x, self, self._gain_sigmas(data_t)).total
+    def exact_risk(self, data_t, x, risk_model=None) -> float:
+        return boole_risk(data_t, x, self, self._gain_sigmas(data_t), risk_model).total
 
     def risk_blocks(self, data_t, x):
         return _moment_blocks(affine_moments(data_t, x, self, self._gain_sigmas(data_t)))

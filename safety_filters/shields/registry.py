@@ -84,6 +84,8 @@ def choose_method(env, alpha: float, n_starts: int = 8) -> Tuple[str, Dict[str, 
         return "chance-open", {}
     problem = env.unwrapped.problem
     data = problem.compile()
+    if not data.is_gaussian:  # the moment model: only the chance-open shield certifies with it
+        return "chance-open", {"risk model": "moment (non-Gaussian disturbance)"}
 
     def decide():
         from safety_filters.reach import chance_open

@@ -47,7 +47,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from sreach_gym.models.highs import SolveStatus
-from safety_filters.reach.chance import ChanceLP, ChanceRows, LinearRows, PWAQuantile, gaussian_tail, pwa_risk
+from safety_filters.reach.chance import ChanceLP, ChanceRows, LinearRows, PWAQuantile, pwa_risk, tail_risk
 
 __all__ = ["StepLP", "norm_rows", "L2_DIRECTIONS", "RISK_TIE_BREAK"]
 
@@ -201,7 +201,7 @@ class StepLP:
         rows = self.lp.rows
         margin = rows.rhs - (0.0 if offset is None else np.asarray(offset, float)) - rows.coeffs @ np.asarray(d, float)
         return (float(np.sum(pwa_risk(margin, rows.sigma, self.lp.pwa))),
-                float(np.sum(gaussian_tail(margin, rows.sigma))))
+                float(np.sum(tail_risk(margin, rows.sigma, risk_model=self.lp.pwa.model))))
 
     def relaxed_budget(self, offset, budget, fallback_d) -> float:
         """b + (conservative − exact risk of the fallback on these rows): the budget in the LP's

@@ -34,6 +34,7 @@ from typing import Optional
 import numpy as np
 
 from safety_filters.reach.chance import INPUT_TOL, ChanceRows
+from safety_filters.reach.risk_models import model_of
 
 __all__ = ["StepRows", "RISK_TIE_BREAK", "SOLVER_ITERATIONS", "SOLVER_STATUS", "kernels"]
 
@@ -95,23 +96,32 @@ class StepRows:
     window : int, optional
         Entries of d the step problems optimise (the rest kept from the start point); all by
         default.
+    risk_model : RiskModel, optional
+        Whose per-row bound the risks sum (:mod:`safety_filters.reach.risk_models`; default
+        Gaussian: exact tails). The distribution-free models are never negligible far out, so
+        their window problems keep every row (no screening).
     """
 
     __slots__ = ("A", "X", "rhs", "sigma", "tol", "lo", "hi", "m", "n_d", "window", "A_w", "A_rest", "lo_w",
-                 "hi_w", "_zeros", "_gain", "_pos")
+                 "hi_w", "_zeros", "_gain", "_pos", "model", "risk_model")
 
     def __init__(self, rows: ChanceRows, x_coeffs, d_lower, d_upper, m: int, row_tol=None,
-                 window: Optional[int] = None):
-        self._init(_dense(rows.coeffs), x_coeffs, rows.rhs, rows.sigma, d_lower, d_upper, m, row_tol, window)
+                 window: Optional[int] = None, risk_model=None):
+        self._init(_dense(rows.coeffs), x_coeffs, rows.rhs, rows.sigma, d_lower, d_upper, m, row_tol, window,
+                   risk_model)
 
     @classmethod
-    def from_arrays(cls, A, X, rhs, sigma, d_lower, d_upper, m: int, row_tol=None, window=None) -> "StepRows":
+    def from_arrays(cls, A, X, rhs, sigma, d_lower, d_upper, m: int, row_tol=None, window=None,
+                    risk_model=None) -> "StepRows":
         """The rows from dense arrays (coefficients A of d, X of x, right-hand sides, σ's)."""
         self = object.__new__(cls)
-        self._init(np.ascontiguousarray(A, dtype=float), X, rhs, sigma, d_lower, d_upper, m, row_tol, window)
+        self._init(np.ascontiguousarray(A, dtype=float), X, rhs, sigma, d_lower, d_upper, m, row_tol, window,
+                   risk_model)
         return self
 
-    def _init(self, A, x_coeffs, rhs, sigma, d_lower, d_upper, m, row_tol, window):
+    def _init(self, A, x_coeffs, rhs, sigma, d_lower, d_upper, m, row_tol, window, risk_model=None):
+        self.risk_model = model_of(risk_model)
+        self.model = np.int64(self.risk_model.code)
         self.A = np.array(A, dtype=float, order="C")
         self.X = np.array(_dense(x_coeffs), order="C")
         self.rhs = np.array(rhs, dtype=float)
@@ -141,12 +151,13 @@ class StepRows:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def open_loop(cls, data, window=None) -> "StepRows":
+    def open_loop(cls, data, window=None, risk_model=None) -> "StepRows":
         """The tube rows of open-loop plans from the tail data ``data`` (``problem.compile().tail(t)``)."""
-        return cls(ChanceRows.open_loop(data), data.GA, data.input_lower, data.input_upper, data.m, window=window)
+        return cls(ChanceRows.open_loop(data), data.GA, data.input_lower, data.input_upper, data.m, window=window,
+                   risk_model=risk_model)
 
     @classmethod
-    def fixed_gain(cls, data, M, window=None) -> "StepRows":
+    def fixed_gain(cls, data, M, window=None, risk_model=None) -> "StepRows":
         """Tube and input rows of affine plans with the gain M fixed (u_t boxed, the rest free)."""
         rows = ChanceRows.fixed_gain(data, M)
         n_u = rows.n_rows - data.L
@@ -154,7 +165,7 @@ class StepRows:
         tol = np.concatenate([np.zeros(data.L), np.full(n_u, INPUT_TOL)])
         lo, hi = np.full(data.m * data.N, -np.inf), np.full(data.m * data.N, np.inf)
         lo[: data.m], hi[: data.m] = data.input_lower[: data.m], data.input_upper[: data.m]
-        return cls(rows, X, lo, hi, data.m, row_tol=tol, window=window)
+        return cls(rows, X, lo, hi, data.m, row_tol=tol, window=window, risk_model=risk_model)
 
     # ------------------------------------------------------------------ the step
     def offset(self, x) -> np.ndarray:
@@ -163,7 +174,7 @@ class StepRows:
 
     def risk(self, c, d) -> float:
         """The exact Boole risk of the plan with free part d (module docstring)."""
-        return kernels().risk(self.A, c, self.sigma, self.tol, self.lo, self.hi, INPUT_TOL, d)
+        return kernels().risk(self.A, c, self.sigma, self.tol, self.lo, self.hi, INPUT_TOL, d, self.model)
 
     def margins(self, c, d) -> np.ndarray:
         """Per-row margins c − A d."""
@@ -188,12 +199,12 @@ class StepRows:
         # stays above SCREEN_SIGMAS standard deviations there (tail < 1e-23) — the window's
         # problem without them is the same to within that (its candidate is verified on all rows)
         worst = cw - self._gain
-        keep = np.where(self._pos, worst < SCREEN_SIGMAS * sig, worst < 0.0)
+        keep = np.where(self._pos, (worst < SCREEN_SIGMAS * sig) | (self.model != 0), worst < 0.0)
         if not keep.all():
             A, sig, tol, cw = A[keep], sig[keep], tol[keep], cw[keep]
         status, dw, _, _ = kernels().project(A, cw, sig, tol, self.lo_w, self.hi_w, self.m, weights,
                                          r, budget, np.array(d_start[:k]), RISK_TIE_BREAK * eps_scale,
-                                         1e-8 * eps_scale, SOLVER_ITERATIONS)
+                                         1e-8 * eps_scale, SOLVER_ITERATIONS, self.model)
         if k == self.n_d:
             return status, dw
         return status, np.concatenate([dw, d_start[k:]])
@@ -206,7 +217,7 @@ class StepRows:
         if k == self.n_d:
             code, d, R, _ = kernels().step(self.A, c, self.sigma, self.tol, self.lo, self.hi, INPUT_TOL, self.m, weights,
                                        u, d_fb, budget, RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale,
-                                       SOLVER_ITERATIONS, solve)
+                                       SOLVER_ITERATIONS, solve, self.model)
             return code, d, R
         d = d_fb.copy()
         d[: self.m] = u
@@ -227,6 +238,6 @@ class StepRows:
         k = self.window
         cw = self._window(c, d_start)
         dw, _, _ = kernels().min_risk(self.A_w, cw, self.sigma, self.tol, self.lo_w, self.hi_w,
-                                      np.array(d_start[:k], dtype=float), int(n_fixed), 0.0, int(maxit))
+                                      np.array(d_start[:k], dtype=float), int(n_fixed), 0.0, int(maxit), self.model)
         d = dw if k == self.n_d else np.concatenate([dw, d_start[k:]])
         return d, self.risk(c, d)

@@ -187,6 +187,12 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         State coordinates drawn by :meth:`render` (default: the class's ``plot_dims``).
     axis_labels : pair of str, optional
     render_size : (width, height) in pixels
+    disturbance : RandomVector, optional
+        A law for w_t of the problem's disturbance dimension (e.g. ``Laplace``, ``Uniform``,
+        ``StudentT`` — :func:`~sreach_gym.models.random_vectors.moment_matched` gives one with
+        the problem's own mean and covariance). It replaces the model's law in
+        ``env.unwrapped.problem`` (what a shield certifies, and which risk model it picks) and
+        in the sampling. Default: the problem's own (Gaussian) law.
 
     Attributes
     ----------
@@ -219,9 +225,12 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         plot_dims: Optional[Sequence[int]] = None,
         axis_labels: Optional[Sequence[str]] = None,
         render_size: Tuple[int, int] = (480, 480),
+        disturbance=None,
     ):
         if not isinstance(problem, ReachProblem):
             raise TypeError(f"problem: expected a ReachProblem, got {type(problem).__name__}")
+        if disturbance is not None:
+            problem = problem.with_disturbance(disturbance)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}"

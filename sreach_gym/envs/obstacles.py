@@ -225,6 +225,9 @@ class StochasticObstaclesEnv(ReachEnv):
         self.noise_scale = float(given.get("noise_scale", 1.0)) if scene is None else None
         self._init_obstacles()
         kwargs.setdefault("time_in_obs", True)
+        if kwargs.get("disturbance") is not None:
+            raise ValueError("disturbance: the obstacle env's laws live in its scene (the robot's and every "
+                             "obstacle's); pass scene=ObstacleScene(...) with the laws instead")
         super().__init__(self.scene.problem, **kwargs)  # the ReachEnv options
         self._check_obstacle_states(self.scene.obstacle_starts, "obstacle_starts")
         g, x0 = self.scene.goal_center, self.scene.robot_start

@@ -11,6 +11,8 @@ from .random_vectors import (
     Exponential,
     Uniform,
     Laplace,
+    StudentT,
+    moment_matched,
 )
 from .system import LinearSystem, c2d
 from .tube import TargetTube
@@ -29,6 +31,8 @@ __all__ = [
     "Exponential",
     "Uniform",
     "Laplace",
+    "StudentT",
+    "moment_matched",
     "LinearSystem",
     "c2d",
     "TargetTube",

@@ -18,7 +18,7 @@ import numpy as np
 
 from .system import LinearSystem
 from .tube import TargetTube
-from .validation import as_vector, check_finite, row_norms
+from .validation import as_vector, check_finite, psd_factor, row_norms
 
 __all__ = ["ReachProblem", "ProblemData"]
 
@@ -52,6 +52,11 @@ class ReachProblem:
         self.name = name or "reach-problem"
         self._compiled: Optional[ProblemData] = None
         self._compile_lock = threading.Lock()
+
+    def with_disturbance(self, disturbance, name: Optional[str] = None) -> "ReachProblem":
+        """The same problem with another disturbance law of the same dimension
+        (:meth:`LinearSystem.with_disturbance`)."""
+        return ReachProblem(self.system.with_disturbance(disturbance), self.tube, name or self.name)
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -149,7 +154,8 @@ def _readonly(*arrays):
 class ProblemData:
     r"""The one compiled view of a :class:`ReachProblem` that every method reads.
 
-    With X = Ā x0 + H U + E W (2.26), W ~ N(μ_W, S_W S_Wᵀ), S_W = I_N ⊗ S_w (S_w the PSD
+    With X = Ā x0 + H U + E W (2.26), W with mean μ_W and covariance S_W S_Wᵀ (Gaussian, or any
+    law with those moments), S_W = I_N ⊗ S_w (S_w the PSD
     factor of one step's covariance, p × r), the tube G X ≤ h (times 1..N, L rows) and the
     lifted input constraints P U ≤ q:
 
@@ -170,7 +176,9 @@ class ProblemData:
     input_box : (lower, upper) of 𝒰 when it is an axis-aligned box, else None
     input_lower, input_upper : (mN,) 𝒰's box tiled over the horizon (±inf when not a box)
     state_matrices, input_matrices, disturbance_matrices : A_t, B_t, F_t for t < N
-    is_gaussian : whether the disturbance is Gaussian (or absent)
+    is_gaussian : whether the disturbance is Gaussian (or absent); for any other law with a
+        finite covariance S_w is the PSD factor of its covariance (the moments the
+        distribution-free risk models use), ``has_finite_cov`` False otherwise
 
     Derived objects that depend on method options (solver models, integrators) are kept in
     :meth:`memo`, so they live exactly as long as the problem does. :meth:`tail` gives the
@@ -183,6 +191,7 @@ class ProblemData:
         N, n, m, p = problem.horizon, problem.state_dim, problem.input_dim, problem.disturbance_dim
         self.N, self.n, self.m, self.p = N, n, m, p
         self.is_gaussian = dist is None or bool(getattr(dist, "is_gaussian", False))
+        self.has_finite_cov = True  # (set False below for a law without one)
         self._disturbance_name = type(dist).__name__
         self.Abar, self.H, self.E = problem.lifted()
         self.G, self.h, self.time = problem.tube_constraints()
@@ -224,12 +233,22 @@ class ProblemData:
 
     def _disturbance_factor(self, dist):
         N, p = self.N, self.p
-        if dist is None or not self.is_gaussian:
-            S_w = np.zeros((p, 0))
-            mu_w = np.zeros(p) if dist is None else np.asarray(dist.mean, dtype=float)
-        else:
+        if dist is None:
+            S_w, mu_w = np.zeros((p, 0)), np.zeros(p)
+        elif self.is_gaussian:
             S_w = np.asarray(dist.sqrt_cov, dtype=float)
             mu_w = np.asarray(dist.mean, dtype=float)
+        else:
+            # any law with a finite covariance: the rows' standard deviations are what the
+            # distribution-free risk models need (moments only; the law's shape is not used)
+            mu_w = np.asarray(dist.mean, dtype=float)
+            with np.errstate(over="ignore", invalid="ignore"):
+                cov = np.asarray(dist.cov, dtype=float)
+            if np.all(np.isfinite(cov)) and np.all(np.isfinite(mu_w)):
+                S_w = psd_factor(cov, "disturbance", strict=False)[1]
+            else:
+                S_w = np.zeros((p, 0))
+                self.has_finite_cov = False
         self.r = S_w.shape[1]
         self.S_w = S_w
         self.S_w_pinv = np.linalg.pinv(S_w) if self.r else np.zeros((0, p))

@@ -20,6 +20,8 @@ Gaussian
     maps, independent concatenation and independent sums.
 Exponential, Uniform, Laplace
     Vectors of independent one-dimensional components (all log-concave).
+StudentT
+    Independent Student-t coordinates (heavy tails; symmetric unimodal, not log-concave).
 AffineRandomVector
     The exact law of :math:`F y + c` for any random vector :math:`y`.
 IndependentConcatenation
@@ -82,6 +84,8 @@ __all__ = [
     "Exponential",
     "Uniform",
     "Laplace",
+    "StudentT",
+    "moment_matched",
     "AffineRandomVector",
     "IndependentConcatenation",
     "IndependentSum",
@@ -201,10 +205,18 @@ class RandomVector(ABC):
         maps, products (concatenation) and convolutions (sums) — Prékopa's theorem.
     is_gaussian : bool
         Whether the law is Gaussian (then the object is a :class:`Gaussian`).
+    unimodal_functionals : bool
+        Whether every linear functional gᵀx is unimodal, by construction: the law is built by
+        affine maps, independent concatenations and independent sums from log-concave laws
+        (their linear functionals are log-concave, hence unimodal — Prékopa) and vectors of
+        independent symmetric unimodal coordinates (their sums stay symmetric unimodal —
+        Wintner; a log-concave law convolved with a unimodal one stays unimodal — Ibragimov).
+        What the ``"unimodal"`` risk model (one-sided Vysochanskij–Petunin) relies on.
     """
 
     is_log_concave: bool = False
     is_gaussian: bool = False
+    unimodal_functionals: bool = False
 
     # numpy must leave ``ndarray @ rv``, ``ndarray + rv``, ``ndarray * rv`` to our reflected
     # operators instead of broadcasting element-wise over an object array.
@@ -530,6 +542,7 @@ class Gaussian(RandomVector):
 
     is_log_concave = True
     is_gaussian = True
+    unimodal_functionals = True
 
     def __init__(self, mean, cov):
         mean = _vector(mean, "mean")
@@ -741,6 +754,7 @@ class _IndependentComponents(RandomVector):
 
     _params: Tuple[str, ...] = ()
     is_log_concave = True
+    unimodal_functionals = True
 
     @classmethod
     def _from_params(cls, **params):
@@ -1055,6 +1069,154 @@ class Laplace(_IndependentComponents):
         return Laplace._from_params(loc=a * self._loc + c, scale=np.abs(a) * self._scale)
 
 
+class StudentT(_IndependentComponents):
+    r"""Independent Student-t coordinates: :math:`x_i = \mu_i + s_i T_i`, :math:`T_i \sim t_{\nu_i}`.
+
+    .. math::
+
+        \mathbb{E}[x_i] = \mu_i, \quad \operatorname{Var}(x_i) = s_i^2 \frac{\nu_i}{\nu_i - 2}, \quad
+        \varphi(t) = \prod_i e^{j t_i \mu_i}\,
+            \frac{K_{\nu_i/2}(\sqrt{\nu_i}\,|s_i t_i|)\,(\sqrt{\nu_i}\,|s_i t_i|)^{\nu_i/2}}
+                 {\Gamma(\nu_i/2)\, 2^{\nu_i/2 - 1}}
+
+    (:math:`K` the modified Bessel function of the second kind; 1 at :math:`t_i = 0`). The
+    degrees of freedom must exceed 2 (a finite covariance, which every risk model needs).
+    The law is symmetric and unimodal but not log-concave (its tails are polynomial).
+
+    Parameters
+    ----------
+    df : array_like, shape ``(d,)`` or scalar
+        Degrees of freedom :math:`\nu_i > 2` (a scalar is broadcast to the length of ``loc``).
+    loc : array_like, shape ``(d,)``, optional
+        Locations (default 0; a scalar is broadcast).
+    scale : array_like, shape ``(d,)`` or scalar, optional
+        Scales :math:`s_i > 0` (default 1).
+
+    See Also
+    --------
+    StudentT.from_std : the law with given standard deviations.
+    """
+
+    _params = ("df", "loc", "scale")
+    is_log_concave = False
+
+    def __init__(self, df, loc=0.0, scale=1.0):
+        df_v = np.atleast_1d(np.asarray(df, dtype=float))
+        loc_v = np.atleast_1d(np.asarray(loc, dtype=float))
+        scale_v = np.atleast_1d(np.asarray(scale, dtype=float))
+        d = max(df_v.size, loc_v.size, scale_v.size)
+        arrs = {}
+        for name, v in (("df", df_v), ("loc", loc_v), ("scale", scale_v)):
+            if v.ndim != 1 or v.size not in (1, d):
+                raise ValueError(f"{name}: expected a scalar or a vector of length {d}, got shape {np.shape(v)}")
+            arrs[name] = np.broadcast_to(v, (d,)).astype(float)
+        bad = np.flatnonzero(~(arrs["df"] > 2.0))
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f"df: expected degrees of freedom > 2 (a finite variance), got {arrs['df'][i]!r} at index {i}")
+        if not np.all(np.isfinite(arrs["loc"])):
+            raise ValueError("loc: expected finite locations")
+        scale_v = _positive(arrs["scale"], "scale")
+        self._df = _readonly(arrs["df"])
+        self._loc = _readonly(arrs["loc"])
+        self._scale = _readonly(scale_v)
+        self._check_moments()
+
+    @classmethod
+    def from_std(cls, df, std, loc=0.0) -> "StudentT":
+        r"""The Student-t law with standard deviations ``std``: :math:`s_i = \mathrm{std}_i \sqrt{(\nu_i - 2)/\nu_i}`."""
+        df_v = np.asarray(df, dtype=float)
+        std_v = np.asarray(std, dtype=float)
+        if np.any(~(df_v > 2.0)):
+            raise ValueError(f"df: expected degrees of freedom > 2 (a finite variance), got {df!r}")
+        return cls(df, loc, std_v * np.sqrt((df_v - 2.0) / df_v))
+
+    @property
+    def df(self) -> np.ndarray:
+        return self._df
+
+    @property
+    def loc(self) -> np.ndarray:
+        return self._loc
+
+    @property
+    def scale(self) -> np.ndarray:
+        return self._scale
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self._loc.copy()
+
+    def _variance(self):
+        return self._scale**2 * self._df / (self._df - 2.0)
+
+    def _sample(self, n, gen):
+        return self._loc + self._scale * gen.standard_t(self._df, size=(n, self.dim))
+
+    def _cf_1d(self, t):
+        from scipy.special import gammaln, kv
+
+        nu = self._df
+        a = np.sqrt(nu) * np.abs(self._scale * t)
+        with np.errstate(invalid="ignore", over="ignore", under="ignore", divide="ignore"):
+            logc = (nu / 2.0) * np.log(np.where(a > 0, a, 1.0)) - gammaln(nu / 2.0) - (nu / 2.0 - 1.0) * math.log(2.0)
+            val = kv(nu / 2.0, a) * np.exp(logc)
+        val = np.where(a > 0, np.nan_to_num(val, nan=0.0, posinf=0.0), 1.0)
+        return np.exp(1j * t * self._loc) * val
+
+    def logpdf(self, x):
+        r"""Log density :math:`\sum_i \log \frac{\Gamma((\nu+1)/2)}{\Gamma(\nu/2)\sqrt{\nu\pi}\,s}
+        - \frac{\nu+1}{2}\log(1 + ((x-\mu)/s)^2/\nu)`."""
+        from scipy.special import gammaln
+
+        pts, single = as_points(x, "x", self.dim)
+        nu, s = self._df, self._scale
+        z = (pts - self._loc) / s
+        val = np.sum(gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * np.log(nu * math.pi) - np.log(s)
+                     - (nu + 1) / 2 * np.log1p(z * z / nu), axis=1)
+        return float(val[0]) if single else val
+
+    def _scale_shift(self, a, c):
+        return StudentT._from_params(df=self._df.copy(), loc=a * self._loc + c, scale=np.abs(a) * self._scale)
+
+
+def moment_matched(kind: str, mean, cov, df: float = 5.0) -> "RandomVector":
+    r"""A non-Gaussian law with the given mean and covariance: μ + S z, S Sᵀ = cov (the PSD factor
+    of :func:`~sreach_gym.models.validation.psd_factor`) and z of independent standardised
+    coordinates of ``kind``:
+
+    * ``"laplace"`` — Laplace(0, 1/√2); ``"uniform"`` — uniform on [−√3, √3];
+    * ``"student-t"`` — Student-t with ``df`` > 2 degrees of freedom, scaled to variance 1;
+    * ``"gaussian"`` — N(0, 1) (the :class:`Gaussian` itself).
+
+    A diagonal covariance keeps the family (independent coordinates of that law); any other
+    becomes an :class:`AffineRandomVector` of it. Every linear functional of the result is
+    unimodal (:attr:`RandomVector.unimodal_functionals`), so the ``"unimodal"`` risk model
+    applies to all four.
+    """
+    from .validation import psd_factor
+
+    mean = np.asarray(mean, dtype=float).reshape(-1)
+    cov = np.asarray(cov, dtype=float)
+    if cov.shape != (mean.size, mean.size):
+        raise ValueError(f"cov: expected shape ({mean.size}, {mean.size}), got {cov.shape}")
+    if kind == "gaussian":
+        return Gaussian(mean, cov)
+    _, S, _ = psd_factor(cov, "cov")
+    r = S.shape[1]
+    if kind == "laplace":
+        z = Laplace(np.zeros(r), np.full(r, 1.0 / math.sqrt(2.0)))
+    elif kind == "uniform":
+        z = Uniform(np.full(r, -math.sqrt(3.0)), np.full(r, math.sqrt(3.0)))
+    elif kind == "student-t":
+        z = StudentT.from_std(np.full(r, float(df)), np.ones(r))
+    else:
+        raise ValueError(f"kind: expected 'laplace', 'uniform', 'student-t' or 'gaussian', got {kind!r}")
+    diag = r == mean.size and not np.any(cov - np.diag(np.diag(cov))) and np.all(np.diag(cov) > 0)
+    F = np.diag(np.sqrt(np.diag(cov))) if diag else S
+    return z.affine(F, mean)
+
+
 # --------------------------------------------------------------------------------------------
 # composite laws
 # --------------------------------------------------------------------------------------------
@@ -1108,6 +1270,7 @@ class AffineRandomVector(RandomVector):
         self._c = _readonly(c)
         self.is_log_concave = bool(base.is_log_concave)
         self.is_gaussian = bool(base.is_gaussian)
+        self.unimodal_functionals = bool(base.unimodal_functionals)
 
     @property
     def base(self) -> RandomVector:
@@ -1217,6 +1380,7 @@ class IndependentConcatenation(RandomVector):
         self._blocks = tuple(flat)
         self.is_log_concave = all(b.is_log_concave for b in flat)
         self.is_gaussian = all(b.is_gaussian for b in flat)
+        self.unimodal_functionals = all(b.unimodal_functionals for b in flat)
 
     @property
     def blocks(self) -> Tuple[RandomVector, ...]:
@@ -1327,6 +1491,7 @@ class IndependentSum(RandomVector):
         check_finite(centre, "terms", "the mean of the sum")
         self.is_log_concave = all(t.is_log_concave for t in self._terms)
         self.is_gaussian = all(t.is_gaussian for t in self._terms)
+        self.unimodal_functionals = all(t.unimodal_functionals for t in self._terms)
 
     @property
     def terms(self) -> Tuple[RandomVector, ...]:

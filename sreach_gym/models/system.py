@@ -16,6 +16,7 @@ below (block row t = A_t · block row t-1, plus the new column B_t) cannot get i
 
 from __future__ import annotations
 
+import copy
 from typing import Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -350,6 +351,22 @@ class LinearSystem:
             f"LinearSystem({kind}, n={self.state_dim}, m={self.input_dim}, "
             f"p={self.disturbance_dim}, disturbance={dist})"
         )
+
+    def with_disturbance(self, disturbance) -> "LinearSystem":
+        """The same system with another disturbance law of the same dimension (the lifted
+        matrices are shared; the lifted disturbance is rebuilt)."""
+        for attr in ("mean", "cov", "sample", "dim"):
+            if not hasattr(disturbance, attr):
+                raise TypeError(f"disturbance: expected a RandomVector, got {type(disturbance).__name__}")
+        if self.disturbance_dim == 0:
+            raise ValueError("disturbance: the system has no disturbance input (F has no columns)")
+        if disturbance.dim != self.disturbance_dim:
+            raise ValueError(f"disturbance: expected dimension {self.disturbance_dim} (the columns of F), "
+                             f"got {disturbance.dim}")
+        out = copy.copy(self)
+        out.disturbance = disturbance
+        out._lift_cache = dict(self._lift_cache)  # (Ā, H, E) only: they do not depend on the law
+        return out
 
     def __getstate__(self):
         state = self.__dict__.copy()
