@@ -323,3 +323,25 @@ def test_shields_without_the_moment_model_refuse_non_gaussian_noise():
         ShieldWrapper(env, method="chance-affine", alpha=0.5)
     with pytest.raises(ValueError, match="risk_model: 'unimodal'"):
         ShieldWrapper(env, method="chance-open", alpha=0.5, risk_model="unimodal")
+
+
+@pytest.mark.parametrize("name", ["gaussian", "moment", "unimodal"])
+def test_compiled_risk_equals_the_python_risk_of_each_model(name):
+    """The kernels' risk (what a shield's budget accounts) is open_loop_risk's, for plans with
+    rows on every side of the bound's pieces (z < 0, 0 < z < 1/√3, z² ≷ 5/3)."""
+    from safety_filters.reach.chance import open_loop_risk
+    from safety_filters.shields.step_rows import StepRows
+
+    P = problems.cwh().with_disturbance(_scaled_cwh_law("laplace", 3.0))
+    data = P.compile()
+    rows = StepRows.open_loop(data, risk_model=RISK_MODELS[name])
+    rng = np.random.default_rng(2)
+    x = np.asarray(P.tube[0].chebyshev_center()[0])
+    zs = []
+    for _ in range(20):
+        U = rng.uniform(data.input_lower, data.input_upper)
+        ref = open_loop_risk(data, x, U, RISK_MODELS[name])
+        assert rows.risk(rows.offset(x), U) == pytest.approx(ref, rel=1e-12, abs=1e-14)
+        zs.append(data.open_loop_margins(x, U) / data.sigma_open)
+    zs = np.concatenate(zs)
+    assert (zs < 0).any() and ((zs > 0) & (zs < 1 / math.sqrt(3))).any() and (zs > 1.3).any()

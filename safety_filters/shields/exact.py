@@ -62,13 +62,8 @@ _VP_SLOPE = math.sqrt(3.0) / 2.0
 
 
 @njit(cache=True, nogil=True)
-def _tail(z, model):
-    """T(z) of the risk model: the bound on a standardised row's violation probability that
-    risks account (1 for z ≤ 0 for the distribution-free models)."""
-    if model == 0:
-        return 0.5 * math.erfc(z * _SQRT1_2)
-    if z <= 0.0:
-        return 1.0
+def _bound(z, model):
+    """The distribution-free bound's formula for z ≥ 0: Cantelli (1), Vysochanskij–Petunin (2)."""
     u = 1.0 + z * z
     if model == 1:
         return 1.0 / u
@@ -78,18 +73,22 @@ def _tail(z, model):
 
 
 @njit(cache=True, nogil=True)
+def _tail(z, model):
+    """T(z) of the risk model: the bound on a standardised row's violation probability that
+    risks account (1 for z ≤ 0 for the distribution-free models)."""
+    if model == 0:
+        return 0.5 * math.erfc(z * _SQRT1_2)
+    return _bound(z, model) if z > 0.0 else 1.0
+
+
+@njit(cache=True, nogil=True)
 def _tail_convex(z, model):
     """The solvers' convex surrogate of :func:`_tail` (≥ it; the tangent at 1/√3 continued
     linearly below it for the distribution-free models)."""
     if model == 0:
         return 0.5 * math.erfc(z * _SQRT1_2)
     if z >= _ZC:
-        u = 1.0 + z * z
-        if model == 1:
-            return 1.0 / u
-        if z * z >= 5.0 / 3.0:
-            return 4.0 / (9.0 * u)
-        return 4.0 / (3.0 * u) - 1.0 / 3.0
+        return _bound(z, model)
     if model == 1:
         return 0.75 - _CANTELLI_SLOPE * (z - _ZC)
     return 2.0 / 3.0 - _VP_SLOPE * (z - _ZC)
