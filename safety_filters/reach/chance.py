@@ -56,7 +56,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.special import ndtr, ndtri
+from scipy.special import ndtr
 
 from sreach_gym.models.highs import highs_model, new_highs
 
@@ -106,8 +106,9 @@ _PWA_MARGIN = 1e-12
 # Φ⁻¹(1 − δ) and its piecewise-affine over-approximation (Alg. 5)
 # ============================================================================================
 def quantile(delta):
-    r"""Φ⁻¹(1 − δ), computed as −Φ⁻¹(δ) (exact symmetry; no cancellation for small δ)."""
-    return -ndtri(np.asarray(delta, dtype=float))
+    r"""Φ⁻¹(1 − δ), computed as −Φ⁻¹(δ) (exact symmetry; no cancellation for small δ): the
+    Gaussian risk model's quantile (:data:`~.risk_models.GAUSSIAN`)."""
+    return GAUSSIAN.quantile(delta)
 
 
 def quantile_hessian(delta):
@@ -117,8 +118,7 @@ def quantile_hessian(delta):
     makes the left knot the maximiser in the error bound (5.5). (SReachTools writes the same
     function as 2√2 π erfcinv(2δ) exp(2 erfcinv(2δ)²).)
     """
-    y = quantile(delta)
-    return 2.0 * math.pi * y * np.exp(y * y)
+    return GAUSSIAN.quantile_hessian(delta)
 
 
 @dataclass(frozen=True)
@@ -253,38 +253,30 @@ def pwa_quantile(accuracy: float = 1e-3, n_rows: int = 1, max_delta: float = 0.5
 # risks: exact Gaussian tails, PWA-consistent a-posteriori allocations, Boole
 # ============================================================================================
 def tail_risk(margin, sigma, det_tol: float = 0.0, risk_model: Optional[RiskModel] = None):
-    r"""Per-row risks T(margin_i/σ_i) of a risk model (:mod:`.risk_models`; the Gaussian model's
-    is the exact :func:`gaussian_tail`). Rows with σ_i = 0 are deterministic: 0 when
+    r"""Per-row risks T(margin_i/σ_i) of a risk model (:mod:`.risk_models`; default Gaussian:
+    the exact 1 − Φ(margin_i/σ_i)). Rows with σ_i = 0 are deterministic: 0 when
     margin ≥ −det_tol, else 1."""
-    model = model_of(risk_model)
-    if model is GAUSSIAN:
-        return gaussian_tail(margin, sigma, det_tol)
-    margin = np.asarray(margin, dtype=float)
-    sigma = np.asarray(sigma, dtype=float)
-    pos = sigma > 0
-    out = np.where(margin >= -det_tol, 0.0, 1.0)
-    if pos.any():
-        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-            out[pos] = model.tail(margin[pos] / sigma[pos])
-    return out
-
-
-def gaussian_tail(margin, sigma, det_tol: float = 0.0):
-    r"""Exact P{g_iᵀX > h_i} = 1 − Φ(margin_i / σ_i) per row, margin = h − gᵀμ.
-
-    Rows with σ_i = 0 are deterministic: 0 when margin ≥ −det_tol, else 1.
-    """
+    tail = model_of(risk_model).tail
     margin = np.asarray(margin, dtype=float)
     sigma = np.asarray(sigma, dtype=float)
     pos = sigma > 0
     if pos.all():  # the common case (every row random): no masks
         with np.errstate(over="ignore"):  # a z-score beyond float64 is ±inf: its tail is exact
-            return ndtr(-margin / sigma)
+            return tail(margin / sigma)
     out = np.where(margin >= -det_tol, 0.0, 1.0)
     if pos.any():
         with np.errstate(over="ignore"):
-            out[pos] = ndtr(-margin[pos] / sigma[pos])
+            out[pos] = tail(margin[pos] / sigma[pos])
     return out
+
+
+def gaussian_tail(margin, sigma, det_tol: float = 0.0):
+    r"""Exact P{g_iᵀX > h_i} = 1 − Φ(margin_i / σ_i) per row, margin = h − gᵀμ
+    (:func:`tail_risk` of the Gaussian model).
+
+    Rows with σ_i = 0 are deterministic: 0 when margin ≥ −det_tol, else 1.
+    """
+    return tail_risk(margin, sigma, det_tol)
 
 
 def pwa_risk(margin, sigma, pwa: PWAQuantile, det_tol: float = 0.0):
@@ -305,7 +297,7 @@ def pwa_risk(margin, sigma, pwa: PWAQuantile, det_tol: float = 0.0):
         with np.errstate(over="ignore"):  # a z-score beyond float64 is ±inf (see below)
             z = margin[pos] / sigma[pos]
         d = np.atleast_1d(pwa.inverse(z))
-        exact = ndtr(-z) if pwa.model is GAUSSIAN else pwa.model.tail(z)
+        exact = pwa.model.tail(z)
         out[pos] = np.where(np.isfinite(d), np.maximum(d, exact), exact)
     return out
 

@@ -144,14 +144,15 @@ def _zscores(A, c, sig, d, z):
 
 
 @njit(cache=True, nogil=True)
-def _tails(A, c, sig, tol, lo, hi, btol, d, z, model):
-    """R(d); fills z (:func:`_zscores`)."""
+def _tails(A, c, sig, tol, lo, hi, btol, d, z, model, convex=False):
+    """R(d) (with ``convex`` the random rows on the solvers' surrogate :func:`_tail_convex`);
+    fills z (:func:`_zscores`)."""
     L, n = A.shape
     _zscores(A, c, sig, d, z)
     total = 0.0
     for i in range(L):
         if sig[i] > 0.0:
-            total += _tail(z[i], model)
+            total += _tail_convex(z[i], model) if convex else _tail(z[i], model)
         elif z[i] < -tol[i]:
             total += 1.0
     for j in range(n):
@@ -206,17 +207,14 @@ def risk(A, c, sig, tol, lo, hi, btol, d, model):
 @njit(cache=True, nogil=True)
 def risk_parts(A, c, sig, tol, d, model):
     """Per-row risks (exact tails; 0/1 for deterministic rows) — for tests and diagnostics."""
-    L, n = A.shape
+    L = A.shape[0]
     out = np.empty(L)
+    _zscores(A, c, sig, d, out)
     for i in range(L):
-        s = 0.0
-        for j in range(n):
-            s += A[i, j] * d[j]
-        mg = c[i] - s
         if sig[i] > 0.0:
-            out[i] = _tail(mg / sig[i], model)
+            out[i] = _tail(out[i], model)
         else:
-            out[i] = 1.0 if mg < -tol[i] else 0.0
+            out[i] = 1.0 if out[i] < -tol[i] else 0.0
     return out
 
 
@@ -316,27 +314,14 @@ def _log_phi(z):
 def _value(A, c, sig, tol, lo, hi, d, z, logsafe, model):
     """The descent's objective at d: R(d), or the log-safety Σ −log Φ(z_i) over the random rows
     (convex everywhere, ≥ R, nonvanishing gradient where rows are violated); fills z."""
-    if not logsafe:
-        if model == 0:
-            return _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model)
-        total = _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model)  # fills z; the deterministic parts
-        for i in range(A.shape[0]):  # the random rows on the convex surrogate instead
-            if sig[i] > 0.0:
-                total += _tail_convex(z[i], model) - _tail(z[i], model)
-        return total
-    L, n = A.shape
+    if not logsafe:  # (the distribution-free models on their convex surrogate)
+        return _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model, model != 0)
+    _zscores(A, c, sig, d, z)
     total = 0.0
-    for i in range(L):
-        s = 0.0
-        for j in range(n):
-            s += A[i, j] * d[j]
-        mg = c[i] - s
+    for i in range(A.shape[0]):
         if sig[i] > 0.0:
-            z[i] = mg / sig[i]
             lp, _ = _log_phi(z[i])
             total -= lp
-        else:
-            z[i] = mg
     return total
 
 

@@ -12,6 +12,7 @@ from typing import Dict, Optional, Tuple, Type
 
 import numpy as np
 
+from safety_filters.reach.risk_models import default_risk_model
 from sreach_gym.models.problems import check_keywords, keyword_names
 
 from .base import Shield, check_alpha
@@ -84,8 +85,9 @@ def choose_method(env, alpha: float, n_starts: int = 8) -> Tuple[str, Dict[str, 
         return "chance-open", {}
     problem = env.unwrapped.problem
     data = problem.compile()
-    if not data.is_gaussian:  # the moment model: only the chance-open shield certifies with it
-        return "chance-open", {"risk model": "moment (non-Gaussian disturbance)"}
+    model = default_risk_model(problem.system.disturbance, feedback_safe=True)
+    if model.name not in ChanceAffineShield.risk_models:  # the alternative cannot certify this law
+        return "chance-open", {"risk model": model.name}
 
     def decide():
         from safety_filters.reach import chance_open

@@ -1010,7 +1010,25 @@ class Uniform(_IndependentComponents):
         return Uniform._from_params(lower=np.minimum(lo, hi), upper=np.maximum(lo, hi))
 
 
-class Laplace(_IndependentComponents):
+class _LocationScale(_IndependentComponents):
+    """Independent coordinates μ_i + s_i T_i of a symmetric law with finite variance: the
+    location is the mean (Laplace, Student-t)."""
+
+    @property
+    def loc(self) -> np.ndarray:
+        return self._loc
+
+    @property
+    def scale(self) -> np.ndarray:
+        return self._scale
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self._loc.copy()
+
+
+
+class Laplace(_LocationScale):
     r"""Independent Laplace coordinates with location :math:`\mu_i` and scale :math:`b_i > 0`.
 
     .. math::
@@ -1038,18 +1056,6 @@ class Laplace(_IndependentComponents):
         self._scale = _readonly(scale)
         self._check_moments()
 
-    @property
-    def loc(self) -> np.ndarray:
-        return self._loc
-
-    @property
-    def scale(self) -> np.ndarray:
-        return self._scale
-
-    @property
-    def mean(self) -> np.ndarray:
-        return self._loc.copy()
-
     def _variance(self):
         return 2.0 * self._scale**2
 
@@ -1069,7 +1075,7 @@ class Laplace(_IndependentComponents):
         return Laplace._from_params(loc=a * self._loc + c, scale=np.abs(a) * self._scale)
 
 
-class StudentT(_IndependentComponents):
+class StudentT(_LocationScale):
     r"""Independent Student-t coordinates: :math:`x_i = \mu_i + s_i T_i`, :math:`T_i \sim t_{\nu_i}`.
 
     .. math::
@@ -1134,18 +1140,6 @@ class StudentT(_IndependentComponents):
     @property
     def df(self) -> np.ndarray:
         return self._df
-
-    @property
-    def loc(self) -> np.ndarray:
-        return self._loc
-
-    @property
-    def scale(self) -> np.ndarray:
-        return self._scale
-
-    @property
-    def mean(self) -> np.ndarray:
-        return self._loc.copy()
 
     def _variance(self):
         return self._scale**2 * self._df / (self._df - 2.0)
