@@ -121,6 +121,47 @@ def test_obstacle_shield_soundness():
     assert_can_fail(twin, 200, run.claimed_risk)
 
 
+def test_chosen_plans_keep_deterministic_rows_inside_their_margin():
+    """The robot of the obstacle env is deterministic (its tube rows have σ = 0): every plan the
+    step path executes keeps those rows DETERMINISTIC_MARGIN · (1 + |r_i|) inside (or as far
+    inside as the previous plan was) — a plan at margin 0 is violated by pymunk's own
+    arithmetic (1e-10..2e-9), the budget then counts a failure to come and hands it out as
+    slack (measured before the fix: 92 of 100 chase episodes at N = 60 left the tube, claim 0.2)."""
+    env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0"), alpha=0.8)
+    sh = env.shield
+    rng = np.random.default_rng(4)
+    checked = 0
+    env.reset(seed=1001)
+    for _ in range(60):  # the compiled step on the rows of real steps, then the shielded step
+        rows = sh.step_rows(sh.t, sh.plan)
+        c = rows.offset(sh.x)
+        u = chase_obstacle_policy(env, rng)
+        code, d, R = rows.step(c, np.clip(u, sh.u_lo, sh.u_hi), sh.plan.free, sh.budget, sh.weights,
+                               sh._box_scale2, True)
+        det = rows.sigma == 0
+        need = np.minimum(rows.det_margin, c - rows.A @ sh.plan.free)[det]
+        if code == 2:  # a verified projection
+            assert np.all((c - rows.A @ d)[det] >= need - 1e-12), (code, np.min((c - rows.A @ d)[det] - need))
+            checked += 1
+        _, _, term, trunc, _ = env.step(u)
+        if term or trunc:
+            break
+    assert checked >= 5
+
+
+@pytest.mark.shield_soundness
+def test_obstacle_shield_soundness_at_the_full_horizon():
+    """The default obstacle env (N = 60) against the chase policy: within the claim (the step
+    path once leaked deterministic-row margins here: 0.92 violations against a claim of 0.2).
+    80 episodes detect a rate of 0.4 against 0.2 with power > 0.99, not a 25 % overspend — the
+    powered obstacle case is the near-obstacle one above."""
+    env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0"), alpha=0.8)
+    run = run_shielded(env, chase_obstacle_policy, 80, seed=7, label="obstacles-chase-N60")
+    assert not shield_failures(run), run.summary()
+    twin = run_unshielded(gym.make("sreach_gym/StochasticObstacles-v0"), chase_obstacle_policy, 40, seed=7)
+    assert_can_fail(twin, 40, run.claimed_risk)
+
+
 class _OverspendingShield(ChanceOpenShield):
     """A broken shield: it reports the certificate 1 - b_0 but gives itself 1.25 b_0."""
 

@@ -95,6 +95,25 @@ def _tail_convex(z, model):
 
 
 @njit(cache=True, nogil=True)
+def _det_tight(A, c, sig, d, dm):
+    """Whether every deterministic row holds with the solvers' margin dm_i: the candidates the
+    step problems return keep the LPs' margin on σ = 0 rows (``dm`` =
+    :data:`~safety_filters.reach.chance.DETERMINISTIC_MARGIN` · (1 + |r_i|), :class:`StepRows`) —
+    a plan riding such a row at margin 0 is violated by the env's own arithmetic (measured on
+    the obstacle env: 1e-10 to 2e-9), which a budget then counts as a failure to come."""
+    L, n = A.shape
+    for i in range(L):
+        if sig[i] > 0.0:
+            continue
+        s = 0.0
+        for j in range(n):
+            s += A[i, j] * d[j]
+        if s > c[i] - dm[i]:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _tail_slope_curvature(z, model):
     """(−T'(z), max(T''(z), 0)) — for the Gaussian φ(z) and z φ(z) (0 for z ≤ 0: a convex model)."""
     if model == 0:
@@ -445,7 +464,7 @@ def _objective(q, rbar, eps, R, d):
 
 
 @njit(cache=True, nogil=True)
-def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit, model):
+def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit, model, dm):
     r"""(status, d, R(d), iterations): the plan closest to the proposal r in its first input
     among plans with R ≤ b (module docstring), from the fallback's free part ``d_fb``.
 
@@ -467,6 +486,8 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit, model):
     (:func:`_admissible`) and is a candidate: the shield verifies its exact risk."""
     L, n = A.shape
     _check_shapes(A, c, sig, tol, lo, hi, d_fb)
+    if dm.size != A.shape[0]:
+        raise ValueError("exact: dm needs one entry per row of A")
     if r.size < m or w.size < m or m > n:
         raise ValueError("exact: r and w need m <= n entries")
     bt = b * (1.0 - 1e-12) - 1e-15
@@ -507,9 +528,11 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit, model):
             det[k_] = i
             k_ += 1
     Adet = np.empty((ndet, n))
+    cdet = np.empty(ndet)  # right-hand sides tightened as the LPs' (DETERMINISTIC_MARGIN)
     for k in range(ndet):
         for j in range(n):
             Adet[k, j] = A[det[k], j]
+        cdet[k] = c[det[k]] - dm[det[k]]
     sd, ld, rdet, dsd, dld = np.empty(ndet), np.empty(ndet), np.empty(ndet), np.empty(ndet), np.empty(ndet)
     z, zt = np.empty(L), np.empty(L)
     gR, gF, rhs, y = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
@@ -547,7 +570,7 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit, model):
             zu[j] = zscale
     Ad = _matvec(Adet, d, np.empty(ndet))
     for k in range(ndet):
-        mg = c[det[k]] - Ad[k]
+        mg = cdet[k] - Ad[k]
         sd[k] = max(mg, 1e-6 * (1.0 + abs(c[det[k]])))
         ld[k] = zscale
     ncomp = max(nb + ndet + (1 if row else 0), 1)
@@ -568,7 +591,7 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit, model):
         if ndet > 0:
             _matvec(Adet, d, Ad)
         for k in range(ndet):
-            rdet[k] = Ad[k] - c[det[k]] + sd[k]
+            rdet[k] = Ad[k] - cdet[k] + sd[k]
             mu_avg += ld[k] * sd[k]
         mu_avg /= ncomp
         # M = ∇²F + λ0 ∇²R + (λ0/s0) ∇R∇Rᵀ + Σ (λ_i/s_i) a_i a_iᵀ + diag(zl/sl + zu/su)
@@ -718,12 +741,12 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit, model):
         if du <= 1e-5 and (not row or R <= bt + 1e-5 * b) and it >= 1:
             status = 0
             break
-    _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, model)
+    _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, model, dm)
     return status, d, _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model), it + 1
 
 
 @njit(cache=True, nogil=True)
-def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, model):
+def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, model, dm):
     """The interior point's admissible neighbour (in place in d, also returned): u_t snapped to
     r when that keeps R ≤ bt (the proposal accepted exactly); otherwise, when R(d) > b, the
     point of the segment toward the fallback (R(d_fb) ≤ b; R convex along it) where R = b
@@ -760,12 +783,12 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, mode
             _descend(A, c, sig, tol, lo, hi, trial, m, trial, 0.0, np.int64(12), zt, z2, g, H, C, free, step, tr2, rhs,
                      y, np.bool_(False), model, -1.0)
         Rs = _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt, model)
-        if Rs <= bt:
+        if Rs <= bt and _det_tight(A, c, sig, trial, dm):
             for j in range(n):
                 d[j] = trial[j]
             return d
     R = _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model)
-    if R <= b:
+    if R <= b and _det_tight(A, c, sig, d, dm):
         return d
     L = A.shape[0]
     if n > m:
@@ -779,7 +802,7 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, mode
         z3 = np.empty(L)
         _descend(A, c, sig, tol, lo, hi, trial, m, trial, 0.0, np.int64(4), zt, z3, g2, H2, C2, fr2, st2, tr2, rh2, y2,
                  np.bool_(False), model, -1.0)
-        if _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt, model) <= b:
+        if _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt, model) <= b and _det_tight(A, c, sig, trial, dm):
             for j in range(n):
                 d[j] = trial[j]
             return d
@@ -791,24 +814,47 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, mode
     gg = 0.0
     for j in range(n):
         gg += g[j] * g[j]
-    if gg > 0.0:
+    if gg > 0.0 and R > bt:
         s_ = 1.01 * (R - bt) / gg
         for _k in range(5):
             for j in range(n):
                 trial[j] = d[j] - s_ * g[j]
             _clip(trial, lo, hi)
-            if _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt, model) <= b:
+            if _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt, model) <= b and _det_tight(A, c, sig, trial, dm):
                 for j in range(n):
                     d[j] = trial[j]
                 return d
             s_ *= 2.0
     fb = d_fb.copy()
     _clip(fb, lo, hi)
-    # θ: share of the fallback; f(0) = R(d) − b > 0, f(1) ≤ 0
+    # θ: share of the fallback; f(1) ≤ 0
     t_in, f_in = 1.0, _tails(A, c, sig, tol, lo, hi, 0.0, fb, zt, model) - b
     if f_in > 0.0:
         return d  # the fallback itself is not admissible: nothing to pull back to
-    t_out, f_out = 0.0, R - b
+    # the deterministic rows are linear along the segment: the least θ that keeps each dm_i
+    # inside (or as far inside as the fallback itself is)
+    th0 = 0.0
+    for i in range(A.shape[0]):
+        if sig[i] > 0.0:
+            continue
+        ad, af = 0.0, 0.0
+        for j in range(n):
+            ad += A[i, j] * d[j]
+            af += A[i, j] * fb[j]
+        md, mf = c[i] - ad, c[i] - af
+        need = min(dm[i], mf)
+        if md < need:
+            th0 = max(th0, (need - md) / (mf - md))
+    if th0 > 0.0:
+        th0 = min(th0 * (1.0 + 1e-12) + 1e-15, 1.0)
+        for j in range(n):
+            trial[j] = (1.0 - th0) * d[j] + th0 * fb[j]
+        R = _tails(A, c, sig, tol, lo, hi, 0.0, trial, zt, model)
+        if R <= b:
+            for j in range(n):
+                d[j] = trial[j]
+            return d
+    t_out, f_out = th0, R - b  # f(θ0) > 0: the segment's infeasible end
     side = 0
     for _k in range(30):
         th = (t_out * f_in - t_in * f_out) / (f_in - f_out)
@@ -834,7 +880,7 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, mode
 
 
 @njit(cache=True, nogil=True)
-def min_risk(A, c, sig, tol, lo, hi, d0, n_fixed, rho, maxit, model):
+def min_risk(A, c, sig, tol, lo, hi, d0, n_fixed, rho, maxit, model, dm):
     """(d, R(d), iterations): the least exact risk over the box with the first ``n_fixed``
     entries kept at d0's (n_fixed = 0: the max-safety plan of a reset; n_fixed = m: the best
     remainder of a first input). Two phases from d0: projected Newton on the log-safety
@@ -843,6 +889,8 @@ def min_risk(A, c, sig, tol, lo, hi, d0, n_fixed, rho, maxit, model):
     (no risk row, no distance: objective R + ½ρ‖d − d_1‖²) from that point, where R is convex."""
     L, n = A.shape
     _check_shapes(A, c, sig, tol, lo, hi, d0)
+    if dm.size != A.shape[0]:
+        raise ValueError("exact: dm needs one entry per row of A")
     lo2, hi2 = lo.copy(), hi.copy()
     d = d0.copy()
     _clip(d, lo, hi)
@@ -855,15 +903,15 @@ def min_risk(A, c, sig, tol, lo, hi, d0, n_fixed, rho, maxit, model):
     _, it1 = _descend(A, c, sig, tol, lo2, hi2, d, np.int64(0), d, 0.0, np.int64(15), z, zt, g, H, C, free, step, trial,
                       rhs, y, np.bool_(model == 0), model, -1.0)
     empty = np.empty(0)
-    _, d2, R2, it2 = project(A, c, sig, tol, lo2, hi2, np.int64(0), empty, empty, 1e300, d, 1.0, rho, maxit, model)
+    _, d2, R2, it2 = project(A, c, sig, tol, lo2, hi2, np.int64(0), empty, empty, 1e300, d, 1.0, rho, maxit, model, dm)
     R1 = _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model)
-    if R2 <= R1:
+    if R2 <= R1 or not _det_tight(A, c, sig, d, dm):
         return d2, R2, it1 + it2
     return d, R1, it1 + it2
 
 
 @njit(cache=True, nogil=True)
-def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve, model):
+def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve, model, dm):
     """One shield step's candidates in one call, cheapest first (the risks are :func:`risk`'s):
 
     1. the proposal u followed by the fallback's remainder — (1, d, R(d)) when R(d) ≤ b;
@@ -874,6 +922,8 @@ def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve,
     """
     L, n = A.shape
     _check_shapes(A, c, sig, tol, lo, hi, d_fb)
+    if dm.size != A.shape[0]:
+        raise ValueError("exact: dm needs one entry per row of A")
     if u.size != m or w.size != m or m > n:
         raise ValueError("exact: u and w need m <= n entries")
     d = d_fb.copy()
@@ -886,6 +936,6 @@ def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve,
     if not solve:
         return 0, d, R, 0
     dfb = d_fb.copy()  # writable: one specialisation of the solver for every caller
-    status, d2, _, it = project(A, c, sig, tol, lo, hi, m, w, u, b, dfb, eps, rho, maxit, model)
+    status, d2, _, it = project(A, c, sig, tol, lo, hi, m, w, u, b, dfb, eps, rho, maxit, model, dm)
     R2 = _tails(A, c, sig, tol, lo, hi, btol, d2, z, model)
     return (2 if R2 <= b else 3), d2, R2, it

@@ -33,7 +33,7 @@ from typing import Optional
 
 import numpy as np
 
-from safety_filters.reach.chance import INPUT_TOL, ChanceRows
+from safety_filters.reach.chance import DETERMINISTIC_MARGIN, INPUT_TOL, ChanceRows
 from safety_filters.reach.risk_models import model_of
 
 __all__ = ["StepRows", "RISK_TIE_BREAK", "SOLVER_ITERATIONS", "SOLVER_STATUS", "kernels"]
@@ -103,7 +103,7 @@ class StepRows:
     """
 
     __slots__ = ("A", "X", "rhs", "sigma", "tol", "lo", "hi", "m", "n_d", "window", "A_w", "A_rest", "lo_w",
-                 "hi_w", "_zeros", "_gain", "_pos", "model", "risk_model")
+                 "hi_w", "_zeros", "_gain", "_pos", "model", "risk_model", "det_margin")
 
     def __init__(self, rows: ChanceRows, x_coeffs, d_lower, d_upper, m: int, row_tol=None,
                  window: Optional[int] = None, risk_model=None):
@@ -146,6 +146,9 @@ class StepRows:
             gain = np.where(self.A_w > 0, self.A_w * self.hi_w, 0.0) + np.where(self.A_w < 0, self.A_w * self.lo_w, 0.0)
         self._gain = np.where(np.isnan(gain), np.inf, gain).sum(axis=1)
         self._pos = self.sigma > 0
+        # the step problems' candidates keep deterministic rows DETERMINISTIC_MARGIN · (1 + |r_i|)
+        # inside, as the LPs do (hard_row_rhs): at margin 0 the env's own arithmetic violates them
+        self.det_margin = np.where(self._pos, 0.0, DETERMINISTIC_MARGIN * (1.0 + np.abs(self.rhs)))
         # (kept writable: the compiled kernels see one array type — a read-only flag is another
         # numba specialisation — and nothing outside this object holds them)
 
@@ -194,17 +197,17 @@ class StepRows:
         ρ are relative to it). A candidate: verify it."""
         k = self.window
         cw = self._window(c, d_start)
-        A, sig, tol = self.A_w, self.sigma, self.tol
-        # screening: deterministic rows that hold over the whole box, random rows whose margin
+        A, sig, tol, dm = self.A_w, self.sigma, self.tol, self.det_margin
+        # screening: deterministic rows that hold over the whole box with their margin dm, random rows whose margin
         # stays above SCREEN_SIGMAS standard deviations there (tail < 1e-23) — the window's
         # problem without them is the same to within that (its candidate is verified on all rows)
         worst = cw - self._gain
-        keep = np.where(self._pos, (worst < SCREEN_SIGMAS * sig) | (self.model != 0), worst < 0.0)
+        keep = np.where(self._pos, (worst < SCREEN_SIGMAS * sig) | (self.model != 0), worst < dm)
         if not keep.all():
-            A, sig, tol, cw = A[keep], sig[keep], tol[keep], cw[keep]
+            A, sig, tol, cw, dm = A[keep], sig[keep], tol[keep], cw[keep], dm[keep]
         status, dw, _, _ = kernels().project(A, cw, sig, tol, self.lo_w, self.hi_w, self.m, weights,
                                          r, budget, np.array(d_start[:k]), RISK_TIE_BREAK * eps_scale,
-                                         1e-8 * eps_scale, SOLVER_ITERATIONS, self.model)
+                                         1e-8 * eps_scale, SOLVER_ITERATIONS, self.model, dm)
         if k == self.n_d:
             return status, dw
         return status, np.concatenate([dw, d_start[k:]])
@@ -217,7 +220,7 @@ class StepRows:
         if k == self.n_d:
             code, d, R, _ = kernels().step(self.A, c, self.sigma, self.tol, self.lo, self.hi, INPUT_TOL, self.m, weights,
                                        u, d_fb, budget, RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale,
-                                       SOLVER_ITERATIONS, solve, self.model)
+                                       SOLVER_ITERATIONS, solve, self.model, self.det_margin)
             return code, d, R
         d = d_fb.copy()
         d[: self.m] = u
@@ -238,6 +241,7 @@ class StepRows:
         k = self.window
         cw = self._window(c, d_start)
         dw, _, _ = kernels().min_risk(self.A_w, cw, self.sigma, self.tol, self.lo_w, self.hi_w,
-                                      np.array(d_start[:k], dtype=float), int(n_fixed), 0.0, int(maxit), self.model)
+                                      np.array(d_start[:k], dtype=float), int(n_fixed), 0.0, int(maxit), self.model,
+                                      self.det_margin)
         d = dw if k == self.n_d else np.concatenate([dw, d_start[k:]])
         return d, self.risk(c, d)
