@@ -268,6 +268,9 @@ def resolve_risk_model(dist, risk_model=None, *, feedback_safe: bool = False, wh
     return model
 
 
-def model_of(risk_model: Optional[RiskModel]) -> RiskModel:
-    """``risk_model`` or the Gaussian model (the default of every low-level function)."""
-    return GAUSSIAN if risk_model is None else risk_model
+def model_of(risk_model) -> RiskModel:
+    """``risk_model`` (a model or its name) or the Gaussian model for None (the default of
+    every low-level function)."""
+    if risk_model is None:
+        return GAUSSIAN
+    return risk_model if isinstance(risk_model, RiskModel) else get_risk_model(risk_model)
