@@ -315,14 +315,36 @@ def test_gaussian_shield_on_laplace_noise_breaks_its_claim_and_the_moment_shield
     assert run2.claimed_risk == pytest.approx(0.1)
 
 
-def test_shields_without_the_moment_model_refuse_non_gaussian_noise():
+def test_shield_options_that_need_a_gaussian_law_are_refused():
     from safety_filters.wrappers import ShieldWrapper
 
     env = gym.make("sreach_gym/ChainOfIntegrators-v0", dim=2, disturbance=_chain_law("laplace", 1.0))
-    with pytest.raises(ValueError, match="risk_model: the chance-affine shield supports"):
-        ShieldWrapper(env, method="chance-affine", alpha=0.5)
+    with pytest.raises(ValueError, match="gain: 'per-reset'.*'moment' risk model"):
+        ShieldWrapper(env, method="chance-affine", alpha=0.5, gain="per-reset")
     with pytest.raises(ValueError, match="risk_model: 'unimodal'"):
         ShieldWrapper(env, method="chance-open", alpha=0.5, risk_model="unimodal")
+
+
+@pytest.mark.shield_soundness
+def test_affine_shield_with_the_moment_model_is_sound():
+    """The fixed-gain affine shield on Laplace noise: the gain is synthesised on the Gaussian
+    law of the same covariance, every risk is Cantelli's (rows of U = M W + d are linear in W,
+    so the carried-slack argument of the open-loop case holds); facet-pushing proposals."""
+    from safety_filters.wrappers import ShieldWrapper
+    from soundness import assert_can_fail, run_shielded, run_unshielded, shield_failures
+
+    def make():
+        return gym.make("sreach_gym/ChainOfIntegrators-v0", dim=2, noise_scale=0.3,
+                        disturbance=_chain_law("laplace", 0.3))
+
+    env = ShieldWrapper(make(), method="chance-affine", alpha=0.5, ccp_options={"iter_max": 10}, gain_cache=False)
+    _, info = env.reset(seed=0)
+    assert info["shield/risk_model"] == "moment" and info["shield/method"] == "chance-affine"
+    run = run_shielded(env, _policies()["adversarial"], 300, seed=7, label="chain2-affine-moment")
+    assert not shield_failures(run), run.summary()
+    assert run.claimed_risk > 0.05
+    twin = run_unshielded(make(), _policies()["adversarial"], 300, seed=7)
+    assert_can_fail(twin, 300, run.claimed_risk)
 
 
 @pytest.mark.parametrize("name", ["gaussian", "moment", "unimodal"])

@@ -114,8 +114,11 @@ P{leave the tube} ≤ b_0 follows as above, now for every law with those moments
 one-sided Vysochanskij–Petunin bound (unimodal laws) is *not* used here: the unimodal laws
 are not closed under such mixtures (a mixture of unimodal laws with different modes need not
 be unimodal), so the step E[B(t+1)] ≤ B(t) is not proved for it; it certifies fixed
-controllers only (``sreach_point(..., risk_model="unimodal")``). Only the chance-open shield
-takes the moment model (:attr:`Shield.risk_models`); the others refuse a non-Gaussian law.
+controllers only (``sreach_point(..., risk_model="unimodal")``). The chance-open shield and the
+fixed-gain affine shield take the moment model (:attr:`Shield.risk_models`; the affine rows
+U = M W + d are linear in W too, so the same step holds for them, and the gain is synthesised
+on the Gaussian law of the same moments — any fixed gain is a valid plan family); the obstacle
+shield refuses a non-Gaussian law.
 
 What it does not cover: model mismatch (other noise laws than the risk model's, unmodelled
 contacts), rows outside the tube (the env's reward), or anything after the horizon N.
@@ -278,7 +281,8 @@ class Shield:
             raise ValueError(
                 f"risk_model: the {self.method} shield supports {list(self.risk_models)}, got "
                 f"{self.risk_model.name!r} (the disturbance is {type(problem.system.disturbance).__name__}; "
-                "the chance-open shield certifies any law with a finite covariance by the moment model)")
+                "the chance-open and fixed-gain affine shields certify any law with a finite covariance by the "
+                "moment model)")
         self.problem = problem
         self.alpha = check_alpha(alpha)
         if norm not in ("l2", "l1", "linf"):

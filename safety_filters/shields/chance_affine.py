@@ -63,10 +63,12 @@ from typing import Optional
 import numpy as np
 
 from sreach_gym import __version__
+from sreach_gym.models import moment_matched
 
 from safety_filters.reach import chance_affine as _ca
 from safety_filters.reach.chance import ChanceRows, affine_sigmas, pwa_quantile
 from safety_filters.reach.chance_open import reference_state
+from safety_filters.reach.risk_models import GAUSSIAN
 
 from .base import Shield
 from .plans import AffinePlan
@@ -144,6 +146,9 @@ class ChanceAffineShield(Shield):
     """
 
     method = "chance-affine"
+    #: a non-Gaussian law: the fixed gain is synthesised on the Gaussian law of the same mean and
+    #: covariance (any fixed gain is a valid plan family) and every risk is the moment model's
+    risk_models = ("gaussian", "moment")
 
     def __init__(self, problem, alpha: float = 0.8, *, max_input_viol_prob: float = 0.05, gain: str = "fixed",
                  gain_state=None, gain_file=None, ccp_options=None, gain_cache=True, **kwargs):
@@ -157,6 +162,9 @@ class ChanceAffineShield(Shield):
         self.max_input_viol_prob = dui
         if gain not in ("fixed", "per-reset"):
             raise ValueError(f"gain: expected 'fixed' or 'per-reset', got {gain!r}")
+        if gain == "per-reset" and self.risk_model is not GAUSSIAN:
+            raise ValueError("gain: 'per-reset' re-solves the Gaussian chance-affine program at every reset; with the "
+                             f"{self.risk_model.name!r} risk model use gain='fixed'")
         self.gain = gain
         if not (isinstance(gain_cache, (bool, str, os.PathLike))):
             raise TypeError(f"gain_cache: expected True, False or a directory, got {gain_cache!r}")
@@ -258,8 +266,16 @@ class ChanceAffineShield(Shield):
         except OSError as exc:
             warnings.warn(f"gain cache: could not write {path} ({exc!r})", GainCacheWarning, stacklevel=3)
 
+    def _gain_problem(self):
+        """The problem the gain is synthesised on: this one, or for a non-Gaussian law the same
+        problem with the Gaussian law of its mean and covariance (chance-affine is Gaussian)."""
+        dist = self.problem.system.disturbance
+        if self.risk_model is GAUSSIAN or dist is None:
+            return self.problem
+        return self.problem.with_disturbance(moment_matched("gaussian", dist.mean, dist.cov))
+
     def _synthesise_gain(self):
-        res = _ca.solve(self.problem, self.gain_state, max_input_viol_prob=self.max_input_viol_prob,
+        res = _ca.solve(self._gain_problem(), self.gain_state, max_input_viol_prob=self.max_input_viol_prob,
                         pwa_accuracy=self.pwa_accuracy, **self.ccp_options)
         info = {"bound": float(res.probability), "status": str(res.status), "seconds": float(res.solve_time),
                 "state": self.gain_state.copy()}
@@ -329,8 +345,8 @@ class ChanceAffineShield(Shield):
         if rows is None:
             data = self.data(t)
             M = plan.M
-            rows = data.memo(("shield-step-rows-affine", key, self.window),
-                             lambda: StepRows.fixed_gain(data, M, self.window))
+            rows = data.memo(("shield-step-rows-affine", key, self.window, self.risk_model.name),
+                             lambda: StepRows.fixed_gain(data, M, self.window, self.risk_model))
             if len(self._rows_cache) > 8 * self.N:
                 self._rows_cache.clear()
             self._rows_cache[ck] = rows
@@ -344,7 +360,8 @@ class ChanceAffineShield(Shield):
         """The fixed-gain LP from time t for the gain M (module docstring), built once per
         (t, M, accuracy): with the fixed per-problem gain it is kept with the tail's data."""
         accuracy = self.step_pwa_accuracy if accuracy is None else accuracy
-        key = ("shield-step-affine", t, _digest(M), accuracy, self.norm, tuple(self.weights.tolist()))
+        key = ("shield-step-affine", t, _digest(M), accuracy, self.norm, tuple(self.weights.tolist()),
+               self.risk_model.name)
         if self.gain == "fixed":
             return self.data(t).memo(key, lambda: self._build_lp(t, M, accuracy))
         lp = self._lps.get(key)
@@ -356,7 +373,7 @@ class ChanceAffineShield(Shield):
 
     def _build_lp(self, t, M, accuracy) -> StepLP:
         data = self.data(t)
-        pwa = pwa_quantile(accuracy, max(data.L, 1), 0.5)
+        pwa = pwa_quantile(accuracy, max(data.L, 1), 0.5, self.risk_model)
         lo, hi = np.full(self.m * data.N, -np.inf), np.full(self.m * data.N, np.inf)
         lo[: self.m], hi[: self.m] = self.u_lo, self.u_hi
         return StepLP(ChanceRows.fixed_gain(data, M), pwa, lo, hi, self.m, self.norm, self.weights,

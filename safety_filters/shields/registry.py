@@ -95,12 +95,12 @@ def choose_method(env, alpha: float, n_starts: int = 8) -> Tuple[str, Dict[str, 
 
         certs = []
         for x0 in default_starts(env, n_starts):
-            r = chance_open.solve(problem, x0, pwa_accuracy=3e-2)
-            certs.append(boole_risk(data, x0, r.controller.d).certificate if r.success else 0.0)
+            r = chance_open.solve(problem, x0, pwa_accuracy=3e-2, risk_model=model)
+            certs.append(boole_risk(data, x0, r.controller.d, risk_model=model).certificate if r.success else 0.0)
         return {"chance-open mean certificate": float(np.mean(certs)),
                 "chance-open min certificate": float(np.min(certs))}
 
-    info = data.memo(("shield-choice", int(n_starts)), decide)
+    info = data.memo(("shield-choice", int(n_starts), model.name), decide)
     return ("chance-open" if info["chance-open mean certificate"] >= alpha else "chance-affine"), info
 
 
