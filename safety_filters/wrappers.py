@@ -136,7 +136,7 @@ class ShieldWrapper(gym.Wrapper):
             raise TypeError("env: the unwrapped env must expose `problem` (a sreach_gym ReachEnv)")
         self.method_choice = None
         if method is None:
-            method, self.method_choice = choose_method(env, alpha)
+            method, self.method_choice = choose_method(env, alpha, risk_model=shield_kwargs.get("risk_model"))
         self.method = method
         self.shield = shield_for_env(env, method, alpha=alpha, norm=norm, weights=weights, reset_budget=reset_budget,
                                      **shield_kwargs)

@@ -8,11 +8,12 @@ with ``from_env``, so :class:`~safety_filters.ShieldWrapper` has no special case
 from __future__ import annotations
 
 import copy
+import warnings
 from typing import Dict, Optional, Tuple, Type
 
 import numpy as np
 
-from safety_filters.reach.risk_models import default_risk_model
+from safety_filters.reach.risk_models import ModelMismatchWarning, resolve_risk_model
 from sreach_gym.models.problems import check_keywords, keyword_names
 
 from .base import Shield, check_alpha
@@ -70,22 +71,26 @@ def default_starts(env, n: int = 8) -> np.ndarray:
     return np.array(out)
 
 
-def choose_method(env, alpha: float, n_starts: int = 8) -> Tuple[str, Dict[str, float]]:
+def choose_method(env, alpha: float, n_starts: int = 8, risk_model=None) -> Tuple[str, Dict[str, float]]:
     """The method that certifies ``alpha`` from the env's default starts, and why.
 
     Chance-open (the fastest shield) when the mean exact certificate of its plans from
     :func:`default_starts` reaches alpha, the affine-feedback shield otherwise (e.g. Dubins at
     N = 50, where Boole's inequality over 200 open-loop rows is vacuous). The open-loop
     certificates are computed with the per-step PWA accuracy (3e-2: a small LP) and their
-    plans' exact Boole risk, so the test is cheap and never optimistic. Obstacle envs have one
-    shield family (chance-open). The decision is kept with the problem's compiled data.
+    plans' exact Boole risk, so the test is cheap and never optimistic — both under the
+    shield's risk model (``risk_model``; default the moment model for a non-Gaussian law).
+    Obstacle envs have one shield family (chance-open). The decision is kept with the
+    problem's compiled data.
     """
     alpha = check_alpha(alpha)
     if env_kind(env) == "obstacles":
         return "chance-open", {}
     problem = env.unwrapped.problem
     data = problem.compile()
-    model = default_risk_model(problem.system.disturbance, feedback_safe=True)
+    with warnings.catch_warnings():  # (a mismatch is the shield's to warn about, once)
+        warnings.simplefilter("ignore", ModelMismatchWarning)
+        model = resolve_risk_model(problem.system.disturbance, risk_model, feedback_safe=True, what="the shields")
     if model.name not in ChanceAffineShield.risk_models:  # the alternative cannot certify this law
         return "chance-open", {"risk model": model.name}
 
@@ -127,7 +132,7 @@ def shield_for_env(env, method: Optional[str] = "chance-open", **kwargs) -> Shie
     if getattr(env.unwrapped, "problem", None) is None:
         raise TypeError("env: the unwrapped env must expose `problem` (a sreach_gym ReachEnv)")
     if method is None:
-        method, _ = choose_method(env, kwargs.get("alpha", 0.8))
+        method, _ = choose_method(env, kwargs.get("alpha", 0.8), risk_model=kwargs.get("risk_model"))
     cls = shield_class(method, env_kind(env))
     check_shield_options(cls, kwargs)
     return cls.from_env(env, **kwargs)
