@@ -367,3 +367,30 @@ def test_compiled_risk_equals_the_python_risk_of_each_model(name):
         zs.append(data.open_loop_margins(x, U) / data.sigma_open)
     zs = np.concatenate(zs)
     assert (zs < 0).any() and ((zs > 0) & (zs < 1 / math.sqrt(3))).any() and (zs > 1.3).any()
+
+
+@pytest.mark.certificate
+def test_chance_open_set_under_laplace_noise_is_certified_by_monte_carlo():
+    """sreach_set(..., "chance-open") on a non-Gaussian law: the default (unimodal) and the
+    moment model; every vertex's own controller is checked by Monte Carlo under the law, and
+    the moment set lies inside the unimodal one (a looser bound certifies fewer states)."""
+    from safety_filters.reach import sreach_set
+    from safety_filters.reach.chance import boole_risk
+
+    di = problems.double_integrator()
+    g = di.system.disturbance
+    P = di.with_disturbance(moment_matched("laplace", g.mean, g.cov * 0.3**2))  # (at 1x: empty at 0.8)
+    th = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    D = np.c_[np.cos(th), np.sin(th)]
+    res = {}
+    for rm in ("unimodal", "moment"):
+        r = sreach_set(P, 0.8, "chance-open", D, progress=False, risk_model=rm)
+        assert r.extra["risk_model"] == rm and r.vertices.shape[0] >= 3, (rm, r.status, r.message)
+        for j in range(r.vertices.shape[0]):
+            x, c = r.vertices[j], r.vertex_controllers[j]
+            assert boole_risk(P, x, c.d, risk_model=rm).certificate >= 0.8 - 1e-9
+            sim = simulate(P.system, x, P.horizon, c, n_samples=20_000, rng=j, tube=P.tube)
+            assert_mc_lower_bound(0.8, sim.probability, 20_000, f"{rm} set vertex {j}")
+        res[rm] = r
+    assert np.all(res["unimodal"].polytope.contains(res["moment"].vertices, tol=1e-6))
+    assert res["moment"].polytope.volume() < res["unimodal"].polytope.volume()

@@ -133,6 +133,7 @@ from sreach_gym.models import ReachProblem
 from sreach_gym.models.polytope import Polytope
 from sreach_gym.models.validation import check_probability
 
+from ..risk_models import resolve_risk_model
 from .chance_open import alpha_level_lp, chance_open_set
 from .genzps import genzps_open_set
 from .result import SetResult, hull_result
@@ -173,15 +174,18 @@ def _run_settings(options, executor, time_budget, progress, t_start) -> Dict[str
 
 
 def _chance_open_method(problem, alpha, sl, directions, init_set, compute_style, pwa_accuracy, run, options):
-    _check_options("chance-open", options, ())
+    _check_options("chance-open", options, ("risk_model",))
     if alpha < 0.5:
         raise ValueError(f"alpha: chance-open needs alpha >= 0.5 (got {alpha}): the risk allocation is convex "
                          "only where Phi^-1(1 - delta) is convex, delta <= 0.5 (LOE13; OW08); use genzps-open or "
                          "lag-under for alpha < 0.5")
-    problem.compile().require_gaussian("chance-open")
+    # the risk model (default: the tightest valid one for the law; risk_models.resolve_risk_model)
+    model = resolve_risk_model(problem.system.disturbance, options.get("risk_model"), what="chance-open sets")
     D = slice_directions(directions, sl)
     A0, b0 = t0_in_slice(problem, sl)
-    return chance_open_set(problem, alpha, D, sl, A0, b0, compute_style, pwa_accuracy, run)
+    res = chance_open_set(problem, alpha, D, sl, A0, b0, compute_style, pwa_accuracy, run, model)
+    res.extra["risk_model"] = model.name
+    return res
 
 
 def _genzps_open_method(problem, alpha, sl, directions, init_set, compute_style, pwa_accuracy, run, options):
@@ -300,7 +304,10 @@ def sreach_set(problem, alpha, method: str = "chance-open", directions=None, *, 
         Print a one-line summary of the result.
     **options
         genzps-open: ``tol_bisect`` (1e-2, absolute θ), ``accuracy`` (5e-2; alias
-        ``desired_accuracy``), ``rng``. chance-open / genzps-open: ``pool_threshold``
+        ``desired_accuracy``), ``rng``. chance-open: ``risk_model`` (``"gaussian"``,
+        ``"unimodal"``, ``"moment"``; default the tightest valid one for the disturbance —
+        :mod:`~safety_filters.reach.risk_models`; a non-Gaussian law needs a finite
+        covariance). chance-open / genzps-open: ``pool_threshold``
         (seconds of estimated remaining work above which the default executor starts a
         process pool, 10.0), ``max_workers``. lag-under / lag-over: passed to
         :func:`~safety_filters.reach.lagrangian.lag_under` / ``lag_over`` (``bounded_set``,

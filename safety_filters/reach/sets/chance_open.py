@@ -54,7 +54,8 @@ def _alpha_domain(data, alpha, pwa_accuracy):
 
 
 def set_lp(problem, sl: Slice, A0, b0, pwa_accuracy: float, *, alpha: Optional[float] = None,
-           form: str = "lambda", extra_cols: int = 0, t0_extra=None, extra_rows=(), screen: bool = True):
+           form: str = "lambda", extra_cols: int = 0, t0_extra=None, extra_rows=(), screen: bool = True,
+           risk_model=None):
     r"""The chance-open LP over (y, U, risk, extra) for the slice ``sl``.
 
     Tube rows g_iᵀ(Ā(c + Z y) + H U) + σ_i ℓ⁺(δ_i) ≤ h_i − g_iᵀE μ_W; rows of T_0 ∩ slice
@@ -65,11 +66,12 @@ def set_lp(problem, sl: Slice, A0, b0, pwa_accuracy: float, *, alpha: Optional[f
     bounding box of T_0 ∩ slice × 𝒰^N are dropped (:meth:`ChanceRows.screen`: an exact presolve
     — such a row holds at risk δ_lb whatever the LP does, so the budget is lowered by δ_lb per
     dropped row and the LP value is unchanged); the a-posteriori certificate
-    (:meth:`ChanceOpenLP.certificate`) always uses every row.
+    (:meth:`ChanceOpenLP.certificate`) always uses every row. ``risk_model``: whose quantile the
+    PWA pieces over-approximate (:mod:`~safety_filters.reach.risk_models`; default Gaussian).
     """
     data = as_data(problem)
     max_delta, room = (0.5, None) if alpha is None else _alpha_domain(data, alpha, pwa_accuracy)
-    pwa = pwa_quantile(pwa_accuracy, max(data.L, 1), max_delta)
+    pwa = pwa_quantile(pwa_accuracy, max(data.L, 1), max_delta, risk_model)
     rows = ChanceRows.open_loop(data, x0_variable=True).with_x_map(sl.c, sl.Z)
     n_dropped = 0
     if screen:
@@ -79,7 +81,7 @@ def set_lp(problem, sl: Slice, A0, b0, pwa_accuracy: float, *, alpha: Optional[f
     t0_rows = LinearRows.make(np.full(A0.shape[0], -np.inf), b0 - ROW_MARGIN * (1.0 + np.abs(b0)), x=A0,
                               extra=t0_extra if t0_extra is not None else None)
     lp = ChanceOpenLP(data, pwa_accuracy, rows=rows, max_delta=max_delta, form=form, budget_row=alpha is not None,
-                      extra_cols=extra_cols, extra_rows=[t0_rows, *extra_rows])
+                      extra_cols=extra_cols, extra_rows=[t0_rows, *extra_rows], risk_model=risk_model)
     if alpha is not None:
         lp.row_upper[lp.row_budget] = room - pwa.delta_lb * n_dropped
     lp.n_screened = int(data.L - rows.n_rows)
@@ -97,12 +99,13 @@ def _screen(problem, data, rows: ChanceRows, pwa, sl, A0, b0) -> np.ndarray:
     return rows.screen(pwa, np.tile(ulo, data.N), np.tile(uhi, data.N), ylo, yhi)
 
 
-def alpha_level_lp(problem, alpha: float, pwa_accuracy: float = 1e-3, form: str = "lambda") -> ChanceOpenLP:
+def alpha_level_lp(problem, alpha: float, pwa_accuracy: float = 1e-3, form: str = "lambda",
+                   risk_model=None) -> ChanceOpenLP:
     """The α-level chance-open LP of a problem (no slice): its :meth:`~ChanceOpenLP.certificate`
     is the a-posteriori bound every set vertex is checked with."""
     data = as_data(problem)
     max_delta, room = _alpha_domain(data, alpha, pwa_accuracy)
-    lp = ChanceOpenLP(data, pwa_accuracy, budget_row=True, max_delta=max_delta, form=form)
+    lp = ChanceOpenLP(data, pwa_accuracy, budget_row=True, max_delta=max_delta, form=form, risk_model=risk_model)
     lp.row_upper[lp.row_budget] = room
     return lp
 
@@ -131,12 +134,13 @@ class RayLP:
     simplex on CWH and the 40-D chain).
     """
 
-    def __init__(self, problem, alpha, pwa_accuracy, sl: Slice, A0, b0):
+    def __init__(self, problem, alpha, pwa_accuracy, sl: Slice, A0, b0, risk_model=None):
         r = sl.r
         self.sl, self.r = sl, r
         # extra column θ; rows  y − θ e = ȳ  (θ coefficients start at −e_1)
         ray_rows = LinearRows.make(np.zeros(r), np.zeros(r), x=np.eye(r), extra=-np.eye(r)[:, :1])
-        self.lp = lp = set_lp(problem, sl, A0, b0, pwa_accuracy, alpha=alpha, extra_cols=1, extra_rows=[ray_rows])
+        self.lp = lp = set_lp(problem, sl, A0, b0, pwa_accuracy, alpha=alpha, extra_cols=1, extra_rows=[ray_rows],
+                              risk_model=risk_model)
         self.problem = problem
         cost = np.zeros(lp.n_cols)
         cost[lp.cols_extra] = -1.0  # maximise θ
@@ -146,7 +150,7 @@ class RayLP:
         self.rows_eq = np.arange(lp.rows_user[1].start, lp.rows_user[1].stop, dtype=np.int32)
         self.e = np.eye(r)[0]
         self.ybar = None
-        self.certify_lp = alpha_level_lp(problem, alpha, pwa_accuracy)
+        self.certify_lp = alpha_level_lp(problem, alpha, pwa_accuracy, risk_model=risk_model)
 
     @property
     def n_solves(self) -> int:
@@ -182,9 +186,9 @@ class RayLP:
 # ============================================================================================
 # anchors: (5.18), (5.20), mve
 # ============================================================================================
-def most_safe(problem, pwa_accuracy, sl, A0, b0):
+def most_safe(problem, pwa_accuracy, sl, A0, b0, risk_model=None):
     """(5.18): min Σδ over (y, U, δ, z) with PWA on [δ_lb, 0.5]. Returns (x, U, bound) or None."""
-    lp = set_lp(problem, sl, A0, b0, pwa_accuracy)
+    lp = set_lp(problem, sl, A0, b0, pwa_accuracy, risk_model=risk_model)
     sol = _solve(lp)
     if not sol.ok:
         return None
@@ -194,10 +198,10 @@ def most_safe(problem, pwa_accuracy, sl, A0, b0):
     return x0, U, bound
 
 
-def _cheby(problem, alpha, pwa_accuracy, sl, A0, b0):
+def _cheby(problem, alpha, pwa_accuracy, sl, A0, b0, risk_model=None):
     """(5.20): max R s.t. a_iᵀ x0 + R ‖Zᵀ a_i‖ ≤ b_i, α-level chance rows. Returns (y, R) or None."""
     col = np.linalg.norm(A0, axis=1).reshape(-1, 1)
-    lp = set_lp(problem, sl, A0, b0, pwa_accuracy, alpha=alpha, extra_cols=1, t0_extra=col)
+    lp = set_lp(problem, sl, A0, b0, pwa_accuracy, alpha=alpha, extra_cols=1, t0_extra=col, risk_model=risk_model)
     cost = np.zeros(lp.n_cols)
     cost[lp.cols_extra] = -1.0
     lp.col_lower[lp.cols_extra] = 0.0
@@ -208,7 +212,7 @@ def _cheby(problem, alpha, pwa_accuracy, sl, A0, b0):
     return y, float(ext[0])
 
 
-def _mve(problem, alpha, pwa_accuracy, sl, A0, b0):
+def _mve(problem, alpha, pwa_accuracy, sl, A0, b0, risk_model=None):
     r"""Centre of the maximum-volume ellipsoid {ȳ + E u : ‖u‖ ≤ 1} ⊆ T_0 ∩ slice whose centre
     satisfies the α-level chance rows (log det E, cvxpy + Clarabel). Returns (ȳ, E) or None.
 
@@ -217,7 +221,7 @@ def _mve(problem, alpha, pwa_accuracy, sl, A0, b0):
     equality rows on CWH, and solves the epigraph form reliably."""
     import cvxpy as cp
 
-    lp = set_lp(problem, sl, A0, b0, pwa_accuracy, alpha=alpha, form="epigraph")
+    lp = set_lp(problem, sl, A0, b0, pwa_accuracy, alpha=alpha, form="epigraph", risk_model=risk_model)
     r = sl.r
     xv = cp.Variable(lp.n_cols)
     y = xv[lp.cols_x]
@@ -306,7 +310,8 @@ def _worker_model(spec) -> RayLP:
     with _WORKER_LOCK:
         m = _WORKER_MODELS.get(key)
     if m is None:
-        m = RayLP(spec["problem"], spec["alpha"], spec["pwa_accuracy"], spec["slice"], spec["A0"], spec["b0"])
+        m = RayLP(spec["problem"], spec["alpha"], spec["pwa_accuracy"], spec["slice"], spec["A0"], spec["b0"],
+                  spec.get("risk_model"))
         with _WORKER_LOCK:
             if len(_WORKER_MODELS) > 16:
                 _WORKER_MODELS.clear()
@@ -335,7 +340,8 @@ def _empty(problem, alpha, D, sl, t_start, extra, message, xmax=None, beta=None)
                        directions_total=len(D), message=message, extra=extra)
 
 
-def _anchors(problem, alpha, pwa_accuracy, ray: RayLP, D, sl, A0, b0, compute_style, ms, extra, t_start):
+def _anchors(problem, alpha, pwa_accuracy, ray: RayLP, D, sl, A0, b0, compute_style, ms, extra, t_start,
+             risk_model=None):
     """[(name, x, U, bound, directions)]: x_max (5.18), the Chebyshev centre (5.20), the mve
     centre; a failed (5.20)/mve falls back to x_max (reported in ``extra``)."""
     xmax, Umax, _ = ms
@@ -345,7 +351,7 @@ def _anchors(problem, alpha, pwa_accuracy, ray: RayLP, D, sl, A0, b0, compute_st
     if compute_style in ("max_safe_init", "all"):
         anchors.append(fallback)
     if compute_style in ("cheby", "all"):
-        cb = _cheby(problem, alpha, pwa_accuracy, sl, A0, b0)
+        cb = _cheby(problem, alpha, pwa_accuracy, sl, A0, b0, risk_model)
         if cb is not None:
             y, extra["cheby_radius"] = cb
             x, U, b, _ = certified_point(problem, lp, alpha, sl.to_x(y), ray.feasible_input(y), xmax, Umax)
@@ -356,7 +362,7 @@ def _anchors(problem, alpha, pwa_accuracy, ray: RayLP, D, sl, A0, b0, compute_st
                 anchors.append(fallback)
         extra["t_cheby"] = time.perf_counter() - t_start
     if compute_style in ("mve", "all"):
-        mv = _mve(problem, alpha, pwa_accuracy, sl, A0, b0)
+        mv = _mve(problem, alpha, pwa_accuracy, sl, A0, b0, risk_model)
         if mv is not None:
             y, E = mv
             x, U, b, _ = certified_point(problem, lp, alpha, sl.to_x(y), ray.feasible_input(y), xmax, Umax)
@@ -373,7 +379,7 @@ def _anchors(problem, alpha, pwa_accuracy, ray: RayLP, D, sl, A0, b0, compute_st
     return anchors
 
 
-def _shoot(problem, alpha, pwa_accuracy, ray: RayLP, anchors, sl, A0, b0, run):
+def _shoot(problem, alpha, pwa_accuracy, ray: RayLP, anchors, sl, A0, b0, run, risk_model=None):
     """Solve (5.19) from every anchor along its directions; returns (tasks, meta, results, info)."""
     tasks, meta = [], []
     for a, (_, x, _, _, Ds) in enumerate(anchors):
@@ -383,7 +389,7 @@ def _shoot(problem, alpha, pwa_accuracy, ray: RayLP, anchors, sl, A0, b0, run):
             meta.append((a, i))
     bar = progress_bar(len(tasks), run["progress"], "chance-open directions")
     spec_remote = {"token": uuid.uuid4().hex, "problem": problem, "alpha": alpha, "pwa_accuracy": pwa_accuracy,
-                   "slice": sl, "A0": A0, "b0": b0}
+                   "slice": sl, "A0": A0, "b0": b0, "risk_model": risk_model}
     try:
         res, info = dispatch(ray_batch, {"model": ray}, spec_remote, tasks, run["executor"], run["time_budget"],
                              run["t_start"], bar, run["pool_threshold"], run["max_workers"])
@@ -392,14 +398,15 @@ def _shoot(problem, alpha, pwa_accuracy, ray: RayLP, anchors, sl, A0, b0, run):
     return tasks, meta, res, info
 
 
-def chance_open_set(problem, alpha, D, sl, A0, b0, compute_style, pwa_accuracy, run):
+def chance_open_set(problem, alpha, D, sl, A0, b0, compute_style, pwa_accuracy, run, risk_model=None):
     """Alg. 6 with the chance-open LP: anchors, rays, the hull of the certified points.
 
     ``run`` holds the dispatch settings: executor, time_budget, progress, t_start,
-    pool_threshold, max_workers."""
+    pool_threshold, max_workers. ``risk_model``: the PWA pieces' quantile (every LP here is
+    linear in (x0, U, δ) for any model, so the hull of certified points stays certified)."""
     t_start = run["t_start"]
     extra: Dict[str, Any] = {"compute_style": compute_style}
-    ms = most_safe(problem, pwa_accuracy, sl, A0, b0)
+    ms = most_safe(problem, pwa_accuracy, sl, A0, b0, risk_model)
     if ms is None:
         return _empty(problem, alpha, D, sl, t_start, extra,
                       "(5.18) is infeasible: no x0 in T_0 has an open-loop input with every tube row at risk <= 0.5")
@@ -410,11 +417,12 @@ def chance_open_set(problem, alpha, D, sl, A0, b0, compute_style, pwa_accuracy, 
                       f"the most-safe state (5.18) has bound {beta:.4f} < alpha = {alpha}: the chance-open set is "
                       "empty (Alg. 6, line 8)", xmax, beta)
     try:
-        ray = RayLP(problem, alpha, pwa_accuracy, sl, A0, b0)
+        ray = RayLP(problem, alpha, pwa_accuracy, sl, A0, b0, risk_model)
     except EmptyLevel:  # pragma: no cover - beta >= alpha excludes it
         return _empty(problem, alpha, D, sl, t_start, extra, "alpha too close to 1 for the PWA domain", xmax, beta)
-    anchors = _anchors(problem, alpha, pwa_accuracy, ray, D, sl, A0, b0, compute_style, ms, extra, t_start)
-    tasks, meta, res, info = _shoot(problem, alpha, pwa_accuracy, ray, anchors, sl, A0, b0, run)
+    anchors = _anchors(problem, alpha, pwa_accuracy, ray, D, sl, A0, b0, compute_style, ms, extra, t_start,
+                       risk_model)
+    tasks, meta, res, info = _shoot(problem, alpha, pwa_accuracy, ray, anchors, sl, A0, b0, run, risk_model)
     extra.update(info)
     extra["t_directions"] = time.perf_counter() - t_start
     points, ctrls, bounds, kinds = [], [], [], []
