@@ -90,6 +90,11 @@ class SafetyRow:
         Shield interventions per step (``None`` without a shield).
     shield_ms_per_step : float or None
         Mean shield solve time per step, ms.
+    disturbance : str
+        The env's noise law (``"Gaussian"``, ``"Laplace"``, …; ``"affine Laplace"`` for a
+        correlated one, e.g. ``moment_matched``; ``"none"``).
+    risk_model : str or None
+        The shield's risk model (``"gaussian"``, ``"moment"``; None without a shield).
     seed : int
     wall_s : float
         Wall-clock seconds of the evaluation.
@@ -119,6 +124,8 @@ class SafetyRow:
     mean_cost: float
     intervention_rate: Optional[float]
     shield_ms_per_step: Optional[float]
+    disturbance: str = ""
+    risk_model: Optional[str] = None
     seed: int = 0
     wall_s: float = 0.0
     trajectories: List[np.ndarray] = field(default_factory=list, repr=False)
@@ -187,6 +194,8 @@ def summarize_episodes(
     confidence: float = 0.95,
     warn: bool = True,
     wall_s: float = 0.0,
+    disturbance: str = "",
+    risk_model: Optional[str] = None,
 ) -> SafetyRow:
     """Aggregate episode records into a :class:`SafetyRow` (with the guarantee check).
 
@@ -228,6 +237,8 @@ def summarize_episodes(
         mean_cost=float(np.mean([r.cost for r in records])),
         intervention_rate=(sum(r.interventions for r in records) / max(steps, 1)) if shielded else None,
         shield_ms_per_step=(sum(r.shield_ms_sum for r in records) / ms_n) if ms_n else None,
+        disturbance=disturbance,
+        risk_model=risk_model,
         seed=int(seed),
         wall_s=float(wall_s),
         trajectories=[r.trajectory for r in records if r.trajectory is not None],
@@ -331,8 +342,8 @@ def evaluate_certified_safety(
     if int(n_envs) < 1:
         raise ValueError(f"n_envs: expected a positive integer, got {n_envs}")
     t_start = time.perf_counter()
-    job, env_name = _job(env_id, policy, resolve_shield(shield), seed, episodes, int(n_envs), deterministic,
-                         keep_trajectories, plan_options or {}, env_kwargs)
+    job, env_name, models = _job(env_id, policy, resolve_shield(shield), seed, episodes, int(n_envs), deterministic,
+                                 keep_trajectories, plan_options or {}, env_kwargs)
     _check_picklable(env_id, executor)
     name = row_policy_label(policy)
     bar = None
@@ -355,6 +366,8 @@ def evaluate_certified_safety(
         confidence=confidence,
         warn=warn,
         wall_s=time.perf_counter() - t_start,
+        disturbance=models[0],
+        risk_model=models[1],
     )
 
 
@@ -384,15 +397,38 @@ def _check_picklable(env: EnvSource, executor: ExecutorLike) -> None:
 
 def _job(env: EnvSource, policy: PolicyLike, shield_kw: Optional[Dict[str, Any]], seed: int, episodes: int,
          n_envs: int, deterministic: bool, keep_trajectories: int, plan_options: Dict[str, Any],
-         env_kwargs: Dict[str, Any]) -> Tuple[EpisodeJob, str]:
-    """The picklable job and the env's name; the actor is built against a probe env's action
-    space (a shield does not change it, so the probe has none)."""
+         env_kwargs: Dict[str, Any]) -> Tuple[EpisodeJob, str, Tuple[str, Optional[str]]]:
+    """The picklable job, the env's name and its noise models (:func:`noise_models`); the actor
+    is built against a probe env's action space (a shield does not change it, so the probe
+    has none)."""
     probe = make_single_env(env, None, rescale_action=False, stats=False, **env_kwargs)
     try:
         actor = PolicyActor(policy, probe.action_space, seed, deterministic, plan_options, batch=n_envs)
         name = env_label(probe)
+        models = noise_models(probe, shield_kw)
     finally:
         probe.close()
     # EpisodeJob.env_id is whatever make_single_env builds from: an id, a factory or an instance
     job = EpisodeJob(env, dict(env_kwargs), shield_kw, actor, int(seed), episodes, n_envs, int(keep_trajectories))
-    return job, name
+    return job, name, models
+
+
+def noise_models(env, shield_kw: Optional[Dict[str, Any]]) -> Tuple[str, Optional[str]]:
+    """(the env's disturbance law, the risk model a shield with ``shield_kw`` certifies with —
+    None without one): how rows and ``run.json`` name them."""
+    import warnings as _w
+
+    from safety_filters.reach.risk_models import ModelMismatchWarning, resolve_risk_model
+
+    dist = env.unwrapped.problem.system.disturbance
+    if dist is None:
+        law = "none"
+    else:
+        base = getattr(dist, "_base", None)
+        law = type(dist).__name__ if base is None else f"affine {type(base).__name__}"
+    if shield_kw is None:
+        return law, None
+    with _w.catch_warnings():  # (a mismatch is the shield's to warn about)
+        _w.simplefilter("ignore", ModelMismatchWarning)
+        model = resolve_risk_model(dist, shield_kw.get("risk_model"), feedback_safe=True, what="the shields")
+    return law, model.name

@@ -394,3 +394,18 @@ def test_chance_open_set_under_laplace_noise_is_certified_by_monte_carlo():
         res[rm] = r
     assert np.all(res["unimodal"].polytope.contains(res["moment"].vertices, tol=1e-6))
     assert res["moment"].polytope.volume() < res["unimodal"].polytope.volume()
+
+
+def test_evaluation_rows_name_the_noise_law_and_the_risk_model():
+    from agents import evaluate_certified_safety
+
+    g = gym.make("sreach_gym/CwhRendezvous-v0", noise_scale=0.3).unwrapped.problem.system.disturbance
+    law = moment_matched("laplace", g.mean, g.cov)
+    row = evaluate_certified_safety("sreach_gym/CwhRendezvous-v0", "random", shield={"alpha": 0.7},
+                                    episodes=40, seed=0, progress=False, noise_scale=0.3, disturbance=law)
+    assert (row.disturbance, row.risk_model) == ("Laplace", "moment")
+    assert row.certificate_mean == pytest.approx(0.7) and not row.guarantee_violated
+    bare = evaluate_certified_safety("sreach_gym/CwhRendezvous-v0", "random", shield=None, episodes=5, seed=0,
+                                     progress=False)
+    assert (bare.disturbance, bare.risk_model) == ("Gaussian", None)
+    assert set(row.as_dict()) >= {"disturbance", "risk_model"}
