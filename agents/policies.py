@@ -15,7 +15,7 @@ from typing import Callable, Dict
 
 import numpy as np
 
-__all__ = ["random_policy", "constant_policy", "adversarial_policy", "follow_then_push_policy",
+__all__ = ["seen_state", "random_policy", "constant_policy", "adversarial_policy", "follow_then_push_policy",
            "corner_hopping_policy", "bang_bang_policy", "noisy_plan_follower", "chase_obstacle_policy",
            "STRESS_POLICIES", "ADVERSARIAL_POLICIES"]
 
@@ -31,13 +31,23 @@ def constant_policy(env, rng: np.random.Generator) -> np.ndarray:
     return np.asarray(env.action_space.high, dtype=float)
 
 
+def seen_state(base) -> np.ndarray:
+    """The state as the agent sees it: ``state`` when the env observes it exactly, else the
+    least-squares reading C⁺ y of the measurement (an agent never reads the hidden state)."""
+    mm = getattr(base, "measurement_model", None)
+    if mm is None:
+        return base.state
+    return np.linalg.pinv(mm.C) @ base.measurement
+
+
 def adversarial_policy(env, rng: np.random.Generator) -> np.ndarray:
-    """Push toward the nearest facet of T_{t+1}, predicted from the mean next state.
+    """Push toward the nearest facet of T_{t+1}, predicted from the mean next state as seen from
+    the observation (:func:`seen_state`: the measurement when the env observes through noise).
 
     Needs ``env.unwrapped`` to be a linear ``ReachEnv`` (``problem``, ``state``, ``t``).
     """
     base = env.unwrapped
-    t, x = base.t, base.state
+    t, x = base.t, seen_state(base)
     sys_ = base.problem.system
     A, B = sys_.state_matrix(t), sys_.input_matrix(t)
     lo, hi = np.asarray(env.action_space.low, float), np.asarray(env.action_space.high, float)

@@ -157,6 +157,16 @@ def _covariance_half():
     ProblemData._disturbance_factor = factor
 
 
+def _belief_covariance_ignored():
+    """The belief shield certifies from x̂_t as if it were the state (P_t = 0 in every row; the
+    Kalman mean is still used)."""
+    from safety_filters.shields.chance_open import ChanceOpenShield
+
+    ChanceOpenShield.tail_problem = lambda self, t: self.problem.tail_problem(t)
+    ChanceOpenShield.data = lambda self, t: self.problem.compile().tail(t)
+    ChanceOpenShield.present_risk = lambda self, t, x: 0.0
+
+
 @dataclass(frozen=True)
 class Mutant:
     kind: str  # "shield" (the budget bookkeeping) or "certificate" (the numbers certificates come from)
@@ -171,6 +181,7 @@ MUTANTS: Dict[str, Mutant] = {
     "reset-budget+25%": Mutant("shield", _reset_budget_inflated),
     "slack-uncarried": Mutant("shield", _slack_uncarried),
     "verification-skipped": Mutant("shield", _verification_skipped),
+    "belief-covariance-ignored": Mutant("shield", _belief_covariance_ignored),
     "false-tails": Mutant("certificate", _false_tails),
     "tails-0.6x": Mutant("certificate", _tails_low),
     "covariance-half": Mutant("certificate", _covariance_half),

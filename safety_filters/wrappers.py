@@ -11,6 +11,11 @@ The shield is built from ``env.unwrapped`` alone (the class comes from
 ``env.unwrapped.state``; the guarantee and its assumptions are in
 :mod:`safety_filters.shields.base`: **P{the episode leaves the tube} ≤ 1 −
 info["shield/reset_certificate"] whatever actions the agent proposes**, under the env's model.
+On an env that observes through noise (``observation_noise=``) the shield is the *belief
+shield* (:class:`~safety_filters.shields.ChanceOpenShield` with the env's measurement model): it
+is fed the measurements ``env.unwrapped.measurement`` and the prior mean, never the state, and the
+same bound holds for proposals that depend on the observations only (the argument is in that
+class's docstring); the affine-feedback and obstacle shields refuse such an env.
 
 The wrapper checks the assumptions it can see, instead of documenting them:
 
@@ -165,7 +170,10 @@ class ShieldWrapper(gym.Wrapper):
         base = self.env.unwrapped
         info = dict(info)
         self.shield.sync(self.env)
-        info.update(self.shield.reset(base.state))
+        if self.shield.belief is not None:  # noisy measurements: the belief shield gets y_0, never x_0
+            info.update(self.shield.reset(base.measurement, prior_mean=base.prior_mean))
+        else:
+            info.update(self.shield.reset(base.state))
         info["shield/model_exact"] = self.model_exact
         if not info["shield/certified"]:
             info["shield/uncertified"] = (f"the start is not certified at alpha = {self.shield.alpha}: the "
@@ -177,9 +185,11 @@ class ShieldWrapper(gym.Wrapper):
                               "(warned once per wrapper)", UncertifiedStartWarning, stacklevel=2)
         return obs, info
 
-    @staticmethod
-    def _state_of(base):
-        """The base env's state without a copy where it offers one (``state_view``)."""
+    def _state_of(self, base):
+        """What the shield is fed: the base env's state without a copy where it offers one
+        (``state_view``), or its measurement y_t for a belief shield (``measurement_view``)."""
+        if self.shield.belief is not None:
+            return base.measurement_view
         view = getattr(base, "state_view", None)
         return base.state if view is None else view
 
@@ -187,7 +197,8 @@ class ShieldWrapper(gym.Wrapper):
         sh = self.shield
         if sh.t is None:
             raise RuntimeError("step: call reset() before step()")
-        if base.t != sh.t or self._state_of(base).tolist() != sh.x.tolist():
+        fed = sh.x if sh.belief is None else sh.y
+        if base.t != sh.t or self._state_of(base).tolist() != fed.tolist():
             raise RuntimeError(
                 f"ShieldWrapper: the env is at t={base.t} with a state other than the one the shield "
                 f"certified at t={sh.t} (was the env reset or stepped behind the wrapper's back?); "

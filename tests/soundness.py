@@ -38,7 +38,7 @@ from scipy import stats
 
 from sreach_gym.models import binomial_interval
 
-__all__ = ["LEVEL", "Z_LEVEL", "MIN_POWER", "ShieldRun", "run_shielded", "run_unshielded", "shield_failures",
+__all__ = ["LEVEL", "Z_LEVEL", "MIN_POWER", "ShieldRun", "run_shielded", "run_counted", "run_unshielded", "shield_failures",
            "terminal_ceiling_problem",
            "assert_shield_sound", "assert_can_fail", "assert_mc_lower_bound", "assert_close_to_reference"]
 
@@ -158,6 +158,42 @@ def run_shielded(env, policy: Callable, episodes: int, seed: int, label: str = "
                     y = b + c
         n_viol += int(info.get("violated", not info.get("in_tube", True)))
         ys.append(y)
+    return ShieldRun(label, episodes, n_viol, np.array(b0), np.array(ys, dtype=float), float(min_b), float(over),
+                     steps, n_int)
+
+
+def run_counted(env, policy: Callable, episodes: int, seed: int, label: str = "", reset_options=None) -> ShieldRun:
+    """:func:`run_shielded` for a shield whose budget is a martingale only in the filtration of
+    what it observes (the belief shield: the exits are not observed, so the first exit is no
+    stopping time of that filtration). The env must run every episode to its horizon
+    (``terminate_on_violation=False``); Y is then recorded at the end, Y_N = b_N + Σ_{s=0..N} c_s
+    with c_s the tube rows violated at s (those of T_0 included), and E[Y_N] ≤ b_0 is what the
+    argument (:class:`~safety_filters.shields.ChanceOpenShield`, the belief shield) gives — the
+    same check 2, on the count of every violated row instead of the first exit."""
+    rng = np.random.default_rng(seed)
+    shield = _shield_of(env)
+    if env.unwrapped.terminate_on_violation:
+        raise ValueError("run_counted: the env must run to its horizon (terminate_on_violation=False)")
+    lo, hi = shield.u_lo, shield.u_hi
+    n_viol, b0, ys = 0, [], []
+    min_b, over, steps, n_int = np.inf, -np.inf, 0, 0
+    for ep in range(episodes):
+        _, info = env.reset(seed=seed * 100003 + ep, options=reset_options)
+        b0.append(info["shield/budget"])
+        count, done = _constraint_rows_violated(info), False
+        while not done:
+            _, _, term, trunc, info = env.step(policy(env, rng))
+            u = info["shield/executed_action"]
+            assert np.all(np.isfinite(u)) and np.all(u >= lo) and np.all(u <= hi), u
+            over = max(over, info["shield/plan_risk"] - info["shield/step_budget"])
+            min_b = min(min_b, info["shield/budget"])
+            steps += 1
+            n_int += int(info["shield/intervened"])
+            count += _constraint_rows_violated(info)
+            done = term or trunc
+        assert env.unwrapped.t == env.unwrapped.horizon
+        n_viol += int(info["violated"])
+        ys.append(info["shield/budget"] + count)
     return ShieldRun(label, episodes, n_viol, np.array(b0), np.array(ys, dtype=float), float(min_b), float(over),
                      steps, n_int)
 

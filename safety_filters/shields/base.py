@@ -268,6 +268,12 @@ class Shield:
     method = "base"
     #: The risk models this shield certifies with (:mod:`safety_filters.reach.risk_models`).
     risk_models = ("gaussian",)
+    #: Whether the shield certifies from noisy measurements (a Kalman belief,
+    #: ``measurement=``); the others need the exact state.
+    supports_measurements = False
+    #: The Kalman belief (:class:`~sreach_gym.models.measurement.KalmanBelief`) of a shield fed
+    #: measurements, else None (it is fed exact states).
+    belief = None
 
     def __init__(self, problem: ReachProblem, alpha: float = 0.8, *, norm: str = "l2", weights=None,
                  pwa_accuracy: float = 1e-3, step_pwa_accuracy: float = 3e-2, match_tol: float = 1e-9,
@@ -355,8 +361,22 @@ class Shield:
     # ------------------------------------------------------------------ construction from an env
     @classmethod
     def from_env(cls, env, **kwargs) -> "Shield":
-        """The shield of ``env.unwrapped`` (its ``problem``; subclasses read more)."""
+        """The shield of ``env.unwrapped`` (its ``problem``, and its measurement model when the env
+        observes through noise; subclasses read more)."""
+        cls.check_measurements(env)
+        mm = getattr(env.unwrapped, "measurement_model", None)
+        if mm is not None:
+            kwargs.setdefault("measurement", mm)
         return cls(env.unwrapped.problem, **kwargs)
+
+    @classmethod
+    def check_measurements(cls, env) -> None:
+        """``ValueError`` when ``env`` observes through noise and this shield needs exact states."""
+        if getattr(env.unwrapped, "measurement_model", None) is not None and not cls.supports_measurements:
+            raise ValueError(
+                f"method: the {cls.method} shield ({cls.__name__}) certifies from exact states, and this env "
+                "observes through noise (observation_noise=); the chance-open shield certifies from the Kalman "
+                "belief (open-loop plans; affine feedback on the innovations is not proved here)")
 
     def sync(self, env) -> None:
         """Read what the shield needs from the env besides its state (before reset/observe)."""
@@ -437,6 +457,11 @@ class Shield:
     def clip(self, plan: Plan) -> Plan:
         return plan.clip(self.u_lo, self.u_hi)
 
+    def present_risk(self, t: int, x) -> float:
+        """The risk of the rows of T_t at the reset (the state itself outside the tube): 0 for an
+        exactly observed state (the env checks x_0 ∈ T_0); a belief shield's P{x_t ∉ T_t | y}."""
+        return 0.0
+
     def refine(self, t: int, x, plan: Plan) -> Plan:
         """A candidate's free choices that do not change its inputs, made to lower its exact
         risk before it is verified (none by default; the obstacle shield re-linearises its
@@ -457,18 +482,21 @@ class Shield:
             plan, status = self.trivial_plan(t, x0), ShieldStatus.SYNTHESIS_FAILED
         plan = self.clip(plan)
         risk = self.risk(t, x0, plan)
+        now = self.present_risk(t, x0)  # rows of T_t itself (0 for an exactly observed state)
         self._clear_episode()
         self.t, self.x, self.plan = t, x0, plan
-        self.budget = self.reset_risk = self.fb_risk = risk
-        self.certified = bool(status is ShieldStatus.RESET and 1.0 - risk >= self.alpha)
+        self.budget = self.fb_risk = risk
+        self.certified = bool(status is ShieldStatus.RESET and 1.0 - (risk + now) >= self.alpha)
         if self.certified and self.reset_budget == "alpha":
-            self.budget = self.reset_risk = max(risk, 1.0 - self.alpha)
+            self.budget = max(risk, 1.0 - self.alpha - now)
+        # b_0 counts T_t's rows too; the plans are chosen within the rest (self.budget)
+        self.reset_risk = self.budget + now
         if status is ShieldStatus.RESET and not self.certified:
             status = ShieldStatus.UNCERTIFIED
         self.reset_status, self.reset_message = status, msg
-        cert = max(0.0, 1.0 - self.budget)
+        cert = max(0.0, 1.0 - self.reset_risk)
         return {
-            "shield/certificate": cert, "shield/reset_certificate": cert, "shield/budget": self.budget,
+            "shield/certificate": cert, "shield/reset_certificate": cert, "shield/budget": self.reset_risk,
             "shield/plan_risk": risk, "shield/certified": self.certified, "shield/status": status,
             "shield/message": msg, "shield/solve_ms": 1e3 * (time.perf_counter() - t_start),
             "shield/method": self.method, "shield/risk_model": self.risk_model.name,

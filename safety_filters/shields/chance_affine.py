@@ -184,6 +184,7 @@ class ChanceAffineShield(Shield):
 
     @classmethod
     def from_env(cls, env, **kwargs):
+        cls.check_measurements(env)
         if "gain_state" not in kwargs and kwargs.get("gain", "fixed") == "fixed":
             from .registry import default_starts
 

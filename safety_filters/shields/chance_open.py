@@ -36,9 +36,12 @@ plan is still synthesised with ``pwa_accuracy`` (1e-3).
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
+
+from sreach_gym.models.measurement import KalmanBelief, MeasurementModel
 
 from safety_filters.reach import chance_open as _co
 from safety_filters.reach.chance_open import reference_state
@@ -54,7 +57,7 @@ __all__ = ["ChanceOpenShield"]
 
 
 class ChanceOpenShield(Shield):
-    """Risk-budget shield with open-loop plans (module docstring; semantics in :mod:`.base`).
+    r"""Risk-budget shield with open-loop plans (module docstring; semantics in :mod:`.base`).
 
     Parameters
     ----------
@@ -68,18 +71,157 @@ class ChanceOpenShield(Shield):
         for agents that follow that certified plan: their proposals then pass as the plan's
         own remainder (measured on CWH with the plan plus 2 % noise: overridden on 4.3 % of
         steps instead of 7.5 %; with 10 % noise 33 % either way).
+    measurement : MeasurementModel, optional
+        Certify from noisy measurements y = C x + v (:mod:`sreach_gym.models.measurement`): the
+        shield keeps the Kalman belief N(x̂_t, P_t) and certifies its plans from it (the *belief
+        shield*, below); :meth:`reset` then takes y_0 and the prior mean, :meth:`observe` each
+        y_{t+1}. ``ShieldWrapper`` passes the env's model (``observation_noise=``). Needs a
+        Gaussian disturbance.
     norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget, step_solver, step_window
         See :class:`~safety_filters.shields.base.Shield`.
+
+    The belief shield: why P{the episode leaves the tube} ≤ b_0 from measurements
+    ----------------------------------------------------------------------------
+    Assumptions: (A1) as in :mod:`.base`, with Gaussian w_t; (A2') instead of the state, the
+    shield sees y_t = C x_t + v_t, v_t ~ N(0, R) i.i.d. and independent of the w's, and the start
+    is x_0 ~ N(x̄_0, P_0) independent of both, with x̄_0 and P_0 known (the env's ``prior_mean``,
+    ``prior_cov``); (A5') the proposals depend on the measurements (and on anything independent
+    of the current episode) only — not on the true state, nor on what reveals it within the
+    episode (the env's ``state``, ``info["constraint_values"]``, a task reward computed from x_t:
+    a learner that updates its policy in mid-episode from that episode's rewards does not meet
+    it strictly).
+
+    Let 𝒴_t = σ(y_0..y_t) (the inputs are functions of the measurements by (A5')). Under
+    (A1)–(A2'), the law of x_t given 𝒴_t is N(x̂_t, P_t), the Kalman filter, with P_t fixed in
+    advance (:class:`~sreach_gym.models.measurement.KalmanBelief`). For an open-loop plan π from
+    t, a row of time τ > t is then Gaussian given 𝒴_t with mean g_iᵀ(Φ x̂_t + ...) and
+    σ_i² = σ_open,i² + g_iᵀΦ P_t Φᵀ g_i: the plan's risk R_t(π; 𝒴_t) = Σ_i P{row i violated | 𝒴_t}
+    is the exact-state risk from x̂_t on the rows of :meth:`ReachProblem.with_initial_uncertainty
+    <sreach_gym.models.ReachProblem.with_initial_uncertainty>` (P_t) — the same compiled step
+    path, the same kernels. For a *fixed* open-loop plan each P{row i | 𝒴_t} is a martingale in
+    (𝒴_t) (tower property), so with c_{t+1} the violated rows at t+1 (not observed — only their
+    conditional expectation is used):
+
+    .. math::
+
+        \mathbb E[c_{t+1} + R_{t+1}(\text{shift}(\pi_t); \mathcal Y_{t+1}) \mid \mathcal Y_t]
+        = R_t(\pi_t; \mathcal Y_t) \le b_t,
+
+    and the carried slack gives E[b_{t+1} + c_{t+1} | 𝒴_t] = b_t. Summing and taking
+    expectations, E[Σ_{s≥1} c_s] ≤ b_0 − E[b_N] ≤ b_0 at t = 0 on the rows of T_1..T_N. The rows
+    of T_0 are about x_0 itself: given y_0 they are violated with probability
+    r_now = Σ_i P{g_iᵀx_0 > h_i | y_0} (σ_i² = g_iᵀP_0 g_i, :meth:`present_risk`), and the reset
+    budget counts them: b_0 = r_now + (the plans' budget). So E[#violated rows] ≤ b_0 and
+    P{the episode leaves the tube} ≤ P{#violated ≥ 1} ≤ b_0 (Markov), for any proposals
+    satisfying (A5') — the episode's end at the first exit changes nothing: the shield's choices
+    before it are the same. (The exact-state argument stops at the first exit; here the exits
+    are not observed, so the count itself is bounded in expectation.) The running certificate
+    1 − b_t bounds P{rows after t violated | 𝒴_t} likewise. The moment model works the same way
+    (the mixture argument of :mod:`.base` holds given 𝒴_t). Open-loop plans only: affine
+    feedback on the innovations is not proved here, and the other shields refuse a noisy env.
     """
 
     method = "chance-open"
     risk_models = ("gaussian", "moment")
+    supports_measurements = True
 
-    def __init__(self, problem, alpha: float = 0.8, *, reset_plan: str = "exact", **kwargs):
+    def __init__(self, problem, alpha: float = 0.8, *, reset_plan: str = "exact", measurement=None, **kwargs):
         super().__init__(problem, alpha, **kwargs)
         if reset_plan not in ("exact", "chance-open"):
             raise ValueError(f"reset_plan: expected 'exact' or 'chance-open', got {reset_plan!r}")
         self.reset_plan = reset_plan
+        self.measurement = measurement
+        if measurement is not None:
+            if not isinstance(measurement, MeasurementModel):
+                raise TypeError(f"measurement: expected a MeasurementModel, got {type(measurement).__name__}")
+            self.belief = KalmanBelief(problem.system, measurement, self.N)
+        self._belief_tails = {}
+        self.y = None  # the last measurement fed (belief shield)
+
+    def __getstate__(self):
+        state = super().__getstate__()
+        state["_belief_tails"] = {}
+        return state
+
+    # ------------------------------------------------------------------ the belief
+    def tail_problem(self, t: int):
+        """The reach problem the plans from time t are certified on: the remaining horizon, seen
+        from the belief N(x̂_t, P_t) for a belief shield (class docstring)."""
+        if self.belief is None:
+            return self.problem.tail_problem(t)
+        pb = self._belief_tails.get(t)
+        if pb is None:
+            pb = self.problem.tail_problem(t).with_initial_uncertainty(self.belief.covariances[t])
+            self._belief_tails[t] = pb
+        return pb
+
+    def data(self, t: int):
+        if self.belief is None:
+            return self.problem.compile().tail(t)
+        return self.tail_problem(t).compile()
+
+    def present_risk(self, t: int, x) -> float:
+        """P{x_t ∉ T_t | y_0..y_t} under the belief (0 for an exact state: the env checks T_0)."""
+        if self.belief is None:
+            return 0.0
+        T = self.problem.tube[t]
+        h, sigma = self.belief.state_risk_rows(t, T.A, T.b)
+        from safety_filters.reach.chance import tail_risk
+
+        return float(np.sum(tail_risk(h - T.A @ x, sigma, 0.0, self.risk_model)))
+
+    def _check_measurement(self, y) -> np.ndarray:
+        q = self.measurement.q
+        if type(y) is np.ndarray and y.dtype == np.float64 and y.shape == (q,):
+            if not all(map(math.isfinite, y.tolist())):
+                raise ValueError(f"y: expected {q} finite numbers, got {y.tolist()!r}")
+            return y.copy()
+        arr = np.asarray(y)
+        if np.iscomplexobj(arr):
+            raise TypeError(f"y: expected {q} real numbers, got a complex array")
+        y = np.array(arr, dtype=float).reshape(-1)
+        if y.size != q or not np.all(np.isfinite(y)):
+            raise ValueError(f"y: expected {q} finite numbers (the measurement), got {np.asarray(arr).tolist()!r}")
+        return y
+
+    def reset(self, x0, t: int = 0, prior_mean=None):
+        """Certify a plan from x0 at time ``t`` (module :mod:`.base`). A belief shield takes the
+        measurement y_0 as ``x0`` and the prior mean x̄_0 (``env.unwrapped.prior_mean``) as
+        ``prior_mean``, and certifies from x̂_0 (t = 0 only)."""
+        if self.belief is None:
+            if prior_mean is not None:
+                raise ValueError("prior_mean: given to a shield fed exact states (no measurement model)")
+            return super().reset(x0, t)
+        if t != 0:
+            raise ValueError(f"t: a belief shield starts at t = 0 (its P_t is the filter's), got {t}")
+        if prior_mean is None:
+            raise ValueError("prior_mean: a belief shield starts from the prior N(x̄_0, P_0); pass x̄_0 "
+                             "(env.unwrapped.prior_mean)")
+        y0 = self._check_measurement(x0)
+        xbar = self.check_state(prior_mean)
+        info = super().reset(self.belief.start(xbar, y0), 0)
+        self.y = y0
+        info["shield/belief"] = True
+        return info
+
+    def observe(self, x_next):
+        """Advance to t+1 with the observed state (a belief shield: with the measurement y_{t+1},
+        folded into the belief by the Kalman update)."""
+        if self.belief is None:
+            return super().observe(x_next)
+        if self.chosen is None:
+            raise RuntimeError("shield: call filter() before observe()")
+        y = self._check_measurement(x_next)
+        xhat = self.belief.step(self.t, self.x, self.last_u, y)
+        out = super().observe(xhat)
+        self.y = y
+        return out
+
+    def certify_action(self, state, action, t=None):
+        if self.belief is not None:
+            raise ValueError("certify_action: a belief shield certifies within an episode (from the filter's "
+                             "belief); use a shield without measurement= for a one-shot check from a state")
+        return super().certify_action(state, action, t)
 
     def synthesise(self, t, x):
         """The max-safety plan from x at time t: the least *exact* Boole risk over 𝒰^{N−t}
@@ -95,7 +237,7 @@ class ChanceOpenShield(Shield):
                 return OpenLoopPlan(U, self.m, t), f"exact max-safety plan, Boole risk {risk:.6g}"
         else:
             U, risk = None, np.inf
-        res = self._chance_open(self.problem.tail_problem(t), x)
+        res = self._chance_open(self.tail_problem(t), x)
         if not res.success:
             if U is not None:
                 return OpenLoopPlan(U, self.m, t), f"exact max-safety plan, Boole risk {risk:.6g} (LP: {res.status})"
@@ -148,7 +290,7 @@ class ChanceOpenShield(Shield):
 
         def build():
             x0 = reference_state(data)
-            res = self._chance_open(self.problem, x0)
+            res = self._chance_open(self.tail_problem(0), x0)
             if not res.success:
                 return None
             U = np.asarray(res.controller.d, dtype=float)

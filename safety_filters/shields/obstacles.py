@@ -125,6 +125,7 @@ class ObstacleShield(Shield):
 
     @classmethod
     def from_env(cls, env, **kwargs) -> "ObstacleShield":
+        cls.check_measurements(env)
         base = env.unwrapped
         return cls(base.problem, base.obstacle_models, base.safe_separation, **kwargs)
 

@@ -86,6 +86,8 @@ def choose_method(env, alpha: float, n_starts: int = 8, risk_model=None) -> Tupl
     alpha = check_alpha(alpha)
     if env_kind(env) == "obstacles":
         return "chance-open", {}
+    if getattr(env.unwrapped, "measurement_model", None) is not None:  # only the belief shield certifies it
+        return "chance-open", {"observation": "noisy measurements (belief shield)"}
     problem = env.unwrapped.problem
     data = problem.compile()
     with warnings.catch_warnings():  # (a mismatch is the shield's to warn about, once)

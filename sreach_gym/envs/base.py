@@ -38,6 +38,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..models import ReachProblem
+from ..models.measurement import MeasurementModel
 from ..models.problems import check_keywords, keyword_names
 from ..models.scene import nonnegative as check_nonnegative
 from ..models.scene import positive as check_positive
@@ -193,6 +194,23 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         the problem's own mean and covariance). It replaces the model's law in
         ``env.unwrapped.problem`` (what a shield certifies, and which risk model it picks) and
         in the sampling. Default: the problem's own (Gaussian) law.
+    observation_noise : float, (q,) array or (q, q) array, optional
+        Noisy measurements: the observation is y_t = C x_t + v_t (plus the time-to-go as
+        before), v_t ~ N(0, R) i.i.d. — per-coordinate standard deviations, or the covariance R
+        (positive definite). The start becomes x_0 = x̄_0 + e, e ~ N(0, P_0): x̄_0 is drawn as
+        without noise (or is ``options["x0"]``) and exposed as :attr:`prior_mean`, P_0 as
+        :attr:`prior_cov` — the prior a shield may use (the belief shield,
+        :class:`~safety_filters.ShieldWrapper`). The true state stays :attr:`state`,
+        ``info["in_tube"]``, ``info["cost"]`` and ``info["constraint_values"]`` stay the truth (a
+        start outside T_0 is unsafe from t = 0: ``info["cost"] = 1`` at reset and the episode ends
+        at the first step when ``terminate_on_violation``); the measurement y_t is
+        :attr:`measurement`. Default: the exact state is observed.
+    observation_matrix : (q, n) array, optional
+        C (default the identity). Only with ``observation_noise``.
+    initial_cov : float, (n,) array or (n, n) array, optional
+        P_0 (a covariance, standard deviations, or 0: x_0 = x̄_0). Default C⁺ R C⁺ᵀ (R itself for
+        C = I): the start known about as well as one measurement tells it. Only with
+        ``observation_noise``.
 
     Attributes
     ----------
@@ -226,6 +244,9 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         axis_labels: Optional[Sequence[str]] = None,
         render_size: Tuple[int, int] = (480, 480),
         disturbance=None,
+        observation_noise=None,
+        observation_matrix=None,
+        initial_cov=None,
     ):
         if not isinstance(problem, ReachProblem):
             raise TypeError(f"problem: expected a ReachProblem, got {type(problem).__name__}")
@@ -243,6 +264,7 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         self.terminate_on_violation = check_flag(terminate_on_violation, "terminate_on_violation")
         self._N, self._n = problem.horizon, problem.state_dim
         self._m, self._p = problem.input_dim, problem.disturbance_dim
+        self.measurement_model = self._measurement_model(observation_noise, observation_matrix, initial_cov)
         self._cache_model()
         self._build_spaces(time_in_obs)
         self._init_episode()
@@ -261,6 +283,14 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         """
         own = set(keyword_names(cls.__init__)) | set(keyword_names(ReachEnv.__init__)) | set(extra)
         check_keywords(env_name(cls), passed_on, own - {"self", "problem"})
+
+    def _measurement_model(self, noise, matrix, initial_cov) -> Optional[MeasurementModel]:
+        if noise is None:
+            for name, value in (("observation_matrix", matrix), ("initial_cov", initial_cov)):
+                if value is not None:
+                    raise ValueError(f"{name}: given without observation_noise (the exact state is observed)")
+            return None
+        return MeasurementModel(noise, self._n, matrix=matrix, initial_cov=initial_cov)
 
     def _cache_model(self) -> None:
         """Matrices, tube half-spaces and the input box as plain arrays (one entry per step,
@@ -313,6 +343,9 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         self._W = np.zeros((N, self._p))
         self._traj = np.zeros((N + 1, n))
         self._inputs = np.zeros((N, self._m))
+        self._prior_mean: Optional[np.ndarray] = None
+        self._y: Optional[np.ndarray] = None
+        self._V: Optional[np.ndarray] = None
 
     def _init_rendering(self, plot_dims, axis_labels, render_size) -> None:
         n = self._n
@@ -355,8 +388,14 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         return phi0 - phi1 + (1.0 if success else 0.0)
 
     def _observation_bounds(self) -> Tuple[np.ndarray, np.ndarray]:
-        """(low, high) of the observation: :meth:`_state_bounds` (+ [0, 1] for the time)."""
+        """(low, high) of the observation: :meth:`_state_bounds` (+ [0, 1] for the time); with
+        noisy measurements their interval image under C, ±8σ of the measurement noise."""
         s_lo, s_hi = self._state_bounds()
+        mm = self.measurement_model
+        if mm is not None:
+            c, r = 0.5 * (s_lo + s_hi), 0.5 * (s_hi - s_lo)
+            rad = np.abs(mm.C) @ r + OBS_BOUND_SIGMAS * np.sqrt(np.diag(mm.R))
+            s_lo, s_hi = mm.C @ c - rad, mm.C @ c + rad
         if self._time_in_obs:
             return np.concatenate([s_lo, [0.0]]), np.concatenate([s_hi, [1.0]])
         return s_lo, s_hi
@@ -429,6 +468,43 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         return v
 
     @property
+    def observation_noise(self) -> bool:
+        """Whether the observation is a noisy measurement y = C x + v (``observation_noise=``)."""
+        return self.measurement_model is not None
+
+    @property
+    def measurement(self) -> Optional[np.ndarray]:
+        """The measurement y_t of the current step, float64 and unclipped (the observation is its
+        float32 copy, clipped to the bounds); the state itself when the exact state is observed."""
+        if self.measurement_model is None:
+            return self.state
+        return None if self._y is None else self._y.copy()
+
+    @property
+    def measurement_view(self) -> Optional[np.ndarray]:
+        """:attr:`measurement` as a read-only view (no copy)."""
+        if self.measurement_model is None:
+            return self.state_view
+        if self._y is None:
+            return None
+        v = self._y.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def prior_mean(self) -> Optional[np.ndarray]:
+        """x̄_0 of the current episode: the mean of the start's law (x_0 itself without noise)."""
+        if self._x is None:
+            return None
+        return (self._traj[0] if self._prior_mean is None else self._prior_mean).copy()
+
+    @property
+    def prior_cov(self) -> np.ndarray:
+        """P_0, the covariance of x_0 around :attr:`prior_mean` (zeros without noise)."""
+        mm = self.measurement_model
+        return np.zeros((self._n, self._n)) if mm is None else np.array(mm.P0)
+
+    @property
     def past_disturbances(self) -> np.ndarray:
         """Disturbances w_0..w_{t-1} that entered the dynamics so far, shape (t, p).
 
@@ -481,7 +557,10 @@ class ReachEnv(LazyRendererMixin, gym.Env):
 
     def _make_obs(self, x: np.ndarray, t: int) -> np.ndarray:
         obs = np.empty(self._obs_dim, dtype=np.float32)
-        obs[: self._n] = x
+        if self.measurement_model is None:
+            obs[: self._n] = x
+        else:
+            obs[: self.measurement_model.q] = self._y
         if self._time_in_obs:
             obs[-1] = (self._N - t) / self._N
         np.maximum(obs, self._o_lo, out=obs)
@@ -565,15 +644,26 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         else:
             x0 = np.array(self._default_initial_state(), dtype=np.float64).reshape(self._n)
         self._draw_disturbances()
+        mm = self.measurement_model
+        inside = True
+        if mm is not None:  # x_0 = x̄_0 + e and the measurements y_t = C x_t + v_t (drawn now)
+            self._prior_mean = x0
+            x0 = mm.sample_start(x0, self.np_random)
+            self._V = mm.sample_noise(self._N + 1, self.np_random)
+            self._y = mm.C @ x0 + self._V[0]
+        tube_values = self._tube_values(0, x0)
+        if mm is not None:
+            inside = bool((tube_values <= 0.0).all())
         self._x = x0
         self._t = 0
-        self._in_tube = True
-        self._violated = self._success = False
-        self._episode_cost = 0.0
+        self._in_tube = inside
+        self._violated = not inside
+        self._success = False
+        self._episode_cost = 0.0 if inside else 1.0
         self._traj[0] = x0  # rows > t are stale; only rows 0..t are ever read
         self._scene_reset(options)
         obs = self._make_obs(x0, 0)
-        info = self._info(0, True, False, self._tube_values(0, x0))
+        info = self._info(0, inside, False, tube_values)
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -596,6 +686,8 @@ class ReachEnv(LazyRendererMixin, gym.Env):
         self._t = t1
         self._traj[t1] = x_next
         self._inputs[t] = u
+        if self._V is not None:
+            self._y = self.measurement_model.C @ x_next + self._V[t1]
         safe = not self._scene_step(t, x, x_next) and inside
         first_violation = not (safe or self._violated)
         self._in_tube = self._in_tube and inside

@@ -228,6 +228,10 @@ class StochasticObstaclesEnv(ReachEnv):
         if kwargs.get("disturbance") is not None:
             raise ValueError("disturbance: the obstacle env's laws live in its scene (the robot's and every "
                              "obstacle's); pass scene=ObstacleScene(...) with the laws instead")
+        for key in ("observation_noise", "observation_matrix", "initial_cov"):
+            if kwargs.get(key) is not None:
+                raise ValueError(f"{key}: the obstacle env observes the robot and the obstacles exactly (its shield "
+                                 "certifies from exact states; noisy measurements are for the linear envs)")
         super().__init__(self.scene.problem, **kwargs)  # the ReachEnv options
         self._check_obstacle_states(self.scene.obstacle_starts, "obstacle_starts")
         g, x0 = self.scene.goal_center, self.scene.robot_start

@@ -58,6 +58,46 @@ class ReachProblem:
         (:meth:`LinearSystem.with_disturbance`)."""
         return ReachProblem(self.system.with_disturbance(disturbance), self.tube, name or self.name)
 
+    def with_initial_uncertainty(self, cov, name: Optional[str] = None) -> "ReachProblem":
+        r"""The problem seen from an uncertain start x_0 = x̂ + e, e ~ N(0, P) independent of the
+        disturbances, certified *from the mean* x̂ as from an exact state.
+
+        e is folded into the first step's disturbance: w'_k = (z_k, w_k) with z_k ~ N(0, I_r)
+        i.i.d., F'_0 = [A_0 S, F_0] (S Sᵀ = P) and F'_k = [0, F_k] for k ≥ 1, so x_1 = A_0 x̂ + B_0 u_0
+        + A_0 S z_0 + F_0 w_0 has exactly the law of A_0 x_0 + B_0 u_0 + F_0 w_0 and every later
+        state follows. Every method then reads the rows' standard deviations
+        σ_i² = σ_open,i² + g_iᵀ Φ_{τ_i} P Φ_{τ_i}ᵀ g_i from the one compiled data path (a belief
+        shield's rows given the measurements, :class:`~sreach_gym.models.measurement.KalmanBelief`).
+        The rows of T_0 are not in the problem (they are about x_0 itself). Needs a Gaussian
+        disturbance (or none); P = 0 gives ``self``.
+        """
+        from .random_vectors import Gaussian, concatenate
+
+        n, N = self.state_dim, self.horizon
+        P = np.asarray(cov, dtype=float)
+        if P.shape != (n, n):
+            raise ValueError(f"cov: expected an ({n}, {n}) covariance matrix, got shape {P.shape}")
+        S = psd_factor(P, "cov")[1]
+        r = S.shape[1]
+        if r == 0:
+            return self
+        sys_, dist = self.system, self.system.disturbance
+        if dist is not None and not bool(getattr(dist, "is_gaussian", False)):
+            raise ValueError(f"cov: an uncertain start folds into a Gaussian disturbance only (got "
+                             f"{type(dist).__name__})")
+        A = np.stack([sys_.state_matrix(k) for k in range(N)])
+        B = np.stack([sys_.input_matrix(k) for k in range(N)])
+        p = self.disturbance_dim
+        F = np.zeros((N, n, r + p))
+        F[0, :, :r] = A[0] @ S
+        for k in range(N):
+            if p:
+                F[k, :, r:] = sys_.disturbance_matrix(k)
+        z = Gaussian(np.zeros(r), np.eye(r))
+        law = z if dist is None else concatenate([z, dist])
+        system = LinearSystem(A, B if self.input_dim else None, input_set=sys_.input_set, disturbance=law, F=F)
+        return ReachProblem(system, self.tube, name or f"{self.name} (uncertain start)")
+
     # ----------------------------------------------------------------- sizes
     @property
     def horizon(self) -> int:
