@@ -95,6 +95,10 @@ class SafetyRow:
         correlated one, e.g. ``moment_matched``; ``"none"``).
     risk_model : str or None
         The shield's risk model (``"gaussian"``, ``"moment"``; None without a shield).
+    observation : str
+        What the agent and the shield observe: ``"exact"`` (the state), or the measurement
+        model of an env with ``observation_noise=`` (e.g. ``"y = Cx + v, q=4, std [0.005, ...]"``;
+        a shield on it is the belief shield).
     seed : int
     wall_s : float
         Wall-clock seconds of the evaluation.
@@ -126,6 +130,7 @@ class SafetyRow:
     shield_ms_per_step: Optional[float]
     disturbance: str = ""
     risk_model: Optional[str] = None
+    observation: str = "exact"
     seed: int = 0
     wall_s: float = 0.0
     trajectories: List[np.ndarray] = field(default_factory=list, repr=False)
@@ -196,6 +201,7 @@ def summarize_episodes(
     wall_s: float = 0.0,
     disturbance: str = "",
     risk_model: Optional[str] = None,
+    observation: str = "exact",
 ) -> SafetyRow:
     """Aggregate episode records into a :class:`SafetyRow` (with the guarantee check).
 
@@ -239,6 +245,7 @@ def summarize_episodes(
         shield_ms_per_step=(sum(r.shield_ms_sum for r in records) / ms_n) if ms_n else None,
         disturbance=disturbance,
         risk_model=risk_model,
+        observation=observation,
         seed=int(seed),
         wall_s=float(wall_s),
         trajectories=[r.trajectory for r in records if r.trajectory is not None],
@@ -368,6 +375,7 @@ def evaluate_certified_safety(
         wall_s=time.perf_counter() - t_start,
         disturbance=models[0],
         risk_model=models[1],
+        observation=models[2],
     )
 
 
@@ -413,9 +421,22 @@ def _job(env: EnvSource, policy: PolicyLike, shield_kw: Optional[Dict[str, Any]]
     return job, name, models
 
 
-def noise_models(env, shield_kw: Optional[Dict[str, Any]]) -> Tuple[str, Optional[str]]:
+def observation_model(env) -> str:
+    """``"exact"``, or the env's measurement model in a few words (``observation_noise=``)."""
+    mm = getattr(env.unwrapped, "measurement_model", None)
+    if mm is None:
+        return "exact"
+    d = mm.describe()
+    std = ", ".join(f"{v:.3g}" for v in d["observation_std"])
+    if np.array_equal(mm.C, np.eye(mm.n)):
+        return f"y = x + v, std [{std}]"
+    return f"y = Cx + v, q={mm.q}, std [{std}]"
+
+
+def noise_models(env, shield_kw: Optional[Dict[str, Any]]) -> Tuple[str, Optional[str], str]:
     """(the env's disturbance law, the risk model a shield with ``shield_kw`` certifies with —
-    None without one): how rows and ``run.json`` name them."""
+    None without one, the observation model :func:`observation_model`): how rows and
+    ``run.json`` name them."""
     import warnings as _w
 
     from safety_filters.reach.risk_models import ModelMismatchWarning, resolve_risk_model
@@ -426,9 +447,10 @@ def noise_models(env, shield_kw: Optional[Dict[str, Any]]) -> Tuple[str, Optiona
     else:
         base = getattr(dist, "_base", None)
         law = type(dist).__name__ if base is None else f"affine {type(base).__name__}"
+    obs = observation_model(env)
     if shield_kw is None:
-        return law, None
+        return law, None, obs
     with _w.catch_warnings():  # (a mismatch is the shield's to warn about)
         _w.simplefilter("ignore", ModelMismatchWarning)
         model = resolve_risk_model(dist, shield_kw.get("risk_model"), feedback_safe=True, what="the shields")
-    return law, model.name
+    return law, model.name, obs

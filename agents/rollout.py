@@ -133,6 +133,10 @@ class PolicyActor:
         from safety_filters.reach import sreach_point
 
         u = env.unwrapped
+        if getattr(u, "measurement_model", None) is not None:
+            raise ValueError("policy: 'certified' is the controller certified from the exact start (it reads the "
+                             "state and the past disturbances); this env observes through noise "
+                             "(observation_noise=): evaluate a policy behind the belief shield instead")
         r = sreach_point(u.problem, u.state, method="chance-open", **self.plan_options)
         if not r.success:
             return None, 0.0

@@ -97,8 +97,9 @@ VECNORM_FILE = "vecnormalize.pkl"
 RUN_FILE = "run.json"
 #: Version of the ``run.json`` layout written by :func:`train` (3: ``outcome``, ``wall_s``,
 #: ``version``, ``git_commit``, ``git_dirty``, ``timestamp`` and PPO-Lagrangian's
-#: ``lambda_history`` added; 4: ``disturbance``, ``risk_model``).
-RUN_FORMAT = 4
+#: ``lambda_history`` added; 4: ``disturbance``, ``risk_model``; 5: ``observation``, ``observation_model``
+#: (the env's measurement model: C, the noise's and the prior's standard deviations; None when exact)).
+RUN_FORMAT = 5
 #: Training episodes averaged in ``run.json``'s ``outcome`` (SB3's ``stats_window_size``).
 OUTCOME_WINDOW = 100
 #: Attributes :func:`train` attaches to the model that ``model.zip`` must not carry.
@@ -324,7 +325,9 @@ def train(
         from .evaluation import noise_models
 
         probe = build_env(env_id, **((env_kwargs or {}) if isinstance(env_id, str) else {}))
-        law, risk_model = noise_models(probe, settings)
+        law, risk_model, observation = noise_models(probe, settings)
+        observation_detail = (probe.unwrapped.measurement_model.describe()
+                              if getattr(probe.unwrapped, "measurement_model", None) is not None else None)
         probe.close()
         save_run(model, log_dir, dict(
             env_id=_recorded_env_id(env_id), env_kwargs=env_kwargs or {}, shield=settings, algo=algo, seed=seed,
@@ -333,6 +336,7 @@ def train(
             intervention_penalty=float(intervention_penalty), intervention_cost=float(intervention_cost),
             lagrangian=lagrangian, torch_num_threads=torch_num_threads, device=device, algo_kwargs=algo_kwargs,
             training_actions="stochastic", tensorboard_log=tb_dir, disturbance=law, risk_model=risk_model,
+            observation=observation, observation_model=observation_detail,
             env=env_id if isinstance(env_id, str) else env_label(build_env(env_id)),
             outcome=training_outcome(metrics.episodes), wall_s=round(time.perf_counter() - t_start, 2),
             **provenance()))

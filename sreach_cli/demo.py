@@ -141,6 +141,7 @@ def _row_cells(label, row):
     return [
         label,
         row.shield,
+        f"{row.risk_model or '-'} ({'exact' if row.observation == 'exact' else 'belief'})",
         f"{row.safety_rate:.3f} [{row.safety_ci_low:.3f}, {row.safety_ci_high:.3f}]",
         cert,
         check,
@@ -152,7 +153,9 @@ def _row_cells(label, row):
     ]
 
 
-HEADER = ["policy", "shield", "safety [95% CP]", "certificate mean (min)", "guarantee",
+#: "risk model (obs)": the shield's risk model and whether it sees the exact state or keeps a
+#: Kalman belief of noisy measurements (the full observation model is in table.json)
+HEADER = ["policy", "shield", "risk model (obs)", "safety [95% CP]", "certificate mean (min)", "guarantee",
           "success", "return", "interv/step", "shield ms", "eval s"]
 
 

@@ -104,15 +104,16 @@ def test_train_tiny_unshielded(algo, tmp_path):
     assert row.episodes == 20 and row.certificate_mean is None and not row.guarantee_violated
     assert row.policy == algo.upper()
     model.get_env().close()  # closes the Monitor CSV files
-    # run.json (format 4) says what came out, which code made it (issue [P]) and the noise models ([N])
+    # run.json (format 5) says what came out, which code made it (issue [P]) and the noise models ([N])
     import datetime
 
     import agents
 
     run = json.loads((tmp_path / "run.json").read_text())
     out, tail = run["outcome"], eps[-100:]
-    assert run["format"] == 4 and out["episodes"] == len(eps) and out["window"] == len(tail)
+    assert run["format"] == 5 and out["episodes"] == len(eps) and out["window"] == len(tail)
     assert run["disturbance"] == "Gaussian" and run["risk_model"] is None  # unshielded
+    assert run["observation"] == "exact" and run["observation_model"] is None
     assert out["mean_return"] == pytest.approx(np.mean([e["return"] for e in tail]), abs=1e-6)
     assert out["safety_rate"] == pytest.approx(np.mean([e["episode_safe"] for e in tail]), abs=1e-6)
     assert out["mean_reset_certificate"] is None and out["intervention_rate"] is None  # unshielded

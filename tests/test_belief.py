@@ -281,3 +281,29 @@ def test_exact_state_shield_fed_measurements_breaks_its_claim_and_the_belief_shi
     run = run_counted(env, constant_policy, E, seed=7, label="belief-ceiling")
     assert run.claimed_risk == pytest.approx(0.01)
     assert not shield_failures(run), run.summary()
+
+
+# ------------------------------------------------------------------------------- evaluation and training
+def test_evaluation_and_training_run_unchanged_on_a_noisy_env(tmp_path):
+    """``evaluate_certified_safety`` and ``train`` on an env with observation noise: the row and
+    run.json name the observation model; the belief shield's certificate holds on the row."""
+    import json
+
+    from agents import evaluate_certified_safety, train
+
+    kw = dict(dim=2, observation_noise=CHAIN_NOISE)
+    env_id = "sreach_gym/ChainOfIntegrators-v0"
+    row = evaluate_certified_safety(env_id, "random", shield={"alpha": 0.8}, episodes=200, seed=0, progress=False,
+                                    **kw)
+    assert row.observation == "y = x + v, std [0.05, 0.05]" and row.risk_model == "gaussian"
+    assert 0.79 < row.certificate_mean <= 0.8 and not row.guarantee_violated  # a few starts uncertified
+    assert row.as_dict()["observation"] == row.observation
+    bare = evaluate_certified_safety(env_id, "random", shield=None, episodes=5, seed=0, progress=False)
+    assert bare.observation == "exact"
+    with pytest.raises(ValueError, match="'certified' is the controller certified from the exact start"):
+        evaluate_certified_safety(env_id, "certified", shield=None, episodes=2, seed=0, progress=False, **kw)
+    train(env_id, algo="ppo", total_timesteps=64, shield={"alpha": 0.8}, env_kwargs=kw, log_dir=str(tmp_path),
+          seed=0, n_steps=32, batch_size=32)
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["observation"] == "y = x + v, std [0.05, 0.05]"
+    assert run["observation_model"]["observation_std"] == [0.05, 0.05]

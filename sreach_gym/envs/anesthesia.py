@@ -90,11 +90,16 @@ class AnesthesiaEnv(ReachEnv):
       and target boxes).
     - ``terminate_on_violation`` (True; False: Safety-Gymnasium costs), ``violation_penalty``
       (0), ``time_in_obs``: the options of every env (:class:`ReachEnv`).
+    - ``disturbance`` (another noise law, e.g. ``moment_matched("laplace", mean, cov)``) and
+      ``observation_noise``, ``observation_matrix``, ``initial_cov`` (noisy measurements
+      y = C x + v and a Gaussian start; a shield on such an env is the belief shield): also
+      :class:`ReachEnv`'s.
 
     ## Version History
 
     - v0: initial release; later the cost conventions of :class:`ReachEnv` (``info["violated"]``,
       ``"episode_cost"``, ``"constraint_values"``, ``terminate_on_violation``).
+    - v0 (later): ``disturbance=``, ``observation_noise=`` and its options (the defaults unchanged).
     """
 
     axis_labels = ("x1 central", "x2 fast peripheral")
