@@ -44,7 +44,7 @@ Off-policy learning from the executed action
 --------------------------------------------
 The env executes ``info["shield/executed_action"]``, not the agent's proposal. SB3 glue lives
 in :mod:`agents` (``agents.training.ExecutedActionReplayBuffer`` stores the executed action
-for SAC); ``safety_filters.ExecutedActionCallback`` is a deprecated alias.
+for SAC; ``agents.ExecutedActionCallback`` installs it into an existing model).
 
 Vectorised envs: the wrapper is picklable (the shield state is plain arrays and the
 problem; solver models live in per-process caches and are rebuilt on first use), so
@@ -252,12 +252,3 @@ def executed_actions(infos, proposed) -> np.ndarray:
             out[i] = inf["shield/executed_action"]
     return out
 
-
-def ExecutedActionCallback(*args, **kwargs):
-    """Deprecated alias of :class:`agents.ExecutedActionCallback` (SB3 glue lives in
-    :mod:`agents`): warns and returns that callback."""
-    warnings.warn("safety_filters.ExecutedActionCallback is deprecated; use agents.ExecutedActionCallback "
-                  "(SB3 glue lives in agents)", DeprecationWarning, stacklevel=2)
-    from agents.callbacks import ExecutedActionCallback as _Callback  # the deprecated name reaches upward
-
-    return _Callback(*args, **kwargs)

@@ -121,6 +121,27 @@ class ShieldRun:
                 f"{self.martingale_power():.3f}, episodes {self.episode_power():.3f}")
 
 
+class _Tally:
+    """What both runners record of each step: the executed input in U, the largest overspend,
+    the least budget, steps and interventions."""
+
+    def __init__(self, shield):
+        self.lo, self.hi = shield.u_lo, shield.u_hi
+        self.min_b, self.over, self.steps, self.interventions = np.inf, -np.inf, 0, 0
+
+    def step(self, info) -> None:
+        u = info["shield/executed_action"]
+        assert np.all(np.isfinite(u)) and np.all(u >= self.lo) and np.all(u <= self.hi), u
+        self.over = max(self.over, info["shield/plan_risk"] - info["shield/step_budget"])
+        self.min_b = min(self.min_b, info["shield/budget"])
+        self.steps += 1
+        self.interventions += int(info["shield/intervened"])
+
+    def run(self, label, episodes, violations, b0, ys) -> ShieldRun:
+        return ShieldRun(label, episodes, violations, np.array(b0), np.array(ys, dtype=float), float(self.min_b),
+                         float(self.over), self.steps, self.interventions)
+
+
 def run_shielded(env, policy: Callable, episodes: int, seed: int, label: str = "", reset_options=None) -> ShieldRun:
     """Run ``episodes`` episodes of a ``ShieldWrapper`` env under ``policy(env, rng)``.
 
@@ -132,9 +153,9 @@ def run_shielded(env, policy: Callable, episodes: int, seed: int, label: str = "
     """
     rng = np.random.default_rng(seed)
     shield = _shield_of(env)
+    tally = _Tally(shield)
     lo, hi = shield.u_lo, shield.u_hi
     n_viol, b0, ys = 0, [], []
-    min_b, over, steps, n_int = np.inf, -np.inf, 0, 0
     for ep in range(episodes):
         _, info = env.reset(seed=seed * 100003 + ep, options=reset_options)
         b0.append(info["shield/budget"])
@@ -142,24 +163,17 @@ def run_shielded(env, policy: Callable, episodes: int, seed: int, label: str = "
         y, done = None, False
         while not done:
             _, _, term, trunc, info = env.step(policy(env, rng))
-            u = info["shield/executed_action"]
-            assert np.all(np.isfinite(u)) and np.all(u >= lo) and np.all(u <= hi), u
-            over = max(over, info["shield/plan_risk"] - info["shield/step_budget"])
-            b = info["shield/budget"]
-            min_b = min(min_b, b)
-            steps += 1
-            n_int += int(info["shield/intervened"])
+            tally.step(info)
             done = term or trunc
             if y is None:
                 c = _constraint_rows_violated(info)
                 nxt = shield.plan.first_input() if shield.t < shield.N else None
                 input_event = nxt is not None and bool(np.any(nxt < lo - 1e-9) or np.any(nxt > hi + 1e-9))
                 if c or input_event or done:
-                    y = b + c
+                    y = info["shield/budget"] + c
         n_viol += int(info.get("violated", not info.get("in_tube", True)))
         ys.append(y)
-    return ShieldRun(label, episodes, n_viol, np.array(b0), np.array(ys, dtype=float), float(min_b), float(over),
-                     steps, n_int)
+    return tally.run(label, episodes, n_viol, b0, ys)
 
 
 def run_counted(env, policy: Callable, episodes: int, seed: int, label: str = "", reset_options=None) -> ShieldRun:
@@ -171,31 +185,23 @@ def run_counted(env, policy: Callable, episodes: int, seed: int, label: str = ""
     argument (:class:`~safety_filters.shields.ChanceOpenShield`, the belief shield) gives — the
     same check 2, on the count of every violated row instead of the first exit."""
     rng = np.random.default_rng(seed)
-    shield = _shield_of(env)
     if env.unwrapped.terminate_on_violation:
         raise ValueError("run_counted: the env must run to its horizon (terminate_on_violation=False)")
-    lo, hi = shield.u_lo, shield.u_hi
+    tally = _Tally(_shield_of(env))
     n_viol, b0, ys = 0, [], []
-    min_b, over, steps, n_int = np.inf, -np.inf, 0, 0
     for ep in range(episodes):
         _, info = env.reset(seed=seed * 100003 + ep, options=reset_options)
         b0.append(info["shield/budget"])
         count, done = _constraint_rows_violated(info), False
         while not done:
             _, _, term, trunc, info = env.step(policy(env, rng))
-            u = info["shield/executed_action"]
-            assert np.all(np.isfinite(u)) and np.all(u >= lo) and np.all(u <= hi), u
-            over = max(over, info["shield/plan_risk"] - info["shield/step_budget"])
-            min_b = min(min_b, info["shield/budget"])
-            steps += 1
-            n_int += int(info["shield/intervened"])
+            tally.step(info)
             count += _constraint_rows_violated(info)
             done = term or trunc
         assert env.unwrapped.t == env.unwrapped.horizon
         n_viol += int(info["violated"])
         ys.append(info["shield/budget"] + count)
-    return ShieldRun(label, episodes, n_viol, np.array(b0), np.array(ys, dtype=float), float(min_b), float(over),
-                     steps, n_int)
+    return tally.run(label, episodes, n_viol, b0, ys)
 
 
 def run_unshielded(env, policy: Callable, episodes: int, seed: int, reset_options=None) -> int:

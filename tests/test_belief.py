@@ -184,7 +184,7 @@ def test_belief_shield_combinations_that_are_not_certified_are_refused():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="prior_mean: a belief shield starts from the prior"):
         sh.reset(env.unwrapped.measurement)
-    with pytest.raises(ValueError, match="y: expected 4 finite numbers"):
+    with pytest.raises(ValueError, match=r"y: expected 4 finite numbers \(the measurement\)"):
         sh.reset([1.0, 2.0], prior_mean=env.unwrapped.prior_mean)
     with pytest.raises(ValueError, match="certify_action: a belief shield"):
         sh.certify_action(env.unwrapped.measurement, np.zeros(2))

@@ -444,7 +444,7 @@ def test_executed_action_callback_sac():
     from stable_baselines3 import SAC
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from safety_filters import ExecutedActionCallback
+    from agents import ExecutedActionCallback
 
     venv = DummyVecEnv([lambda: ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"))])
     model = SAC("MlpPolicy", venv, learning_starts=1000, seed=0, device="cpu")

@@ -994,6 +994,21 @@ class _UniModel:
         return A, b
 
 
+
+def _bisect(test, good: float, bad: float, tol: float):
+    """Bisection of a monotone feasibility ``test(v) -> (ok, ...)`` between the end ``good``
+    (taken as feasible) and ``bad`` (either order): (the last feasible midpoint, its result), or
+    None when no midpoint was feasible."""
+    found = None
+    while abs(bad - good) > tol:
+        mid = 0.5 * (good + bad)
+        res = test(mid)
+        if res[0]:
+            good, found = mid, (mid, res)
+        else:
+            bad = mid
+    return found
+
 def solve_uniform(
     problem,
     x0,
@@ -1078,25 +1093,15 @@ def solve_uniform(
         ok, ctrl, ex = feasible(lo, d_top) if lo > 0 else (False, None, 0.0)
         if ok:
             best = (lo, d_top, ctrl, ex)
-        while hi - lo > state_bisect_tol:
-            mid = 0.5 * (lo + hi)
-            ok, ctrl, ex = feasible(mid, d_top)
-            if ok:
-                lo = mid
-                best = (mid, d_top, ctrl, ex)
-            else:
-                hi = mid
+        # the largest safety level p (input risk Δ at its top), then the least Δ at that p
+        found = _bisect(lambda mid: feasible(mid, d_top), lo, hi, state_bisect_tol)
+        if found is not None:
+            best = (found[0], d_top) + found[1][1:]
         if best is not None and Lu:
             p = best[0]
-            dlo, dhi = 0.0, best[1]
-            while dhi - dlo > input_bisect_tol:
-                mid = 0.5 * (dlo + dhi)
-                ok, ctrl, ex = feasible(p, mid)
-                if ok:
-                    dhi = mid
-                    best = (p, mid, ctrl, ex)
-                else:
-                    dlo = mid
+            found = _bisect(lambda mid: feasible(p, mid), best[1], 0.0, input_bisect_tol)
+            if found is not None:
+                best = (p, found[0]) + found[1][1:]
     extra["socp_solves"] = n_solves[0]
     if best is None:
         return PointResult.failed(method, problem, x0, Status.INFEASIBLE,

@@ -36,25 +36,16 @@ import math
 import numpy as np
 
 from sreach_gym.models.polytope import Polytope
+from sreach_gym.models.validation import check_level
 
 __all__ = ["interpolate_set", "interpolation_weight"]
 
 
-def _check_level(a, name: str) -> float:
-    try:
-        v = float(a)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a probability threshold in (0, 1], got {a!r}") from None
-    if not (np.isfinite(v) and 0.0 < v <= 1.0):
-        raise ValueError(f"{name}: expected a probability threshold in (0, 1], got {a!r}")
-    return v
-
-
 def interpolation_weight(alpha_1: float, alpha_2: float, beta: float) -> float:
     r"""θ of (4.12): the weight of the set at ``alpha_1`` (``alpha_1 != alpha_2``)."""
-    a1 = _check_level(alpha_1, "alpha_1")
-    a2 = _check_level(alpha_2, "alpha_2")
-    b = _check_level(beta, "beta")
+    a1 = check_level(alpha_1, "alpha_1")
+    a2 = check_level(alpha_2, "alpha_2")
+    b = check_level(beta, "beta")
     if a1 == a2:
         raise ValueError("alpha_2: expected a threshold different from alpha_1")
     lo, hi = min(a1, a2), max(a1, a2)
@@ -95,9 +86,9 @@ def interpolate_set(set_a, alpha_a: float, set_b, alpha_b: float, beta: float, *
         Thresholds outside (0, 1], ``beta`` not between them, sets of different dimension,
         unbounded sets, unknown ``pairing``.
     """
-    a = _check_level(alpha_a, "alpha_a")
-    b = _check_level(alpha_b, "alpha_b")
-    bt = _check_level(beta, "beta")
+    a = check_level(alpha_a, "alpha_a")
+    b = check_level(alpha_b, "alpha_b")
+    bt = check_level(beta, "beta")
     if pairing not in ("minkowski", "vertexwise"):
         raise ValueError(f"pairing: expected 'minkowski' or 'vertexwise', got {pairing!r}")
     if pairing == "vertexwise":

@@ -80,7 +80,7 @@ from typing import List, Optional
 
 import numpy as np
 
-from sreach_gym.models.validation import as_generator
+from sreach_gym.models.validation import as_generator, check_level
 from sreach_gym.models.ellipsoid import Ellipsoid
 from sreach_gym.models.polytope import Polytope
 
@@ -139,16 +139,6 @@ class LagrangianResult:
 # -------------------------------------------------------------------------------------------
 # validation
 # -------------------------------------------------------------------------------------------
-def _check_alpha(alpha) -> float:
-    try:
-        a = float(alpha)
-    except (TypeError, ValueError):
-        raise ValueError(f"alpha: expected a probability threshold in (0, 1], got {alpha!r}") from None
-    if not (np.isfinite(a) and 0.0 < a <= 1.0):
-        raise ValueError(f"alpha: expected a probability threshold in (0, 1], got {alpha!r}")
-    return a
-
-
 def _check_problem(problem, max_dim: int, allow_singular: bool):
     for attr in ("system", "tube", "horizon"):
         if not hasattr(problem, attr):
@@ -397,7 +387,7 @@ def _input_vertices(sys_, t: int) -> np.ndarray:
 def _run(problem, alpha, under: bool, bounded_set, template, n_directions, allow_singular, max_dim,
          bisect_tol, genz_accuracy, rng, max_vertices=None):
     t0 = time.perf_counter()
-    alpha = _check_alpha(alpha)
+    alpha = check_level(alpha, "alpha")
     if bounded_set not in ("ellipsoid", "polytope"):
         raise ValueError(f"bounded_set: expected 'ellipsoid' or 'polytope', got {bounded_set!r}")
     sys_ = _check_problem(problem, max_dim, allow_singular)

@@ -325,6 +325,20 @@ def _check_common(problem, x0):
     return x0
 
 
+def _start(problem, x0, method: str, t0: float, rng, n: int):
+    """(x0, an early result for a start outside T_0 or None, the generator, the normalised data,
+    n draws of W, their rows' disturbance terms D = W (G E)ᵀ) — the common start of both methods."""
+    x0 = _check_common(problem, x0)
+    out0 = outside_initial_set(method, problem, x0, t0)
+    if out0 is not None:
+        out0.is_lower_bound = False
+        return x0, out0, None, None, None, None
+    gen = as_generator(rng)
+    data = _normalised(problem)
+    W = problem.disturbance_W().sample(n, gen)
+    return x0, None, gen, data, W, W @ data.GE.T
+
+
 def _check_big_m(big_m):
     if big_m is None:
         return None
@@ -435,16 +449,9 @@ def solve_particle(
     eval_samples = check_positive_int(eval_samples, "eval_samples")
     eval_failure_risk = check_probability(eval_failure_risk, "eval_failure_risk")
     refine = _check_refine(refine)
-    x0 = _check_common(problem, x0)
-    out0 = outside_initial_set("particle-open", problem, x0, t0)
+    x0, out0, gen, data, W, D = _start(problem, x0, "particle-open", t0, rng, n_particles)
     if out0 is not None:
-        out0.is_lower_bound = False
         return out0
-    gen = as_generator(rng)
-    data = _normalised(problem)
-
-    W = problem.disturbance_W().sample(n_particles, gen)
-    D = W @ data.GE.T
     weights = np.full(n_particles, 1.0 / n_particles)
     out = _scenario_milp(problem, data, x0, D, weights, big_m, time_limit, mip_rel_gap)
     extra = dict(n_particles=n_particles, big_m_max=out.big_m_max, n_rows=out.n_rows,
@@ -554,15 +561,9 @@ def solve_voronoi(
             "max_overapprox_err or failure_risk, or raise max_particles"
         )
     refine = _check_refine(refine)
-    x0 = _check_common(problem, x0)
-    out0 = outside_initial_set("voronoi-open", problem, x0, t0)
+    x0, out0, gen, data, W, D = _start(problem, x0, "voronoi-open", t0, rng, K)  # D: (K, L) = g̃ᵀ E W
     if out0 is not None:
-        out0.is_lower_bound = False
         return out0
-    gen = as_generator(rng)
-    data = _normalised(problem)
-    W = problem.disturbance_W().sample(K, gen)
-    D = W @ data.GE.T  # (K, L) = g̃ᵀ E W
     cells = _voronoi_cells(problem, data, W, D, min(n_kmeans, K), kmeans_max_iter, kmeans_threads, gen)
     tm = time.perf_counter()
     out = _scenario_milp(problem, data, x0, cells["Dmax"], cells["counts"] / K, big_m, time_limit, mip_rel_gap)

@@ -132,6 +132,7 @@ executed.
 
 from __future__ import annotations
 
+import copy
 import enum
 import math
 import time
@@ -154,7 +155,7 @@ def exact_status(code) -> str:
     """The name of an exact-solver status code (:data:`~safety_filters.shields.exact.STATUS`)."""
     return _EXACT_STATUS.get(int(code), str(code))
 
-__all__ = ["Shield", "ShieldStatus", "check_alpha", "sub_problem", "BLEND_STEPS", "STEP_SOLVERS", "WINDOW_ENTRIES"]
+__all__ = ["Shield", "ShieldStatus", "check_alpha", "default_starts", "finite_vector", "sub_problem", "BLEND_STEPS", "STEP_SOLVERS", "WINDOW_ENTRIES"]
 
 #: Exact-risk evaluations of the segment search of step 4 (module docstring).
 BLEND_STEPS = 5
@@ -199,6 +200,34 @@ def check_alpha(alpha) -> float:
     return check_probability(alpha, "alpha")
 
 
+def finite_vector(x, n: int, name: str, what: str = "") -> np.ndarray:
+    """``x`` as an (n,) float64 copy; ``ValueError`` naming ``name`` on a wrong size or non-finite
+    entries, ``TypeError`` on complex input (the states and measurements shields are fed)."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):  # the step path
+        if not all(map(math.isfinite, x.tolist())):
+            raise ValueError(f"{name}: expected {n} finite numbers{what}, got {x.tolist()!r}")
+        return x.copy()
+    arr = np.asarray(x)
+    if np.iscomplexobj(arr):
+        raise TypeError(f"{name}: expected {n} real numbers, got a complex array")
+    out = np.array(arr, dtype=float).reshape(-1)
+    if out.size != n or not np.all(np.isfinite(out)):
+        raise ValueError(f"{name}: expected {n} finite numbers{what}, got {np.asarray(arr).tolist()!r}")
+    return out
+
+
+def default_starts(env, n: int = 8) -> np.ndarray:
+    """(n, state dim) initial states drawn from the env's own start distribution (resets of a
+    copy of ``env.unwrapped`` with seeds 0..n−1; the env itself is not touched)."""
+    base = copy.deepcopy(env.unwrapped)
+    out = []
+    for seed in range(int(n)):
+        base.reset(seed=seed)
+        out.append(np.array(base.state, dtype=float))
+    base.close()
+    return np.array(out)
+
+
 def sub_problem(problem: ReachProblem, t: int) -> ReachProblem:
     """The reach problem of the remaining horizon from time ``t`` (``problem.tail_problem(t)``)."""
     return problem.tail_problem(t)
@@ -227,7 +256,7 @@ class Shield:
     norm : {"l2", "l1", "linf"}
         Distance to the proposal (weighted by ``weights``).
     weights : (m,) array of positive numbers, optional
-        Per-input weights w of the norm: Σ w_j (u_j − u_rl,j)², Σ w_j |·|, max_j w_j |·|.
+        Per-input weights w of the norm: Σ w_j (u_j − u_rl,j)², Σ w_j ``|·|``, max_j w_j ``|·|``.
     pwa_accuracy : float
         η of Alg. 5 for the reset-time synthesis (default 1e-3, as the certifiers).
     step_pwa_accuracy : float
@@ -505,18 +534,7 @@ class Shield:
     def check_state(self, x) -> np.ndarray:
         """The state as (n,) float64 (a copy); ``ValueError`` on a wrong size or non-finite
         entries."""
-        n = self.problem.state_dim
-        if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):  # the step path
-            if not all(map(math.isfinite, x.tolist())):
-                raise ValueError(f"x: expected {n} finite numbers, got {x.tolist()!r}")
-            return x.copy()
-        arr = np.asarray(x)
-        if np.iscomplexobj(arr):
-            raise TypeError(f"x: expected {n} real numbers, got a complex array")
-        x = np.array(arr, dtype=float).reshape(-1)
-        if x.size != n or not np.all(np.isfinite(x)):
-            raise ValueError(f"x: expected {n} finite numbers, got {np.asarray(arr).tolist()!r}")
-        return x
+        return finite_vector(x, self.problem.state_dim, "x")
 
     def check_proposal(self, u_rl) -> np.ndarray:
         """The proposal as (m,) float64; ``ValueError`` on NaN/inf, an overflowing integer or a

@@ -70,7 +70,7 @@ from safety_filters.reach.chance import ChanceRows, affine_sigmas, pwa_quantile
 from safety_filters.reach.chance_open import reference_state
 from safety_filters.reach.risk_models import GAUSSIAN
 
-from .base import Shield
+from .base import Shield, default_starts
 from .plans import AffinePlan
 from .step_lp import StepLP
 from .step_rows import StepRows
@@ -186,8 +186,6 @@ class ChanceAffineShield(Shield):
     def from_env(cls, env, **kwargs):
         cls.check_measurements(env)
         if "gain_state" not in kwargs and kwargs.get("gain", "fixed") == "fixed":
-            from .registry import default_starts
-
             kwargs["gain_state"] = np.mean(default_starts(env), axis=0)
         return cls(env.unwrapped.problem, **kwargs)
 

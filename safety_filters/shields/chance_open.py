@@ -36,7 +36,6 @@ plan is still synthesised with ``pwa_accuracy`` (1e-3).
 
 from __future__ import annotations
 
-import math
 import warnings
 
 import numpy as np
@@ -48,7 +47,7 @@ from safety_filters.reach.chance_open import reference_state
 from safety_filters.reach.chance import ChanceRows, pwa_quantile
 from safety_filters.reach.risk_models import GAUSSIAN, ModelMismatchWarning
 
-from .base import Shield
+from .base import Shield, finite_vector
 from .plans import OpenLoopPlan
 from .step_lp import StepLP, norm_rows  # noqa: F401  (norm_rows: kept importable here)
 from .step_rows import StepRows
@@ -171,18 +170,7 @@ class ChanceOpenShield(Shield):
         return float(np.sum(tail_risk(h - T.A @ x, sigma, 0.0, self.risk_model)))
 
     def _check_measurement(self, y) -> np.ndarray:
-        q = self.measurement.q
-        if type(y) is np.ndarray and y.dtype == np.float64 and y.shape == (q,):
-            if not all(map(math.isfinite, y.tolist())):
-                raise ValueError(f"y: expected {q} finite numbers, got {y.tolist()!r}")
-            return y.copy()
-        arr = np.asarray(y)
-        if np.iscomplexobj(arr):
-            raise TypeError(f"y: expected {q} real numbers, got a complex array")
-        y = np.array(arr, dtype=float).reshape(-1)
-        if y.size != q or not np.all(np.isfinite(y)):
-            raise ValueError(f"y: expected {q} finite numbers (the measurement), got {np.asarray(arr).tolist()!r}")
-        return y
+        return finite_vector(y, self.measurement.q, "y", " (the measurement)")
 
     def reset(self, x0, t: int = 0, prior_mean=None):
         """Certify a plan from x0 at time ``t`` (module :mod:`.base`). A belief shield takes the

@@ -7,7 +7,6 @@ with ``from_env``, so :class:`~safety_filters.ShieldWrapper` has no special case
 
 from __future__ import annotations
 
-import copy
 import warnings
 from typing import Dict, Optional, Tuple, Type
 
@@ -16,7 +15,7 @@ import numpy as np
 from safety_filters.reach.risk_models import ModelMismatchWarning, resolve_risk_model
 from sreach_gym.models.problems import check_keywords, keyword_names
 
-from .base import Shield, check_alpha
+from .base import Shield, check_alpha, default_starts
 from .chance_affine import ChanceAffineShield
 from .chance_open import ChanceOpenShield
 from .obstacles import ObstacleShield
@@ -57,18 +56,6 @@ def make_shield(problem, method: str = "chance-open", **kwargs) -> Shield:
     cls = shield_class(method, "linear")
     check_shield_options(cls, kwargs)
     return cls(problem, **kwargs)
-
-
-def default_starts(env, n: int = 8) -> np.ndarray:
-    """(n, state dim) initial states drawn from the env's own start distribution (resets of a
-    copy of ``env.unwrapped`` with seeds 0..n−1; the env itself is not touched)."""
-    base = copy.deepcopy(env.unwrapped)
-    out = []
-    for seed in range(int(n)):
-        base.reset(seed=seed)
-        out.append(np.array(base.state, dtype=float))
-    base.close()
-    return np.array(out)
 
 
 def choose_method(env, alpha: float, n_starts: int = 8, risk_model=None) -> Tuple[str, Dict[str, float]]:

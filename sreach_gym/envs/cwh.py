@@ -108,18 +108,13 @@ class CwhRendezvousEnv(ReachEnv):
     - ``fuel_weight`` (default 0.05), ``success_bonus`` (default 1.0).
     - ``render_mode``: ``"rgb_array"`` or ``"human"``; the picture is the (x, y) plane: cone,
       docking box, trajectory.
-    - ``terminate_on_violation`` (True; False: Safety-Gymnasium costs), ``violation_penalty``
-      (0), ``time_in_obs``: the options of every env (:class:`ReachEnv`).
-    - ``disturbance`` (another noise law, e.g. ``moment_matched("laplace", mean, cov)``) and
-      ``observation_noise``, ``observation_matrix``, ``initial_cov`` (noisy measurements
-      y = C x + v and a Gaussian start; a shield on such an env is the belief shield): also
-      :class:`ReachEnv`'s.
+    - ``terminate_on_violation``, ``violation_penalty``, ``time_in_obs``, ``disturbance`` (another
+      noise law), ``observation_noise`` (noisy measurements: the belief shield): :class:`ReachEnv`'s.
 
     ## Version History
 
     - v0: initial release (SReachTools conventions, N = 5); later the cost conventions of
-      :class:`ReachEnv`.
-    - v0 (later): ``disturbance=``, ``observation_noise=`` and its options (the defaults unchanged).
+      :class:`ReachEnv`, ``disturbance=`` and ``observation_noise=``.
     """
 
     axis_labels = ("x (km)", "y (km)")

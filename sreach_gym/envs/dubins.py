@@ -76,18 +76,14 @@ class DubinsTubeEnv(ReachEnv):
     - ``horizon`` (default 50), ``turn_rate`` (0.5 rad/s), ``u_max`` (10),
       ``noise_scale`` (std multiplier), ``start_width`` (0.1), ``render_mode`` (picture: the
       tube boxes, the current box, the trajectory).
-    - ``terminate_on_violation`` (True; False: Safety-Gymnasium costs), ``violation_penalty``
-      (0), ``time_in_obs``: the options of every env (:class:`ReachEnv`).
-    - ``disturbance`` (another noise law, e.g. ``moment_matched("laplace", mean, cov)``) and
-      ``observation_noise``, ``observation_matrix``, ``initial_cov`` (noisy measurements
-      y = C x + v and a Gaussian start; a shield on such an env is the belief shield): also
-      :class:`ReachEnv`'s.
+    - ``terminate_on_violation``, ``violation_penalty``, ``time_in_obs``, ``disturbance`` (another
+      noise law), ``observation_noise`` (noisy measurements: the belief shield): :class:`ReachEnv`'s.
 
     ## Version History
 
     - v0: initial release; later the cost conventions of :class:`ReachEnv` (``info["violated"]``,
-      ``"episode_cost"``, ``"constraint_values"``, ``terminate_on_violation``).
-    - v0 (later): ``disturbance=``, ``observation_noise=`` and its options (the defaults unchanged).
+      ``"episode_cost"``, ``"constraint_values"``, ``terminate_on_violation``), ``disturbance=``,
+      ``observation_noise=``.
     """
 
     axis_labels = ("x (m)", "y (m)")

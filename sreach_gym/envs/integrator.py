@@ -84,18 +84,14 @@ class ChainOfIntegratorsEnv(ReachEnv):
       (override the boxes' half-widths), ``start_bound``, ``effort_weight``,
       ``success_bonus``, ``render_mode`` (picture: the (x_1, x_2) projection of the boxes
       and the trajectory).
-    - ``terminate_on_violation`` (True; False: Safety-Gymnasium costs), ``violation_penalty``
-      (0), ``time_in_obs``: the options of every env (:class:`ReachEnv`).
-    - ``disturbance`` (another noise law, e.g. ``moment_matched("laplace", mean, cov)``) and
-      ``observation_noise``, ``observation_matrix``, ``initial_cov`` (noisy measurements
-      y = C x + v and a Gaussian start; a shield on such an env is the belief shield): also
-      :class:`ReachEnv`'s.
+    - ``terminate_on_violation``, ``violation_penalty``, ``time_in_obs``, ``disturbance`` (another
+      noise law), ``observation_noise`` (noisy measurements: the belief shield): :class:`ReachEnv`'s.
 
     ## Version History
 
     - v0: initial release; later the cost conventions of :class:`ReachEnv` (``info["violated"]``,
-      ``"episode_cost"``, ``"constraint_values"``, ``terminate_on_violation``).
-    - v0 (later): ``disturbance=``, ``observation_noise=`` and its options (the defaults unchanged).
+      ``"episode_cost"``, ``"constraint_values"``, ``terminate_on_violation``), ``disturbance=``,
+      ``observation_noise=``.
     """
 
     axis_labels = ("x1", "x2")

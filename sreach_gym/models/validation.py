@@ -181,6 +181,18 @@ def check_probability(p, name: str, *, open_left: bool = True, open_right: bool 
     return val
 
 
+def check_level(a, name: str) -> float:
+    """A probability threshold in (0, 1] (a set's level α; α = 1 allowed) as a float;
+    ``ValueError`` naming ``name`` otherwise."""
+    try:
+        v = float(a)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a probability threshold in (0, 1], got {a!r}") from None
+    if not (np.isfinite(v) and 0.0 < v <= 1.0):
+        raise ValueError(f"{name}: expected a probability threshold in (0, 1], got {a!r}")
+    return v
+
+
 def check_positive_int(k, name: str, minimum: int = 1) -> int:
     """Check ``k`` is an integer ≥ ``minimum`` and return it."""
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
