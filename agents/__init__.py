@@ -19,6 +19,9 @@ certified safety rates.
 - :mod:`agents.rollout`, :mod:`agents.distributed` — the seeded episodes and where they run
   (serial, Ray, any Executor)
 - :mod:`agents.video` — :func:`record_video` (an MP4 of shielded episodes)
+- :mod:`agents.sweep` — :func:`run_sweep` (every env × algorithm × shield × seed, trained and
+  evaluated serially or on Ray, resumable; ``summary.json`` / ``summary.md`` with across-seed
+  Student-t intervals and plots), :class:`SweepConfig`, :func:`sweep_grid`, :func:`summarize_sweep`
 """
 
 __version__ = "0.1.0"
@@ -35,6 +38,9 @@ _LAZY: Dict[str, str] = {
     "EPISODE_INFO_KEYS": "envs", "EXECUTED_ACTION_KEY": "envs",
     "ShieldMetricsCallback": "callbacks", "ExecutedActionCallback": "callbacks",
     "train": "training", "load_model": "training", "read_run": "training", "resolve_device": "training",
+    "training_safety": "training",
+    # the function is run_sweep: ``agents.sweep`` is the submodule
+    "run_sweep": "sweep", "SweepConfig": "sweep", "sweep_grid": "sweep", "summarize_sweep": "sweep",
     "record_video": "video",
     "ExecutedActionReplayBuffer": "buffers",
     "InterventionPenalty": "penalties",
@@ -73,6 +79,11 @@ __all__ = [
     "load_model",
     "read_run",
     "resolve_device",
+    "training_safety",
+    "run_sweep",
+    "SweepConfig",
+    "sweep_grid",
+    "summarize_sweep",
     "record_video",
     "ExecutedActionReplayBuffer",
     "InterventionPenalty",

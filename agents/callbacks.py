@@ -37,6 +37,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from .buffers import ExecutedActionReplayBuffer
 from .envs import EPISODE_INFO_KEYS
 from .penalties import EPISODE_PENALTY_KEY, PENALTY_KEY
+from .training import episode_violated
 
 __all__ = [
     "ShieldMetricsCallback",
@@ -98,7 +99,12 @@ class ShieldMetricsCallback(BaseCallback):
     left), ``shield/intervention_rate``, ``shield/solve_ms``, ``safety/episode_return``,
     ``safety/episode_cost``, ``safety/safety_rate`` (fraction of recent episodes that stayed
     in the tube; training actions are sampled, so this is the safety of the *stochastic*
-    policy), ``safety/reset_certificate`` (above) and ``safety/success_rate``; with an
+    policy), ``safety/reset_certificate`` (above), ``safety/success_rate``, and the
+    training-time safety of *all* episodes so far, ``safety/training_violations`` (episodes
+    that left the tube, or had a cost in cost mode: :func:`agents.training.episode_violated`)
+    and ``safety/training_violation_rate`` (that count over the finished episodes; behind a
+    certified shield it stays within the mean reset budget, 1 − α, up to sampling error:
+    :func:`agents.training.training_safety`); with an
     intervention penalty
     (:class:`agents.penalties.InterventionPenalty`) also the penalty paid,
     ``shield/penalty_per_step`` (mean over recent steps) and ``safety/episode_penalty`` (mean
@@ -109,6 +115,8 @@ class ShieldMetricsCallback(BaseCallback):
     ----------
     episodes : list of dict
         Every finished episode's row (the CSV rows), also kept in memory.
+    violations : int
+        How many of ``episodes`` left the tube (counted from those rows).
     """
 
     def __init__(self, log_dir: Optional[str] = None, window: int = 100, step_window: int = 1000, verbose: int = 0):
@@ -116,6 +124,7 @@ class ShieldMetricsCallback(BaseCallback):
         self.log_dir = log_dir
         self.window = int(window)
         self.episodes: List[Dict[str, Any]] = []
+        self.violations = 0
         self._ep: Deque[Dict[str, Any]] = deque(maxlen=self.window)
         self._cert: Deque[float] = deque(maxlen=int(step_window))
         self._budget: Deque[float] = deque(maxlen=int(step_window))
@@ -189,6 +198,7 @@ class ShieldMetricsCallback(BaseCallback):
                 row = {"timesteps": self.num_timesteps, "env": i, "return": ep.get("r"), "length": ep.get("l")}
                 row.update({k: info.get(k) for k in EPISODE_INFO_KEYS + (EPISODE_PENALTY_KEY,)})
                 self.episodes.append(row)
+                self.violations += episode_violated(row)
                 self._ep.append(row)
                 if self._writer is not None:
                     self._writer.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
@@ -221,6 +231,9 @@ class ShieldMetricsCallback(BaseCallback):
             cert = _finite_mean(r["reset_certificate"] for r in self._ep)
             if math.isfinite(cert):
                 self.logger.record("safety/reset_certificate", cert)  # the guarantee: 1 - b_0
+        if self.episodes:  # all episodes so far, not the window
+            self.logger.record("safety/training_violations", self.violations)
+            self.logger.record("safety/training_violation_rate", self.violations / len(self.episodes))
 
 
 class ExecutedActionCallback(BaseCallback):

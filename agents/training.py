@@ -35,9 +35,20 @@ metrics are not pickled into it), ``vecnormalize.pkl``, ``run.json`` (env id and
 the shield's full settings, algorithm, seed, device: everything ``sreach-evaluate --policy
 RUN_DIR`` needs to evaluate it as trained; and what came out: ``outcome`` (the last 100
 training episodes, :func:`training_outcome`), ``wall_s``, the package ``version``,
-``git_commit`` / ``git_dirty`` when the code is a git checkout, a UTC ``timestamp``),
+``git_commit`` / ``git_dirty`` when the code is a git checkout, a UTC ``timestamp``, and the
+training-time safety of *all* training episodes, :func:`training_safety`),
 ``progress.csv`` and TensorBoard event files (``tensorboard --logdir RUN_DIR``),
 ``episodes.csv`` and the Monitor files.
+
+Training-time safety
+    Every training run counts the training episodes that left the tube (``info["violated"]`` at
+    their end, or in cost mode ``episode_cost > 0``: :func:`episode_violated`), from the same
+    per-episode records as the learning curves (``ShieldMetricsCallback.episodes``):
+    ``training_episodes``, ``training_violations``, ``training_violation_rate`` in ``run.json``,
+    ``safety/training_violation_rate`` in TensorBoard. Behind a certified shield this rate stays
+    within the mean reset budget (1 − α with ``reset_budget="alpha"``) up to sampling error;
+    :func:`training_safety` flags a run where it does not (``training_guarantee_violated``, a
+    :class:`~agents.evaluation.GuaranteeViolationWarning`).
 
 Devices: ``device="auto"`` (default) trains on the GPU when torch sees one, else on the CPU;
 an explicit ``"cuda"`` without CUDA raises a ``ValueError`` saying so.
@@ -76,6 +87,9 @@ __all__ = [
     "read_run",
     "save_run",
     "training_outcome",
+    "training_safety",
+    "episode_violated",
+    "TRAINING_CHECK_LEVEL",
     "provenance",
     "resolve_device",
     "torch_threads",
@@ -98,12 +112,20 @@ RUN_FILE = "run.json"
 #: Version of the ``run.json`` layout written by :func:`train` (3: ``outcome``, ``wall_s``,
 #: ``version``, ``git_commit``, ``git_dirty``, ``timestamp`` and PPO-Lagrangian's
 #: ``lambda_history`` added; 4: ``disturbance``, ``risk_model``; 5: ``observation``, ``observation_model``
-#: (the env's measurement model: C, the noise's and the prior's standard deviations; None when exact)).
-RUN_FORMAT = 5
+#: (the env's measurement model: C, the noise's and the prior's standard deviations; None when exact);
+#: 6: the training-time safety of all training episodes (:func:`training_safety`): ``training_episodes``,
+#: ``training_violations`` (episodes that left the tube / had a cost), ``training_violation_rate``,
+#: ``training_violation_budget`` (mean 1 − reset certificate; None unshielded),
+#: ``training_violation_lower`` (one-sided Clopper–Pearson lower bound of the rate at level
+#: ``training_check_level``), ``training_guarantee_violated`` (lower bound > budget; None unshielded)).
+RUN_FORMAT = 6
+#: One-sided level of the training-time check (:func:`training_safety`): a run behind a sound
+#: shield is flagged with probability at most this.
+TRAINING_CHECK_LEVEL = 1e-3
 #: Training episodes averaged in ``run.json``'s ``outcome`` (SB3's ``stats_window_size``).
 OUTCOME_WINDOW = 100
 #: Attributes :func:`train` attaches to the model that ``model.zip`` must not carry.
-_NOT_SAVED = ["shield_metrics", "lagrangian", "sreach_algo"]
+_NOT_SAVED = ["shield_metrics", "lagrangian", "sreach_algo", "training_safety"]
 
 
 def algo_class(algo: str) -> type:
@@ -316,6 +338,8 @@ def train(
         model.learn(total_timesteps=total_timesteps, callback=CallbackList([metrics] + extra))
     model.shield_metrics = metrics
     model.sreach_algo = algo
+    model.training_safety = training_safety(metrics.episodes, warn=True,
+                                            what=f"{algo} on {_env_name(env_id)} behind shield {shield_label(shield)}")
     if dual is not None:
         model.lagrangian = dual
         lagrangian.update(lambda_final=dual.lagrange_multiplier, updates=len(dual.history),
@@ -338,8 +362,8 @@ def train(
             training_actions="stochastic", tensorboard_log=tb_dir, disturbance=law, risk_model=risk_model,
             observation=observation, observation_model=observation_detail,
             env=env_id if isinstance(env_id, str) else env_label(build_env(env_id)),
-            outcome=training_outcome(metrics.episodes), wall_s=round(time.perf_counter() - t_start, 2),
-            **provenance()))
+            outcome=training_outcome(metrics.episodes), **model.training_safety,
+            wall_s=round(time.perf_counter() - t_start, 2), **provenance()))
     return model
 
 
@@ -371,6 +395,95 @@ def training_outcome(episodes: Sequence[Dict[str, Any]], window: int = OUTCOME_W
             "mean_return": mean("return"), "safety_rate": mean("episode_safe"), "success_rate": mean("is_success"),
             "mean_reset_certificate": mean("reset_certificate"), "intervention_rate": mean("intervention_rate"),
             "mean_episode_penalty": mean("episode_penalty")}
+
+
+def episode_violated(episode: Dict[str, Any]) -> bool:
+    """Whether a training episode's record (a :class:`~agents.callbacks.ShieldMetricsCallback`
+    row) left the tube: ``episode_safe`` is 0 (the env's sticky ``info["violated"]`` at the
+    episode's end: the tube, or an obstacle contact) or, in cost mode
+    (``terminate_on_violation=False``: the episode goes on), its ``episode_cost`` is positive."""
+    safe, cost = episode.get("episode_safe"), episode.get("episode_cost")
+    unsafe = safe is not None and math.isfinite(float(safe)) and float(safe) < 0.5
+    costly = cost is not None and math.isfinite(float(cost)) and float(cost) > 0.0
+    return bool(unsafe or costly)
+
+
+def training_safety(episodes: Sequence[Dict[str, Any]], *, level: float = TRAINING_CHECK_LEVEL, warn: bool = False,
+                    what: str = "training") -> Dict[str, Any]:
+    """Training-time safety: how many training episodes left the tube, against the shield's budget.
+
+    Parameters
+    ----------
+    episodes : sequence of dict
+        The per-episode training records (:class:`~agents.callbacks.ShieldMetricsCallback`'s
+        ``episodes`` or the rows of ``episodes.csv``): ``episode_safe``, ``episode_cost``,
+        ``reset_certificate`` (NaN / None unshielded).
+    level : float
+        One-sided level of the check (default :data:`TRAINING_CHECK_LEVEL` = 1e-3).
+    warn : bool
+        Emit a :class:`~agents.evaluation.GuaranteeViolationWarning` when the check fails.
+    what : str
+        How the warning names the run.
+
+    Returns
+    -------
+    dict
+        ``training_episodes`` (n, finished episodes), ``training_violations`` (k, episodes that
+        left the tube, :func:`episode_violated`), ``training_violation_rate`` (k / n; None
+        without episodes), ``training_violation_budget`` (the mean reset budget b̄ = mean of
+        1 − reset certificate; None unshielded), ``training_violation_lower`` (the one-sided
+        Clopper–Pearson lower bound of the violation probability at ``level``),
+        ``training_check_level`` and ``training_guarantee_violated`` (lower bound > b̄; None
+        when nothing was certified).
+
+    Notes
+    -----
+    Why the check is valid although training episodes are not i.i.d. with one policy (the
+    policy changes between episodes and depends on the earlier ones, and PPO's parallel envs
+    interleave them): the shield certifies every episode i at its reset,
+    P{episode i leaves the tube | everything before it, its start} ≤ b_0,i, *whatever the policy
+    proposes* (the guarantee holds for any adapted proposal). Each start is a fresh draw from
+    the env's start distribution, so this holds given the realised budgets too, and the violation
+    count K is stochastically dominated by a sum of independent Bernoulli(b_0,i) (couple each
+    episode's violation with a uniform draw against its conditional probability). By
+    Hoeffding (1956) the tail of that Poisson-binomial sum above its mean is at most that of a
+    Binomial(n, b̄) with the same mean, and the one-sided Clopper–Pearson lower bound of K / n
+    at ``level`` exceeds b̄ only when P{Binomial(n, b̄) ≥ K} ≤ ``level``: a run behind a sound
+    shield is flagged with probability at most ``level``. Only finished episodes count (those
+    cut off by the end of the budget are left out). Training acts with sampled actions, so
+    the rate is that of the learning, stochastic policy, not of the final deterministic one;
+    without a shield there is no budget and nothing is checked.
+    """
+    from sreach_gym.models import binomial_interval
+
+    n = len(episodes)
+    k = int(sum(episode_violated(e) for e in episodes))
+    budgets = [1.0 - float(e["reset_certificate"]) for e in episodes
+               if e.get("reset_certificate") is not None and math.isfinite(float(e["reset_certificate"]))]
+    budget = None
+    if budgets:
+        from .evaluation import robust_mean
+
+        budget = robust_mean(budgets)
+    lower = binomial_interval(k, n, 1.0 - 2.0 * float(level), method="clopper-pearson")[0] if n else None
+    violated = None if budget is None or lower is None else bool(lower > budget)
+    out = {"training_episodes": n, "training_violations": k, "training_violation_rate": k / n if n else None,
+           "training_violation_budget": budget, "training_violation_lower": lower,
+           "training_check_level": float(level), "training_guarantee_violated": violated}
+    if violated and warn:
+        import warnings
+
+        from .evaluation import GuaranteeViolationWarning
+
+        warnings.warn(f"TRAINING GUARANTEE VIOLATED: {what}: {k}/{n} training episodes left the tube "
+                      f"(rate {k / n:.4f}, one-sided {1 - level:.1%} Clopper-Pearson lower bound {lower:.4f}) "
+                      f"against a mean reset budget of {budget:.4f}", GuaranteeViolationWarning, stacklevel=3)
+    return out
+
+
+def _env_name(env: EnvSource) -> str:
+    """How a warning names ``env``: the id, else the factory's or instance's repr."""
+    return env if isinstance(env, str) else repr(env)
 
 
 def provenance() -> Dict[str, Any]:

@@ -95,12 +95,12 @@ def _verification_skipped():
     Shield._choose = _choose
     orig_rows = Shield._choose_rows
 
-    def _choose_rows(self, rows, u_prop, fb, budget, fb_risk):  # the compiled step path
+    def _choose_rows(self, rows, u_prop, fb, budget, fb_risk, *lists):  # the compiled step path
         d = np.array(fb.free, dtype=float)
         d[: self.m] = u_prop
         if max(abs(a - b) for a, b in zip(u_prop.tolist(), fb.free[: self.m].tolist())) > self.match_tol:
             return fb.with_free(d, owned=True), ShieldStatus.ACCEPTED, rows.risk(self._row_offset(rows, self.x), d), ""
-        return orig_rows(self, rows, u_prop, fb, budget, fb_risk)
+        return orig_rows(self, rows, u_prop, fb, budget, fb_risk, *lists)
 
     Shield._choose_rows = _choose_rows
 

@@ -146,6 +146,8 @@ class ShieldWrapper(gym.Wrapper):
         self.shield = shield_for_env(env, method, alpha=alpha, norm=norm, weights=weights, reset_budget=reset_budget,
                                      **shield_kwargs)
         self._warned_uncertified = False
+        #: the shield is fed measurements (the belief shield), not states
+        self._feeds_measurements = self.shield.belief is not None
         #: whether the env moves exactly as the shield's model (envs that know they do not say
         #: so through ``model_exact``); reported at every reset as ``shield/model_exact``
         self.model_exact = bool(getattr(env.unwrapped, "model_exact", True))
@@ -188,7 +190,7 @@ class ShieldWrapper(gym.Wrapper):
     def _state_of(self, base):
         """What the shield is fed: the base env's state without a copy where it offers one
         (``state_view``), or its measurement y_t for a belief shield (``measurement_view``)."""
-        if self.shield.belief is not None:
+        if self._feeds_measurements:
             return base.measurement_view
         view = getattr(base, "state_view", None)
         return base.state if view is None else view

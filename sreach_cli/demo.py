@@ -20,7 +20,12 @@ What it runs:
    shield (overridden on ~80 % of steps, safe in ~0 % of episodes without it) and costs the
    most to train. The table shows the empirical safety rate with its 95 % Clopper–Pearson
    interval next to the mean reset certificate; a row behind a shield (or the certified
-   controller) whose interval lies below its certificate is a **guarantee violation**.
+   controller) whose interval lies below its certificate is a **guarantee violation**. The
+   "train viol." column is the training-time violation rate of the row's trained policy (the
+   fraction of its training episodes, sampled actions, that left the tube; "-" for rows without
+   training): behind a certified shield it stays within 1 − α (the mean reset budget) up to
+   sampling error, and a training where it does not is marked VIOLATED
+   (:func:`agents.training.training_safety`).
 
    Reproducible: every training runs with fixed seeds, one torch thread and on the CPU (a
    GPU would change the numbers), in a fresh worker process (``--workers``, default 2: the
@@ -128,7 +133,14 @@ def _fmt(v, spec=".3f", none="-"):
     return none if v is None else format(v, spec)
 
 
-def _row_cells(label, row):
+def _train_cell(training: Optional[Dict[str, Any]]) -> str:
+    """The "train viol." cell: the training-time violation rate of a trained row ("-" otherwise)."""
+    if not training or training.get("training_violation_rate") is None:
+        return "-"
+    return f"{training['training_violation_rate']:.3f}" + (" VIOLATED" if training.get("training_guarantee_violated") else "")
+
+
+def _row_cells(label, row, training: Optional[Dict[str, Any]] = None):
     cert = "-" if row.certificate_mean is None else f"{row.certificate_mean:.3f} ({row.certificate_min:.3f})"
     if row.certificate_mean is None:
         check = "-"
@@ -150,13 +162,25 @@ def _row_cells(label, row):
         _fmt(row.intervention_rate, ".2f"),
         _fmt(row.shield_ms_per_step, ".2f"),
         f"{row.wall_s:.1f}",
+        _train_cell(training),
     ]
 
 
 #: "risk model (obs)": the shield's risk model and whether it sees the exact state or keeps a
 #: Kalman belief of noisy measurements (the full observation model is in table.json)
 HEADER = ["policy", "shield", "risk model (obs)", "safety [95% CP]", "certificate mean (min)", "guarantee",
-          "success", "return", "interv/step", "shield ms", "eval s"]
+          "success", "return", "interv/step", "shield ms", "eval s", "train viol."]
+#: Printed under the table: what "train viol." means.
+TRAIN_NOTE = ("train viol.: fraction of the policy's training episodes (sampled actions) that left the tube; behind a "
+              "certified shield it stays within 1 - alpha (the mean reset budget) up to sampling error (VIOLATED: a "
+              "one-sided 99.9% Clopper-Pearson lower bound exceeds it); '-': no training")
+
+
+def training_safety_of(curves: Dict[str, List[Dict[str, Any]]]) -> Dict[str, Dict[str, Any]]:
+    """Training key → its training-time safety (:func:`agents.training.training_safety` of its episodes)."""
+    from agents.training import training_safety
+
+    return {key: training_safety(eps) for key, eps in curves.items()}
 
 
 def plot_trajectories(prob, panels, path):
@@ -255,9 +279,12 @@ def train_all(args, pool=None) -> Tuple[Dict[str, Any], Dict[str, List[Dict[str,
     return models, curves
 
 
-def evaluate_rows(args, models: Dict[str, Any], pool=None) -> List[Tuple[RowSpec, Any]]:
+def evaluate_rows(args, models: Dict[str, Any], pool=None,
+                  training: Optional[Dict[str, Dict[str, Any]]] = None) -> List[Tuple[RowSpec, Any]]:
     """Evaluate the selected :data:`ROWS` specs on the same seeded episodes (their streams on
-    ``pool`` when given: the rows of a serial run)."""
+    ``pool`` when given: the rows of a serial run); ``training``: training key → its
+    training-time safety (:func:`training_safety_of`), the "train viol." column."""
+    training = training or {}
     from tqdm import tqdm
 
     from agents import evaluate_certified_safety
@@ -271,9 +298,10 @@ def evaluate_rows(args, models: Dict[str, Any], pool=None) -> List[Tuple[RowSpec
                                         keep_trajectories=args.plot_trajectories if spec.panel else 0)
         results.append((spec, row))
     print(f"\nCertified safety rate, CWH P1, {args.episodes} episodes per row (seeds {eval_seed}..)")
-    table([_row_cells(spec.label, row) for spec, row in results], HEADER)
+    table([_row_cells(spec.label, row, training.get(spec.policy)) for spec, row in results], HEADER)
     print("guarantee: the row's 95% Clopper-Pearson interval must reach its mean certificate "
           "(ok (>=): empirical rate at or above it; ok (in CI): below it, within sampling error)")
+    print(TRAIN_NOTE)
     return results
 
 
@@ -285,12 +313,15 @@ def write_outputs(args, models: Dict[str, Any], curves: Dict[str, List[Dict[str,
     from .plots import plot_learning_curves, plot_safety, read_lambda
 
     out = args.out
+    training = training_safety_of(curves)
     with open(os.path.join(out, "table.json"), "w") as f:
-        json.dump([dict(label=spec.label, **row.as_dict()) for spec, row in results], f, indent=2)
+        json.dump([dict(label=spec.label, **row.as_dict(), **training.get(spec.policy, {})) for spec, row in results],
+                  f, indent=2)
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write("| " + " | ".join(HEADER) + " |\n|" + "---|" * len(HEADER) + "\n")
         for spec, row in results:
-            f.write("| " + " | ".join(_row_cells(spec.label, row)) + " |\n")
+            f.write("| " + " | ".join(_row_cells(spec.label, row, training.get(spec.policy))) + " |\n")
+        f.write("\n" + TRAIN_NOTE + "\n")
     prob = gym.make(ENV_ID).unwrapped.problem
     plot_trajectories(prob, [(spec.label, row) for spec, row in results if spec.panel], os.path.join(out, "trajectories.png"))
     plot_safety([(spec.label, row) for spec, row in results], os.path.join(out, "safety.png"),
@@ -324,7 +355,7 @@ def rl_demo(args) -> int:
     pool = worker_pool(args.workers)
     try:
         models, curves = train_all(args, pool)
-        results = evaluate_rows(args, models, pool)
+        results = evaluate_rows(args, models, pool, training_safety_of(curves))
     finally:
         if pool is not None:
             pool.shutdown()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -104,14 +105,15 @@ def test_train_tiny_unshielded(algo, tmp_path):
     assert row.episodes == 20 and row.certificate_mean is None and not row.guarantee_violated
     assert row.policy == algo.upper()
     model.get_env().close()  # closes the Monitor CSV files
-    # run.json (format 5) says what came out, which code made it (issue [P]) and the noise models ([N])
+    # run.json (format 6) says what came out, which code made it (issue [P]), the noise models ([N])
+    # and the training-time safety ([O] item 2)
     import datetime
 
     import agents
 
     run = json.loads((tmp_path / "run.json").read_text())
     out, tail = run["outcome"], eps[-100:]
-    assert run["format"] == 5 and out["episodes"] == len(eps) and out["window"] == len(tail)
+    assert run["format"] == 6 and out["episodes"] == len(eps) and out["window"] == len(tail)
     assert run["disturbance"] == "Gaussian" and run["risk_model"] is None  # unshielded
     assert run["observation"] == "exact" and run["observation_model"] is None
     assert out["mean_return"] == pytest.approx(np.mean([e["return"] for e in tail]), abs=1e-6)
@@ -138,6 +140,51 @@ def test_train_tiny_shielded(algo, tmp_path):
         assert model.replay_buffer.n_replaced > 0  # the shield intervened, and the buffer saw it
         assert json.loads((tmp_path / "run.json").read_text())["learn_executed_action"] is True
     model.get_env().close()
+    # training-time safety ([O] item 2): every training episode counted, against the reset budget
+    run = json.loads((tmp_path / "run.json").read_text())
+    k = sum(e["episode_safe"] == 0.0 for e in eps)
+    assert run["training_episodes"] == len(eps) and run["training_violations"] == k
+    assert run["training_violation_rate"] == pytest.approx(k / len(eps))
+    assert run["training_violation_budget"] == pytest.approx(np.mean([1 - c for c in certs]))
+    assert run["training_guarantee_violated"] is False and run["training_check_level"] == 1e-3
+    assert 0.0 <= run["training_violation_lower"] <= run["training_violation_rate"]
+    assert model.training_safety == {k2: run[k2] for k2 in model.training_safety}
+    with open(tmp_path / "progress.csv") as f:  # the TensorBoard / CSV scalar, at the end of training
+        rows = [r for r in csv.DictReader(f) if r.get("safety/training_violation_rate")]
+    assert float(rows[-1]["safety/training_violation_rate"]) == pytest.approx(k / len(eps))
+    assert float(rows[-1]["safety/training_violations"]) == k
+
+
+def test_training_safety_counts_violations_and_flags_a_broken_budget():
+    """The training-time check ([O] item 2): episodes that left the tube (or, in cost mode, had a
+    cost) against the mean reset budget, flagged when a one-sided 99.9 % Clopper-Pearson lower
+    bound exceeds it; never flagged without a shield; a sound count is flagged at most ~1e-3."""
+    from agents.training import episode_violated, training_safety
+
+    def eps(n, k, cert):
+        return [{"episode_safe": 0.0 if i < k else 1.0, "episode_cost": float(i < k), "reset_certificate": cert}
+                for i in range(n)]
+
+    assert episode_violated({"episode_safe": 1.0, "episode_cost": 2.0})  # cost mode: the episode went on
+    assert not episode_violated({"episode_safe": 1.0, "episode_cost": 0.0})
+    ok = training_safety(eps(200, 30, 0.8))  # 0.15 against a budget of 0.2
+    assert ok["training_violations"] == 30 and ok["training_violation_rate"] == 0.15
+    assert ok["training_violation_budget"] == pytest.approx(0.2) and ok["training_guarantee_violated"] is False
+    with pytest.warns(GuaranteeViolationWarning, match="TRAINING GUARANTEE VIOLATED"):
+        bad = training_safety(eps(200, 30, 0.95), warn=True)  # 0.15 against a budget of 0.05
+    lo = stats.beta.ppf(1e-3, 30, 171)  # the one-sided lower bound
+    assert bad["training_guarantee_violated"] is True and bad["training_violation_lower"] == pytest.approx(lo)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no warning for a run within its budget, or for warn=False
+        training_safety(eps(200, 30, 0.8), warn=True)
+        training_safety(eps(200, 30, 0.95))
+    free = training_safety(eps(50, 50, float("nan")))  # unshielded: counted, nothing to check
+    assert free["training_violation_rate"] == 1.0 and free["training_guarantee_violated"] is None
+    assert training_safety([])["training_violation_rate"] is None
+    rng = np.random.default_rng(0)  # a sound shield's count (Binomial(n, b)) is flagged with probability <= 1e-3
+    flagged = sum(training_safety(eps(300, int(k), 0.8))["training_guarantee_violated"]
+                  for k in rng.binomial(300, 0.2, size=1000))
+    assert flagged <= 5
 
 
 def test_device_auto_and_a_clear_cuda_error(tmp_path):

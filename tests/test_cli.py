@@ -25,7 +25,7 @@ from sreach_cli import verify as verify_cli
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 BIN = os.path.dirname(sys.executable)
 ENV = "sreach_gym/CwhRendezvous-v0"
-COMMANDS = ("demo", "train", "evaluate", "plot", "verify", "benchmark")
+COMMANDS = ("demo", "train", "evaluate", "plot", "verify", "benchmark", "sweep")
 HEAVY = ("torch", "stable_baselines3", "sreach_gym", "safety_filters", "agents", "numpy")
 
 

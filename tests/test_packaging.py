@@ -10,7 +10,8 @@ import pytest
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 PACKAGES = ("sreach_gym", "safety_filters", "agents", "sreach_cli")
-COMMANDS = ("sreach-demo", "sreach-train", "sreach-evaluate", "sreach-plot", "sreach-verify", "sreach-benchmark")
+COMMANDS = ("sreach-demo", "sreach-train", "sreach-evaluate", "sreach-plot", "sreach-verify", "sreach-benchmark",
+            "sreach-sweep")
 
 
 def test_license_is_bsd3_as_declared():
@@ -52,6 +53,7 @@ IMPORTS = {
     "torch": "torch", "pymunk": "pymunk", "matplotlib": "matplotlib", "tqdm": "tqdm",
     "tensorboard": "tensorboard", "moviepy": "moviepy", "pytest": "pytest", "hypothesis": "hypothesis",
     "ray": "ray", "dask": "dask.distributed",
+    "sphinx": "sphinx", "pydata-sphinx-theme": "pydata_sphinx_theme", "myst-parser": "myst_parser",  # the docs extra
 }
 
 

@@ -249,7 +249,7 @@ def sreach_fwd(
         ``auto``: Genz for Gaussian distributions, Monte Carlo otherwise.
     rng : numpy.random.Generator, int or None
     failure_probability : float
-        Hoeffding confidence level for Monte Carlo: P{|p̂ − p| ≥ accuracy} ≤ this.
+        Hoeffding confidence level for Monte Carlo: P{``|p̂ − p|`` ≥ accuracy} ≤ this.
 
     Returns
     -------

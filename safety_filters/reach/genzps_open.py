@@ -29,9 +29,9 @@ biased by the optimisation over the frozen points.
 
 Steps
 -----
-1. Initial U: chance-open's solution (the LP (5.15)) when :mod:`.chance_open` is available and
-   succeeds; otherwise the L1-slack LP of SReachTools (min Σ s s.t. G μ_X(U) ≤ h + s, s ≥ 0,
-   U ∈ 𝒰^N), solved with HiGHS.
+1. Initial U: chance-open's solution (the LP (5.15)) when
+   :mod:`~safety_filters.reach.chance_open` is available and succeeds; otherwise the L1-slack
+   LP of SReachTools (min Σ s s.t. G μ_X(U) ≤ h + s, s ≥ 0, U ∈ 𝒰^N), solved with HiGHS.
 2. Fixed-points estimator with as many points as the adaptive integrator needs at the
    initial U to reach ``opt_accuracy`` (at least ``min_points``).
 3. Minimise f(U) = −log(min(thresh, p̂(U))) (SReachTools also floors p̂ at the accuracy,

@@ -10,8 +10,8 @@ method                  controller / guarantee                         module
 ``chance-affine-uni``   affine, uniform risk allocation (bisection)     ``chance_affine``
 ``genzps-open``         open loop; Genz QMC estimate ± error            ``genzps_open``
 ``particle-open``       open loop; scenario MILP (5.17) estimate        ``particle_open``
-``voronoi-open``        open loop; k-means-undersampled MILP, estimate  ``particle_open``
-                        minus a Hoeffding error (§5.6.3)
+``voronoi-open``        open loop; k-means-undersampled MILP,           ``particle_open``
+                        estimate minus a Hoeffding error (§5.6.3)
 ======================  =============================================  ==================
 
 A user's method plugs in as a callable, as ``scipy.optimize.minimize(fun, x0, method=my_min)``

@@ -362,6 +362,9 @@ class Shield:
         self.window = self.m * self.step_window
         #: the squared weighted size of the input box: the scale of the projection's objective
         self._box_scale2 = float(np.sum(self.weights * (self.u_hi - self.u_lo) ** 2))
+        self._exact = self._uses_exact()
+        #: whether the shield refines candidates (:meth:`refine` overridden)
+        self._refines = type(self).refine is not Shield.refine
         self._offsets = (None, None, None)  # (rows, x, c): the rows' offset at the current state
         self._rows_cache = {}  # per-shield index of the compiled rows (they live with the data)
         self._clear_episode()
@@ -480,8 +483,9 @@ class Shield:
         return plan.risk_blocks(self.data(t), x)
 
     def shift(self, t: int, plan: Plan, x, u, x_next) -> Optional[Plan]:
-        """The remainder of ``plan`` from t+1 (:meth:`Plan.shift`)."""
-        return plan.shift(self.data(t), x, u, x_next)
+        """The remainder of ``plan`` from t+1 (:meth:`Plan.shift`; the data of time t only for
+        plans whose shift reads it, :attr:`Plan.shift_reads_data`)."""
+        return plan.shift(self.data(t) if plan.shift_reads_data else None, x, u, x_next)
 
     def clip(self, plan: Plan) -> Plan:
         return plan.clip(self.u_lo, self.u_hi)
@@ -564,16 +568,21 @@ class Shield:
             raise RuntimeError(f"shield: the horizon N={self.N} has been reached; call reset()")
         t_start = time.perf_counter()
         u_prop_raw = self.check_proposal(u_rl)
-        u_prop = np.array([min(max(v, lo), hi) for v, lo, hi in zip(u_prop_raw.tolist(), self._lo_l, self._hi_l)])
-        fb, b_eff, fb_risk, exhausted = self._fallback()
+        up = [lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(u_prop_raw.tolist(), self._lo_l, self._hi_l)]
+        u_prop = np.array(up)
+        fb, b_eff, fb_risk, exhausted, fb_first = self._fallback()
         rows = self.step_rows(self.t, fb) if not exhausted else None
         if rows is not None:
-            chosen, status, risk, code = self._choose_rows(rows, u_prop, fb, b_eff, fb_risk)
+            chosen, status, risk, code = self._choose_rows(rows, u_prop, fb, b_eff, fb_risk, up, fb_first)
         else:
             chosen, status, risk, code = self._choose(u_prop, fb, b_eff, fb_risk, exhausted)
         if exhausted and status in _FALLBACKS:
             status = ShieldStatus.EXHAUSTED
-        ul = [min(max(v, lo), hi) for v, lo, hi in zip(chosen.free[: self.m].tolist(), self._lo_l, self._hi_l)]
+        if chosen is fb and not exhausted:  # the fallback's own input (in U: its plan was clipped)
+            ul = fb_first
+        else:
+            ul = [lo if v < lo else (hi if v > hi else v)
+                  for v, lo, hi in zip(chosen.free[: self.m].tolist(), self._lo_l, self._hi_l)]
         if not all(map(math.isfinite, ul)):
             raise RuntimeError(f"shield: internal error, executed input {ul}")  # pragma: no cover
         u = np.array(ul)  # u_t (clipped: the plan that is verified is the plan that is executed)
@@ -582,7 +591,7 @@ class Shield:
         return u, {
             "shield/step_budget": b_eff, "shield/plan_risk": risk, "shield/slack": b_eff - risk,
             # an intervention: the shield changed the (box-clipped) proposal
-            "shield/intervened": max(abs(a - b) for a, b in zip(ul, u_prop.tolist())) > self.match_tol,
+            "shield/intervened": max(abs(a - b) for a, b in zip(ul, up)) > self.match_tol,
             "shield/proposed_action": u_prop_raw, "shield/executed_action": u.copy(),
             "shield/status": status, "shield/solver": str(code),
             "shield/solve_ms": 1e3 * (time.perf_counter() - t_start), "shield/certified": self.certified,
@@ -590,20 +599,21 @@ class Shield:
         }
 
     def _fallback(self):
-        """(fallback plan, step budget, its risk, exhausted).
+        """(fallback plan, step budget, its risk, exhausted, its first input as a list).
 
         Only feedback plans can have a first input outside U: the previous plan's input row at
         this time was violated, an event already counted as a failure (a resolved row of b_t,
         which is then ≥ 1: certificate 0). The fallback is clipped and its exact risk is the
         step budget."""
         fb = self.plan
-        if all(lo <= v <= hi for v, lo, hi in zip(fb.free[: self.m].tolist(), self._lo_l, self._hi_l)):
-            return fb, self.budget, self.fb_risk, False
+        first = fb.free[: self.m].tolist()
+        if all(lo <= v <= hi for v, lo, hi in zip(first, self._lo_l, self._hi_l)):
+            return fb, self.budget, self.fb_risk, False, first
         fb = self.clip(fb)
         r = self.risk(self.t, self.x, fb)
-        return fb, r, r, True
+        return fb, r, r, True, fb.free[: self.m].tolist()
 
-    def _choose_rows(self, rows, u_prop, fb, budget, fb_risk):
+    def _choose_rows(self, rows, u_prop, fb, budget, fb_risk, up=None, fb_first=None):
         """:meth:`_choose` for shields with compiled rows (the step path): the same candidates
         in the same order — the fallback's own input, the proposal followed by the
         fallback's remainder, the exact-risk projection — in one compiled call
@@ -612,12 +622,13 @@ class Shield:
         projection is the LP's (:meth:`_choose`)."""
         m = self.m
         d_fb = fb.free
-        up = u_prop.tolist()
-        if max(abs(a - b) for a, b in zip(up, d_fb[:m].tolist())) <= self.match_tol:
+        up = u_prop.tolist() if up is None else up
+        fb_first = d_fb[:m].tolist() if fb_first is None else fb_first
+        if max(abs(a - b) for a, b in zip(up, fb_first)) <= self.match_tol:
             return fb, ShieldStatus.FOLLOWS_PLAN, fb_risk, ""
         c = self._row_offset(rows, self.x)
-        exact = self._uses_exact()
-        refines = type(self).refine is not Shield.refine
+        exact = self._exact
+        refines = self._refines
         if refines:  # the direct candidate with its own free choices (e.g. re-linearised rows)
             d = d_fb.copy()
             d[:m] = u_prop

@@ -59,6 +59,9 @@ def _owned(a) -> np.ndarray:
 class Plan:
     """Interface of a plan for the remaining horizon from time ``t`` (see the module docstring)."""
 
+    #: whether :meth:`shift` reads the data of time t (feedback plans fold w_t in)
+    shift_reads_data = True
+
     m: int
     t: int
 
@@ -122,6 +125,8 @@ class Plan:
 @dataclass(frozen=True)
 class OpenLoopPlan(Plan):
     """U = (u_t, …, u_{N−1}) as one vector of length m (N − t)."""
+
+    shift_reads_data = False  # the remainder is U[m:]
 
     U: np.ndarray
     m: int

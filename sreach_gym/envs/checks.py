@@ -36,7 +36,7 @@ class ObstacleMoments:
     se_mean : (G, K, 2) array
     predicted_cov, simulated_cov, se_cov : (G, K, 2, 2) arrays
     z_mean, z_cov : float
-        The largest |simulated − predicted| / standard error over all groups, times and
+        The largest ``|simulated − predicted|`` / standard error over all groups, times and
         entries.
     """
 

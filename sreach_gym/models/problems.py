@@ -156,8 +156,9 @@ def cwh(
     Input set 𝒰 = [−u_M, u_M]^{m}.
 
     Safe set (line-of-sight cone opening toward negative y): x + y ≤ 0, −x + y ≤ 0,
-    y ≥ −y_max, |ẋ|, |ẏ| ≤ 5 u_M; in 6-D also |z| ≤ −y and |ż| ≤ 5 u_M. Target (docking)
-    box |x| ≤ 0.1, −0.1 ≤ y ≤ 0, |ẋ|, |ẏ| ≤ 0.01 (6-D: |z| ≤ 0.1, |ż| ≤ 0.01).
+    y ≥ −y_max, ``|ẋ|, |ẏ| ≤ 5 u_M``; in 6-D also ``|z| ≤ −y`` and ``|ż| ≤ 5 u_M``.
+    Target (docking) box ``|x| ≤ 0.1``, −0.1 ≤ y ≤ 0, ``|ẋ|, |ẏ| ≤ 0.01`` (6-D:
+    ``|z| ≤ 0.1, |ż| ≤ 0.01``).
     Tube = reach-avoid(safe, target, N).
 
     ``variant``: ``"P1"`` (u_M = 0.1, verified with zero initial velocity) or ``"P2"``

@@ -69,7 +69,7 @@ Anchors (5.18), (5.20) and ``mve`` — choices and deviations
 
 Soundness details
 -----------------
-The budget row is Σδ ≤ 1 − α − 1e-6 and the T_0 rows are tightened by 1e-9(1 + |b|), so
+The budget row is Σδ ≤ 1 − α − 1e-6 and the T_0 rows are tightened by 1e-9(1 + ``|b|``), so
 that the *a-posteriori* certificate of the returned (x0, U) — recomputed from U over all
 tube rows by :meth:`ChanceOpenLP.certificate`, never taken from the solver — is ≥ α. If it
 is not (solver tolerance), the point is moved toward its anchor along the segment (x, U) →
