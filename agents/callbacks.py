@@ -40,6 +40,7 @@ from .penalties import EPISODE_PENALTY_KEY, PENALTY_KEY
 from .training import episode_violated
 
 __all__ = [
+    "rolling",
     "ShieldMetricsCallback",
     "ExecutedActionCallback",
     "TqdmProgressCallback",
@@ -307,3 +308,16 @@ class TqdmProgressCallback(BaseCallback):
         if self._bar is not None:
             self._bar.close()
             self._bar = None
+
+
+def rolling(x, w: int) -> np.ndarray:
+    """Trailing mean over the last ``w`` values (fewer at the start), NaNs skipped."""
+    x = np.asarray(x, dtype=float)
+    ok = np.isfinite(x)
+    c = np.cumsum(np.insert(np.where(ok, x, 0.0), 0, 0.0))
+    n = np.cumsum(np.insert(ok.astype(float), 0, 0.0))
+    hi = np.arange(1, x.size + 1)
+    lo = np.maximum(0, hi - int(w))
+    count = n[hi] - n[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, (c[hi] - c[lo]) / count, np.nan)

@@ -890,19 +890,6 @@ def _read_episodes(run_dir: str) -> List[Dict[str, float]]:
         return [{k: num(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def _trailing_mean(x, w: int):
-    import numpy as np
-
-    x = np.asarray(x, dtype=float)
-    ok = np.isfinite(x)
-    c = np.cumsum(np.insert(np.where(ok, x, 0.0), 0, 0.0))
-    n = np.cumsum(np.insert(ok.astype(float), 0, 0.0))
-    hi = np.arange(1, x.size + 1)
-    lo = np.maximum(0, hi - int(w))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(n[hi] - n[lo] > 0, (c[hi] - c[lo]) / (n[hi] - n[lo]), np.nan)
-
-
 def _band(curves, confidence: float = CONFIDENCE):
     """Across-seed mean and Student-t band of curves on a common grid (NaN where < 2 seeds)."""
     import numpy as np
@@ -934,6 +921,7 @@ def plot_sweep(out: str, summary: Mapping[str, Any]) -> List[str]:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from .callbacks import rolling
     from .training import episode_violated
 
     configs = [c for c in summary["configurations"] if c["seeds"]]
@@ -953,8 +941,8 @@ def plot_sweep(out: str, summary: Mapping[str, Any]) -> List[str]:
             idx = np.searchsorted(ts, grid, side="right") - 1
             w = max(1, min(100, len(eps) // 5 or 1))
             viol = np.cumsum([episode_violated(e) for e in eps]) / np.arange(1, len(eps) + 1)
-            for name, series in (("return", _trailing_mean([e["return"] for e in eps], w)),
-                                 ("episode_safe", _trailing_mean([e["episode_safe"] for e in eps], w)),
+            for name, series in (("return", rolling([e["return"] for e in eps], w)),
+                                 ("episode_safe", rolling([e["episode_safe"] for e in eps], w)),
                                  ("violations", viol)):
                 curves[name].append(np.where(idx >= 0, np.asarray(series)[np.maximum(idx, 0)], np.nan))
         for ax, name in zip(axes, ("return", "episode_safe", "violations")):

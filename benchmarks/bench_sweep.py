@@ -34,6 +34,15 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # a local Ray o
 ENV = "sreach_gym/CwhRendezvous-v0"
 
 
+def available_parallelism(workers: int) -> float:
+    """Speedup of ``workers`` processes over one on the same pure-Python work, now
+    (benchmarks/bench_evaluation.py's measure): the most Ray can gain on this machine."""
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from bench_evaluation import available_parallelism as measure
+
+    return measure(workers)
+
+
 def configurations(timesteps: int, episodes: int):
     """PPO none / auto / auto shield-aware, PPO-Lagrangian none."""
     from agents.sweep import DEFAULT_AWARE_COST, DEFAULT_AWARE_PENALTY, SweepConfig
@@ -44,28 +53,6 @@ def configurations(timesteps: int, episodes: int):
             SweepConfig(algo="ppo", shield="auto", intervention_penalty=DEFAULT_AWARE_PENALTY,
                         intervention_cost=DEFAULT_AWARE_COST, **kw),
             SweepConfig(algo="ppo-lagrangian", shield=None, **kw)]
-
-
-def _burn(n: int) -> int:
-    s = 0
-    for i in range(n):
-        s += i * i
-    return s
-
-
-def available_parallelism(workers: int, n: int = 5_000_000) -> float:
-    """Speedup of ``workers`` processes over one on the same pure-Python work, now (as
-    benchmarks/bench_evaluation.py): the most Ray can gain on this machine at this moment."""
-    import multiprocessing as mp
-
-    t0 = time.perf_counter()
-    _burn(workers * n)
-    one = time.perf_counter() - t0
-    with mp.get_context("fork").Pool(workers) as pool:
-        t0 = time.perf_counter()
-        pool.map(_burn, [n] * workers)
-        many = time.perf_counter() - t0
-    return one / many
 
 
 def _strip(obj, timing):

@@ -29,6 +29,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from agents.callbacks import rolling  # noqa: E402  (re-exported: sreach_cli.plots.rolling)
+
 __all__ = [
     "EPISODES_FILE",
     "EVALUATIONS_FILE",
@@ -44,19 +46,6 @@ __all__ = [
 
 EPISODES_FILE = "episodes.csv"
 EVALUATIONS_FILE = "evaluations.jsonl"
-
-
-def rolling(x: Sequence[float], w: int) -> np.ndarray:
-    """Trailing mean over the last ``w`` values (fewer at the start), NaNs skipped."""
-    x = np.asarray(x, dtype=float)
-    ok = np.isfinite(x)
-    c = np.cumsum(np.insert(np.where(ok, x, 0.0), 0, 0.0))
-    n = np.cumsum(np.insert(ok.astype(float), 0, 0.0))
-    hi = np.arange(1, x.size + 1)
-    lo = np.maximum(0, hi - int(w))
-    count = n[hi] - n[lo]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(count > 0, (c[hi] - c[lo]) / count, np.nan)
 
 
 def _number(v: Any) -> float:

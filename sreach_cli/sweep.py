@@ -79,25 +79,6 @@ def _comma_list(choices, what: str, suffix: Optional[str] = None):
     return parse
 
 
-def _seeds(text: str) -> List[int]:
-    """argparse type: ``0-9``, ``0,3,7`` or a mix (light: no numpy)."""
-    seeds = set()
-    for part in text.split(","):
-        part = part.strip()
-        try:
-            if "-" in part[1:]:
-                i = part.index("-", 1)
-                lo, hi = int(part[:i]), int(part[i + 1:])
-                if hi < lo:
-                    raise ValueError
-                seeds.update(range(lo, hi + 1))
-            else:
-                seeds.add(int(part))
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a range like 0-9 or a list like 0,3,7, got {text!r}") from None
-    return sorted(seeds)
-
-
 def _envs(text: str) -> List[str]:
     items = [t.strip() for t in text.split(",") if t.strip()]
     if not items:
@@ -125,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="c of the +aware entries (default 0.1)")
     ap.add_argument("--train-kwargs", type=json_object, default={},
                     help='JSON object of extra agents.train keywords, e.g. \'{"n_steps": 64}\' (every run)')
-    ap.add_argument("--seeds", type=_seeds, default=_seeds("0-4"), help="seeds: 0-9, 0,3,7 or a mix (default 0-4)")
+    ap.add_argument("--seeds", default="0-4", help="seeds: 0-9, 0,3,7 or a mix (default 0-4)")
     ap.add_argument("--timesteps", type=positive_int, default=20_000, help="training budget per run (default 20000)")
     ap.add_argument("--episodes", type=positive_int, default=1000, help="evaluation episodes per run (default 1000)")
     ap.add_argument("--out", default="results/sweep", help="sweep folder (default results/sweep)")
@@ -169,8 +150,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     if not args.summary_only:
         check_arguments(ap, args)
 
-    from agents.sweep import (DEFAULT_AWARE_COST, DEFAULT_AWARE_PENALTY, SUMMARY_JSON, SUMMARY_MD, summarize_sweep,
-                              summary_table, sweep, sweep_grid)
+    from agents.sweep import (DEFAULT_AWARE_COST, DEFAULT_AWARE_PENALTY, SUMMARY_JSON, SUMMARY_MD, parse_seeds,
+                              summarize_sweep, summary_table, sweep, sweep_grid)
+
+    try:
+        args.seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        ap.error(f"argument --seeds: {exc}")
 
     from .tables import table
 

@@ -36,15 +36,6 @@ def _same_row(a, b):
     assert da == db, {k: (da[k], db[k]) for k in da if da[k] != db[k]}
 
 
-@pytest.fixture(scope="module")
-def ray_cluster():
-    assert not ray.is_initialized()
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        assert ray.get_runtime_context().gcs_address.startswith("127.0.0.1:")
-        yield ray
-    finally:
-        ray.shutdown()
 
 
 @pytest.fixture(scope="module")

@@ -73,15 +73,6 @@ def serial(tmp_path_factory):
     return out, summary, seen
 
 
-@pytest.fixture(scope="module")
-def ray_cluster():
-    assert not ray.is_initialized()
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        assert ray.get_runtime_context().gcs_address.startswith("127.0.0.1:")
-        yield ray
-    finally:
-        ray.shutdown()
 
 
 def _by_shield(summary):
