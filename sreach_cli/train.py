@@ -154,6 +154,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(f"trained {args.algo} on {args.env} {args.env_kwargs or ''}(shield {args.shield}, device {device}) "
           f"for {args.timesteps} steps in {dt:.1f} s; {len(eps)} episodes; last {len(tail)} "
           f"(stochastic actions): return {ret:.3f}, safety rate {safe:.3f}")
+    ts = getattr(model, "training_safety", None) or {}
+    if ts.get("training_violation_rate") is not None:
+        budget = ts.get("training_violation_budget")
+        print(f"safety during training: {ts['training_violations']} of {ts['training_episodes']} episodes left the "
+              f"tube ({ts['training_violation_rate']:.3f})"
+              + ("" if budget is None else
+                 f", budget {budget:.3f} (the shield's mean b_0): "
+                 + ("EXCEEDED beyond sampling error" if ts.get("training_guarantee_violated") else "within it")))
     if args.intervention_penalty or args.intervention_cost:
         paid = [e["episode_penalty"] for e in tail if e.get("episode_penalty") is not None]
         print(f"intervention penalty {args.intervention_penalty:g} x distance + {args.intervention_cost:g} x "

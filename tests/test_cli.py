@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import zipfile
@@ -113,6 +114,9 @@ def run_dir(tmp_path_factory):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=str(d.parent))
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert f"sreach-evaluate --policy {d}" in proc.stdout
+    # the training-time safety line: k of n episodes, the mean b_0 (P2: a few starts uncertified), within it
+    assert re.search(r"safety during training: \d+ of \d+ episodes left the tube \(0\.\d+\), budget 0\.\d+ "
+                     r"\(the shield's mean b_0\): within it", proc.stdout), proc.stdout
     return d
 
 
@@ -125,7 +129,8 @@ def test_train_writes_tensorboard_and_a_small_model(run_dir):
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
     for tag in ("shield/certificate", "shield/budget", "shield/intervention_rate", "shield/solve_ms",
-                "safety/safety_rate", "safety/episode_return", "rollout/ep_rew_mean"):
+                "safety/safety_rate", "safety/episode_return", "rollout/ep_rew_mean",
+                "safety/training_violation_rate"):
         assert tag in tags, (tag, sorted(tags))
     model = run_dir / "model.zip"
     assert model.stat().st_size < 500_000, model.stat().st_size
