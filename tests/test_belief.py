@@ -217,6 +217,11 @@ def test_with_initial_uncertainty_adds_the_start_covariance_to_every_row():
 _BELIEF_CASES = [  # (id, bare env factory (runs to the horizon), alpha, episodes)
     ("cwh-obs-noise-facet-push", lambda: _cwh(terminate_on_violation=False), 0.8, 2000),
     ("chain2-obs-noise-facet-push", lambda: _chain(terminate_on_violation=False), 0.8, 1500),
+    # only the position measured (q = 1 < n = 2: the filter estimates the velocity)
+    ("chain2-position-only-facet-push",
+     lambda: gym.make("sreach_gym/ChainOfIntegrators-v0", dim=2, observation_noise=[CHAIN_NOISE],
+                      observation_matrix=[[1.0, 0.0]], initial_cov=[0.05, 0.05], terminate_on_violation=False),
+     0.8, 1500),
 ]
 
 
