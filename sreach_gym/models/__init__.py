@@ -17,6 +17,7 @@ from .random_vectors import (
 from .system import LinearSystem, c2d
 from .tube import TargetTube
 from .problem import ProblemData, ReachProblem
+from .measurement import KalmanBelief, MeasurementModel
 from .controller import AffineController
 from .simulation import SimulationResult, simulate, binomial_interval
 from .obstacle import ConvexShape, RigidBodyObstacle
@@ -38,6 +39,8 @@ __all__ = [
     "TargetTube",
     "ReachProblem",
     "ProblemData",
+    "MeasurementModel",
+    "KalmanBelief",
     "AffineController",
     "SimulationResult",
     "simulate",
