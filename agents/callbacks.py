@@ -39,8 +39,12 @@ from .envs import EPISODE_INFO_KEYS
 from .penalties import EPISODE_PENALTY_KEY, PENALTY_KEY
 from .training import episode_violated
 
+#: The per-episode CSV :class:`ShieldMetricsCallback` writes into its ``log_dir``.
+EPISODES_FILE = "episodes.csv"
+
 __all__ = [
     "rolling",
+    "read_episodes",
     "ShieldMetricsCallback",
     "ExecutedActionCallback",
     "TqdmProgressCallback",
@@ -167,7 +171,7 @@ class ShieldMetricsCallback(BaseCallback):
         if self.log_dir is not None and self._writer is None:
             os.makedirs(self.log_dir, exist_ok=True)
             self._ensure_formats()
-            self._file = open(os.path.join(self.log_dir, "episodes.csv"), "w", newline="")
+            self._file = open(os.path.join(self.log_dir, EPISODES_FILE), "w", newline="")
             self._writer = csv.DictWriter(self._file, fieldnames=EPISODE_CSV_FIELDS)
             self._writer.writeheader()
 
@@ -321,3 +325,22 @@ def rolling(x, w: int) -> np.ndarray:
     count = n[hi] - n[lo]
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(count > 0, (c[hi] - c[lo]) / count, np.nan)
+
+
+
+def read_episodes(run_dir: str) -> List[Dict[str, float]]:
+    """The rows of ``run_dir/episodes.csv`` (:class:`ShieldMetricsCallback`'s) as floats (empty
+    cells → NaN); ``[]`` if missing."""
+    import csv
+
+    def number(v) -> float:
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            return float("nan")
+
+    path = os.path.join(run_dir, EPISODES_FILE)
+    if not os.path.exists(path):
+        return []
+    with open(path, newline="") as f:
+        return [{k: number(v) for k, v in row.items()} for row in csv.DictReader(f)]

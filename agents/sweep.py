@@ -873,23 +873,6 @@ def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> List[str]
 
 
 # ------------------------------------------------------------------------------ plots
-def _read_episodes(run_dir: str) -> List[Dict[str, float]]:
-    import csv
-
-    path = os.path.join(run_dir, "episodes.csv")
-    if not os.path.exists(path):
-        return []
-
-    def num(v: str) -> float:
-        try:
-            return float(v)
-        except (TypeError, ValueError):
-            return float("nan")
-
-    with open(path, newline="") as f:
-        return [{k: num(v) for k, v in row.items()} for row in csv.DictReader(f)]
-
-
 def _band(curves, confidence: float = CONFIDENCE):
     """Across-seed mean and Student-t band of curves on a common grid (NaN where < 2 seeds)."""
     import numpy as np
@@ -921,7 +904,7 @@ def plot_sweep(out: str, summary: Mapping[str, Any]) -> List[str]:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from .callbacks import rolling
+    from .callbacks import read_episodes, rolling
     from .training import episode_violated
 
     configs = [c for c in summary["configurations"] if c["seeds"]]
@@ -934,7 +917,7 @@ def plot_sweep(out: str, summary: Mapping[str, Any]) -> List[str]:
         for r in c["runs"]:
             if r["status"] != "complete":
                 continue
-            eps = _read_episodes(os.path.join(out, r["run_dir"]))
+            eps = read_episodes(os.path.join(out, r["run_dir"]))
             if not eps:
                 continue
             ts = np.array([e["timesteps"] for e in eps])

@@ -29,7 +29,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from agents.callbacks import rolling  # noqa: E402  (re-exported: sreach_cli.plots.rolling)
+from agents.callbacks import EPISODES_FILE, read_episodes, rolling  # noqa: E402,F401  (re-exported here)
 
 __all__ = [
     "EPISODES_FILE",
@@ -44,7 +44,6 @@ __all__ = [
     "plot_safety",
 ]
 
-EPISODES_FILE = "episodes.csv"
 EVALUATIONS_FILE = "evaluations.jsonl"
 
 
@@ -53,15 +52,6 @@ def _number(v: Any) -> float:
         return float(v)
     except (TypeError, ValueError):
         return float("nan")
-
-
-def read_episodes(run_dir: str) -> List[Dict[str, float]]:
-    """The rows of ``run_dir/episodes.csv`` as floats (empty cells → NaN); ``[]`` if missing."""
-    path = os.path.join(run_dir, EPISODES_FILE)
-    if not os.path.exists(path):
-        return []
-    with open(path, newline="") as f:
-        return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
 def read_evaluations(run_dir: str) -> List[Dict[str, Any]]:

@@ -44,7 +44,7 @@ from sreach_gym.models.measurement import KalmanBelief, MeasurementModel
 
 from safety_filters.reach import chance_open as _co
 from safety_filters.reach.chance_open import reference_state
-from safety_filters.reach.chance import ChanceRows, pwa_quantile
+from safety_filters.reach.chance import ChanceRows, pwa_quantile, tail_risk
 from safety_filters.reach.risk_models import GAUSSIAN, ModelMismatchWarning
 
 from .base import Shield, finite_vector
@@ -155,19 +155,14 @@ class ChanceOpenShield(Shield):
         return pb
 
     def data(self, t: int):
-        if self.belief is None:
-            return self.problem.compile().tail(t)
-        return self.tail_problem(t).compile()
+        return super().data(t) if self.belief is None else self.tail_problem(t).compile()
 
     def present_risk(self, t: int, x) -> float:
         """P{x_t ∉ T_t | y_0..y_t} under the belief (0 for an exact state: the env checks T_0)."""
         if self.belief is None:
             return 0.0
         T = self.problem.tube[t]
-        h, sigma = self.belief.state_risk_rows(t, T.A, T.b)
-        from safety_filters.reach.chance import tail_risk
-
-        return float(np.sum(tail_risk(h - T.A @ x, sigma, 0.0, self.risk_model)))
+        return float(np.sum(tail_risk(T.b - T.A @ x, self.belief.row_sigmas(t, T.A), 0.0, self.risk_model)))
 
     def _check_measurement(self, y) -> np.ndarray:
         return finite_vector(y, self.measurement.q, "y", " (the measurement)")

@@ -108,6 +108,15 @@ def input_box(input_set, name: str = "problem") -> Tuple[np.ndarray, np.ndarray]
     return lo, hi
 
 
+def _read_only_view(a: Optional[np.ndarray]) -> Optional[np.ndarray]:
+    """``a`` as a read-only view (no copy), None for None: for per-step checks."""
+    if a is None:
+        return None
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
 class ActionBox:
     """The input box U = [lo, hi] with the env's action checks (validation and clipping).
 
@@ -452,20 +461,12 @@ class ReachEnv(LazyRendererMixin, gym.Env):
     @property
     def state_view(self) -> Optional[np.ndarray]:
         """The current state x_t as a read-only view (no copy; for per-step checks)."""
-        if self._x is None:
-            return None
-        v = self._x.view()
-        v.flags.writeable = False
-        return v
+        return _read_only_view(self._x)
 
     @property
     def last_input(self) -> Optional[np.ndarray]:
         """The input applied at the last step as a read-only view (None before the first)."""
-        if self._t == 0:
-            return None
-        v = self._inputs[self._t - 1].view()
-        v.flags.writeable = False
-        return v
+        return None if self._t == 0 else _read_only_view(self._inputs[self._t - 1])
 
     @property
     def observation_noise(self) -> bool:
@@ -483,13 +484,7 @@ class ReachEnv(LazyRendererMixin, gym.Env):
     @property
     def measurement_view(self) -> Optional[np.ndarray]:
         """:attr:`measurement` as a read-only view (no copy)."""
-        if self.measurement_model is None:
-            return self.state_view
-        if self._y is None:
-            return None
-        v = self._y.view()
-        v.flags.writeable = False
-        return v
+        return self.state_view if self.measurement_model is None else _read_only_view(self._y)
 
     @property
     def prior_mean(self) -> Optional[np.ndarray]:

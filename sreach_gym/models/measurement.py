@@ -209,8 +209,7 @@ class KalmanBelief:
         pred += self.gains[t + 1] @ innov
         return pred
 
-    def state_risk_rows(self, t: int, G, h) -> Tuple[np.ndarray, np.ndarray]:
-        """(margin offset h, σ) of the rows G x ≤ h at time t under the belief: σ_i = ‖S_tᵀ g_i‖
-        (the margins are h − G x̂_t)."""
-        P = self.covariances[t]
-        return np.asarray(h, float), np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", G, P, G), 0.0))
+    def row_sigmas(self, t: int, G) -> np.ndarray:
+        """σ_i = √(g_iᵀ P_t g_i) of the rows G x at time t under the belief (their margins are
+        h − G x̂_t)."""
+        return np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", G, self.covariances[t], G), 0.0))
