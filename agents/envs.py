@@ -325,6 +325,8 @@ class AgentActionWrapper(gym.ActionWrapper):
         self._hi = space.high.astype(np.float64)
         self._half = 0.5 * (self._hi - self._lo)
         self._mid = 0.5 * (self._hi + self._lo)
+        # to_agent's map per entry (m is small: plain floats, no array temporaries per step)
+        self._back = list(zip(self._mid.tolist(), self._half.tolist()))
         if self.rescale:
             self.action_space = spaces.Box(-1.0, 1.0, shape=space.shape, dtype=np.float32)
         self._last = None
@@ -339,8 +341,9 @@ class AgentActionWrapper(gym.ActionWrapper):
         u = np.asarray(physical, dtype=np.float64).reshape(self._lo.shape)
         if not self.rescale:
             return u.astype(np.float32)
-        a = np.where(self._half > 0, (u - self._mid) / np.where(self._half > 0, self._half, 1.0), 0.0)
-        return np.clip(a, -1.0, 1.0).astype(np.float32)
+        # (u − mid)/half clipped to [−1, 1]; 0 on a degenerate axis (half = 0)
+        a = [min(max((v - mid) / h, -1.0), 1.0) if h > 0 else 0.0 for v, (mid, h) in zip(u.ravel().tolist(), self._back)]
+        return np.array(a, dtype=np.float32).reshape(self._lo.shape)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(self.action(action))

@@ -915,3 +915,79 @@ def test_reset_plan_chance_open_is_sreach_points_plan():
     default = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0")).shield
     default.reset(x0)
     assert default.risk(0, x0, default.plan) <= lp_risk + 1e-9
+
+
+# ----------------------------------------------------------------------------- the compiled step path
+@pytest.mark.parametrize("env_id,kw,method", [
+    ("sreach_gym/CwhRendezvous-v0", {}, "chance-open"),
+    ("sreach_gym/CwhRendezvous-v0", {}, "chance-affine"),
+    ("sreach_gym/DubinsTube-v0", {"horizon": 8, "max_episode_steps": 8}, "chance-affine"),
+])
+def test_step_path_makes_the_general_paths_decisions(env_id, kw, method):
+    """The step path (Shield.filter's no-solve candidates and the open-loop observe, one
+    compiled call each: StepRows.accept / StepRows.observe) is the general path made cheaper, not
+    another rule: the same proposals give bit-identical executed inputs, statuses, risks and
+    budgets with the step path switched off — on proposals that follow the plan, stay near it
+    (direct accepts), leave the box, or need a solve."""
+    def run(step_path):
+        env = ShieldWrapper(gym.make(env_id, **kw), method=method)
+        sh = env.shield
+        sh._step_path = sh._step_path and step_path
+        lo, hi = env.action_space.low.astype(float), env.action_space.high.astype(float)
+        rng = np.random.default_rng(5)
+        rec, fast = [], 0
+        for ep in range(6):
+            env.reset(seed=ep)
+            done = False
+            while not done:
+                k = rng.integers(4)
+                first = np.asarray(sh.plan.first_input(), float)
+                a = {0: first, 1: first + rng.normal(0.0, 0.01 * (hi - lo)), 2: rng.uniform(1.3 * lo, 1.3 * hi),
+                     3: rng.uniform(lo, hi)}[int(k)]
+                a = a.astype(np.float32 if k % 2 else np.float64)
+                _, _, term, trunc, info = env.step(a)
+                done = term or trunc
+                fast += info["shield/status"] in ("accepted-plan", "accepted") and info["shield/solver"] in ("", "exact")
+                rec.append((info["shield/executed_action"].tolist(), str(info["shield/status"]),
+                            info["shield/plan_risk"], info["shield/step_budget"], info["shield/budget"],
+                            bool(info["shield/intervened"]), info["shield/proposed_action"].tolist()))
+        return rec, fast
+
+    on, fast_on = run(True)
+    off, _ = run(False)
+    assert fast_on > 0 and len(on) == len(off)
+    for a, b in zip(on, off):
+        assert a == b
+
+
+@pytest.mark.parametrize("method", ["chance-open", "chance-affine", "obstacle"])
+def test_step_rows_box_is_the_shields_input_box(method):
+    """StepRows.accept clips a proposal to the box of d's first m entries: that box must be the
+    shield's input box U (the general path clips to U) for every shield kind."""
+    env_id = "sreach_gym/StochasticObstacles-v0" if method == "obstacle" else "sreach_gym/CwhRendezvous-v0"
+    env = ShieldWrapper(gym.make(env_id), **({} if method == "obstacle" else {"method": method}))
+    env.reset(seed=0)
+    sh = env.shield
+    rows = sh.step_rows(sh.t, sh.plan)
+    assert rows is not None
+    assert np.array_equal(rows.lo[: sh.m], sh.u_lo) and np.array_equal(rows.hi[: sh.m], sh.u_hi)
+
+
+def test_step_path_refuses_bad_input_like_the_general_path():
+    """Non-finite or mis-sized proposals and states are refused with the general path's errors
+    (the step path hands them over; a (1, m) proposal is reshaped as before)."""
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"))
+    env.reset(seed=0)
+    sh = env.shield
+    for bad, err in [(np.array([np.nan, 0.0], np.float32), "finite"), (np.array([0.0, np.inf]), "finite"),
+                     (np.zeros(3), "2 number"), (np.zeros(1, np.float32), "2 number")]:
+        with pytest.raises(ValueError, match=err):
+            sh.filter(bad)
+    u, info = sh.filter(np.asarray(sh.plan.first_input(), float).reshape(1, 2))
+    assert info["shield/status"] == "accepted-plan"
+    with pytest.raises(ValueError, match="x"):
+        sh.observe(np.full(sh.problem.state_dim, np.nan))
+    with pytest.raises(ValueError, match="x"):
+        sh.observe(np.zeros(sh.problem.state_dim + 1))
+    info = sh.observe(np.asarray(env.unwrapped.state, float))  # the shield is still usable
+    assert sh.t == 1 and np.isfinite(info["shield/budget"])

@@ -365,6 +365,9 @@ class Shield:
         self._exact = self._uses_exact()
         #: whether the shield refines candidates (:meth:`refine` overridden)
         self._refines = type(self).refine is not Shield.refine
+        #: whether filter/observe may take the compiled step path (:meth:`_filter_direct`): the
+        #: base's candidates, shift and risk, not a subclass's own
+        self._step_path = not self._refines and type(self).risk is Shield.risk and type(self).shift is Shield.shift
         self._offsets = (None, None, None)  # (rows, x, c): the rows' offset at the current state
         self._rows_cache = {}  # per-shield index of the compiled rows (they live with the data)
         self._clear_episode()
@@ -567,11 +570,27 @@ class Shield:
         if self.t >= self.N:
             raise RuntimeError(f"shield: the horizon N={self.N} has been reached; call reset()")
         t_start = time.perf_counter()
-        u_prop_raw = self.check_proposal(u_rl)
-        up = [lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(u_prop_raw.tolist(), self._lo_l, self._hi_l)]
-        u_prop = np.array(up)
-        fb, b_eff, fb_risk, exhausted, fb_first = self._fallback()
-        rows = self.step_rows(self.t, fb) if not exhausted else None
+        fb = self.plan
+        rows = code = None
+        if self._step_path and type(u_rl) is np.ndarray and u_rl.ndim == 1 and u_rl.dtype.char in "fd":
+            # the step path: the candidates that need no solve in one compiled call
+            # (StepRows.accept) — the same decisions and numbers as the general path below
+            rows = self.step_rows(self.t, fb)
+            if rows is not None:
+                code, out = rows.accept(self._row_offset(rows, self.x), u_rl, fb.free, self.budget, self.match_tol)
+                if code == 0 or code == 1:
+                    return self._direct(fb, code, out, u_rl, t_start)
+        if code == 2:  # a valid proposal, the fallback's input in U, the direct candidate above b_t: solve
+            u_prop_raw = u_rl.astype(np.float64)
+            u_prop = out[: self.m].copy()  # the proposal clipped to U
+            up = u_prop.tolist()
+            b_eff, fb_risk, exhausted, fb_first = self.budget, self.fb_risk, False, fb.free[: self.m].tolist()
+        else:  # the general path (its checks raise on a bad proposal)
+            u_prop_raw = self.check_proposal(u_rl)
+            up = [lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(u_prop_raw.tolist(), self._lo_l, self._hi_l)]
+            u_prop = np.array(up)
+            fb, b_eff, fb_risk, exhausted, fb_first = self._fallback()
+            rows = self.step_rows(self.t, fb) if not exhausted else None
         if rows is not None:
             chosen, status, risk, code = self._choose_rows(rows, u_prop, fb, b_eff, fb_risk, up, fb_first)
         else:
@@ -594,6 +613,32 @@ class Shield:
             "shield/intervened": max(abs(a - b) for a, b in zip(ul, up)) > self.match_tol,
             "shield/proposed_action": u_prop_raw, "shield/executed_action": u.copy(),
             "shield/status": status, "shield/solver": str(code),
+            "shield/solve_ms": 1e3 * (time.perf_counter() - t_start), "shield/certified": self.certified,
+            "shield/reset_certificate": max(0.0, 1.0 - self.reset_risk),
+        }
+
+    def _direct(self, fb, code, out, u_rl, t_start):
+        """:meth:`filter`'s result for the candidates that need no solve (code 0/1 of
+        :meth:`StepRows.accept <safety_filters.shields.step_rows.StepRows.accept>`): the fallback's
+        own input, or the proposal followed by the fallback's remainder, whose exact risk fits
+        the budget — the same decisions, numbers and ``info`` as the general path."""
+        m = self.m
+        if code == 0:  # the fallback's own input (FOLLOWS_PLAN)
+            chosen, risk, status, solver = fb, self.fb_risk, ShieldStatus.FOLLOWS_PLAN, ""
+            u = np.array(fb.free[:m])
+        else:  # the proposal with the fallback's remainder, verified: R ≤ b_t (ACCEPTED)
+            risk = float(out[-1])
+            chosen = fb.with_free(out[m:-1], owned=True)
+            status, solver = ShieldStatus.ACCEPTED, "exact"
+            u = out[:m].copy()
+        b = self.budget
+        self.chosen, self.chosen_risk, self.last_u = chosen, risk, u
+        self.step_budget = b
+        return u, {
+            "shield/step_budget": b, "shield/plan_risk": risk, "shield/slack": b - risk,
+            "shield/intervened": False,  # the box-clipped proposal is what is executed (within match_tol)
+            "shield/proposed_action": u_rl.astype(np.float64), "shield/executed_action": u.copy(),
+            "shield/status": status, "shield/solver": solver,
             "shield/solve_ms": 1e3 * (time.perf_counter() - t_start), "shield/certified": self.certified,
             "shield/reset_certificate": max(0.0, 1.0 - self.reset_risk),
         }
@@ -789,14 +834,29 @@ class Shield:
         if self.chosen is None:
             raise RuntimeError("shield: call filter() before observe()")
         t_start = time.perf_counter()
-        x_next = self.check_state(x_next)
         t1 = self.t + 1
         slack = self.step_budget - self.chosen_risk  # >= 0 exactly: R_t(π_t) <= b_t is checked
-        if t1 >= self.N:
-            self.plan, self.fb_risk = self.chosen, 0.0
+        fast = (self._step_path and t1 < self.N and type(x_next) is np.ndarray and x_next.ndim == 1
+                and x_next.dtype.char in "fd" and not self.chosen.shift_reads_data)
+        if fast:  # open loop: the remainder does not read x_{t+1}; check, copy, offset and risk in one call
+            plan = self.shift(self.t, self.chosen, self.x, self.last_u, None)
+            rows = self.step_rows(t1, plan)
+            fast = rows is not None
+        if fast:
+            x_new, c, risk = rows.observe(x_next, plan.free)
+            if risk != risk:  # a wrong size or a non-finite entry: check_state says which
+                self.check_state(x_next)
+                raise RuntimeError("shield: internal error, the observed state's risk is NaN")  # pragma: no cover
+            x_next = x_new
+            self._offsets = (rows, x_next, c)
+            self.plan, self.fb_risk = plan, float(risk)
         else:
-            self.plan = self.shift(self.t, self.chosen, self.x, self.last_u, x_next)
-            self.fb_risk = self.risk(t1, x_next, self.plan)
+            x_next = self.check_state(x_next)
+            if t1 >= self.N:
+                self.plan, self.fb_risk = self.chosen, 0.0
+            else:
+                self.plan = self.shift(self.t, self.chosen, self.x, self.last_u, x_next)
+                self.fb_risk = self.risk(t1, x_next, self.plan)
         # carry the slack: b_{t+1} = b_t − R_t(π_t; x_t) + R_{t+1}(shift(π_t); x_{t+1})
         self.budget = slack + self.fb_risk
         self.t, self.x = t1, x_next

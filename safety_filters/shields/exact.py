@@ -45,12 +45,13 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["risk", "risk_parts", "project", "min_risk", "STATUS"]
+__all__ = ["risk", "risk_parts", "project", "min_risk", "offset", "offset_risk", "accept", "STATUS"]
 
 _SQRT1_2 = 1.0 / math.sqrt(2.0)
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 
 from .step_rows import SOLVER_STATUS as STATUS  # noqa: E402  (the status codes, defined without numba)
+from safety_filters.reach.chance import INPUT_TOL  # noqa: E402
 
 
 #: Risk models (:mod:`safety_filters.reach.risk_models`): 0 Gaussian Φ(−z); 1 moment (Cantelli)
@@ -221,6 +222,105 @@ def risk(A, c, sig, tol, lo, hi, btol, d, model):
     _check_shapes(A, c, sig, tol, lo, hi, d)
     z = np.empty(A.shape[0])
     return _tails(A, c, sig, tol, lo, hi, btol, d, z, model)
+
+
+@njit(cache=True, nogil=True)
+def offset(X, rhs, x, c):
+    """c = r − X x (the rows' right-hand sides at the state x, :meth:`StepRows.offset
+    <safety_filters.shields.step_rows.StepRows.offset>`), into c; the one formula of the offset,
+    so every path of a step sees the same numbers."""
+    L, n = X.shape
+    if x.size != n or rhs.size != L or c.size != L:
+        raise ValueError("exact: x needs one entry per column of X, rhs and c one per row")
+    for i in range(L):
+        s = 0.0
+        for j in range(n):
+            s += X[i, j] * x[j]
+        c[i] = rhs[i] - s
+    return c
+
+
+@njit(cache=True, nogil=True)
+def _unpack(P, D):
+    """The step rows packed by :meth:`StepRows.packed
+    <safety_filters.shields.step_rows.StepRows.packed>` (one buffer, few arguments: a compiled
+    call's dispatch costs per argument): A (L, n), X (L, n_x), r, σ, tol, lo, hi."""
+    L, n, nx = D[0], D[1], D[2]
+    o = 0
+    A = P[o:o + L * n].reshape((L, n))
+    o += L * n
+    X = P[o:o + L * nx].reshape((L, nx))
+    o += L * nx
+    rhs = P[o:o + L]
+    sig = P[o + L:o + 2 * L]
+    tol = P[o + 2 * L:o + 3 * L]
+    o += 3 * L
+    return A, X, rhs, sig, tol, P[o:o + n], P[o + n:o + 2 * n]
+
+
+@njit(cache=True, nogil=True)
+def offset_risk(P, D, x_raw, d, x, c):
+    """The observe step in one call on packed rows (:func:`_unpack`; D = (L, n, n_x, m, risk
+    model)): x ← x_raw as float64 (the shield's own copy), c ← r − X x, and R(d) at that offset
+    — NaN when x_raw has a wrong size or a non-finite entry (the caller then raises)."""
+    A, X, rhs, sig, tol, lo, hi = _unpack(P, D)
+    n = X.shape[1]
+    if x_raw.size != n or x.size != n:
+        return np.nan
+    for j in range(n):
+        v = float(x_raw[j])
+        if not math.isfinite(v):
+            return np.nan
+        x[j] = v
+    _check_shapes(A, c, sig, tol, lo, hi, d)
+    offset(X, rhs, x, c)
+    z = np.empty(A.shape[0])
+    return _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, D[4])
+
+
+@njit(cache=True, nogil=True)
+def accept(P, D, c, u_raw, d_fb, b, match_tol, out):
+    """A step's candidates that need no solve, in one call on packed rows (:func:`_unpack`; the
+    step path of :meth:`Shield.filter <safety_filters.shields.base.Shield.filter>`): the proposal
+    clipped to the input box (the box of d's first m entries) into out[:m], and
+
+    * −1: the proposal has a wrong size or a non-finite entry (the caller raises);
+    * 3: the fallback's first input lies outside the box (an exhausted feedback plan: the
+      caller's general path);
+    * 0: the clipped proposal is the fallback's own first input (within ``match_tol``);
+    * 1: the clipped proposal followed by the fallback's remainder has R ≤ b — that plan's free
+      part in out[m:m+n], its risk in out[m+n];
+    * 2: the same candidate with R > b (out filled likewise): a solve is needed.
+    """
+    A, X, rhs, sig, tol, lo, hi = _unpack(P, D)
+    L, n = A.shape
+    m = D[3]
+    if u_raw.size != m or out.size != m + n + 1 or m > n:
+        return -1
+    _check_shapes(A, c, sig, tol, lo, hi, d_fb)
+    gap = 0.0
+    inside = True
+    for j in range(m):
+        v = float(u_raw[j])
+        if not math.isfinite(v):
+            return -1
+        v = lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
+        out[j] = v
+        f = d_fb[j]
+        if not (lo[j] <= f <= hi[j]):
+            inside = False
+        gap = max(gap, abs(v - f))
+    if not inside:
+        return 3
+    if gap <= match_tol:
+        return 0
+    d = out[m:m + n]
+    for j in range(n):
+        d[j] = out[j] if j < m else d_fb[j]
+    z = np.empty(L)
+    R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, D[4])
+    out[m + n] = R
+    return 1 if R <= b else 2
 
 
 @njit(cache=True, nogil=True)

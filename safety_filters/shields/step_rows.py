@@ -103,7 +103,7 @@ class StepRows:
     """
 
     __slots__ = ("A", "X", "rhs", "sigma", "tol", "lo", "hi", "m", "n_d", "window", "A_w", "A_rest", "lo_w",
-                 "hi_w", "_zeros", "_gain", "_pos", "model", "risk_model", "det_margin")
+                 "hi_w", "_zeros", "_gain", "_pos", "model", "risk_model", "det_margin", "_packed")
 
     def __init__(self, rows: ChanceRows, x_coeffs, d_lower, d_upper, m: int, row_tol=None,
                  window: Optional[int] = None, risk_model=None):
@@ -149,6 +149,7 @@ class StepRows:
         # the step problems' candidates keep deterministic rows DETERMINISTIC_MARGIN · (1 + |r_i|)
         # inside, as the LPs do (hard_row_rhs): at margin 0 the env's own arithmetic violates them
         self.det_margin = np.where(self._pos, 0.0, DETERMINISTIC_MARGIN * (1.0 + np.abs(self.rhs)))
+        self._packed = None  # (P, D) of packed(), built on first use
         # (kept writable: the compiled kernels see one array type — a read-only flag is another
         # numba specialisation — and nothing outside this object holds them)
 
@@ -173,7 +174,36 @@ class StepRows:
     # ------------------------------------------------------------------ the step
     def offset(self, x) -> np.ndarray:
         """c = r − X x: the rows' right-hand sides at the state x (margin = c − A d)."""
-        return self.rhs - self.X @ x
+        x = np.ascontiguousarray(x, dtype=float)
+        return kernels().offset(self.X, self.rhs, x, np.empty(self.rhs.size))
+
+    def packed(self):
+        """(P, D): the rows in one float64 buffer (A, X, r, σ, tol, the box of d) and their sizes
+        (L, n_d, n_x, m, risk model) — the step path's compiled calls take these two instead of
+        seven arrays (:func:`safety_filters.shields.exact.accept`); built on first use."""
+        pk = self._packed
+        if pk is None:
+            L = self.rhs.size
+            P = np.concatenate([self.A.ravel(), self.X.ravel(), self.rhs, self.sigma, self.tol, self.lo, self.hi])
+            D = np.array([L, self.n_d, self.X.shape[1], self.m, int(self.model)], dtype=np.int64)
+            pk = self._packed = (P, D)
+        return pk
+
+    def observe(self, x_raw, d):
+        """(x, c, R): the state x_raw as the shield's own float64 copy, the offset c at it and
+        the exact risk R(d) — the observe step in one compiled call; R is NaN when x_raw has a
+        wrong size or a non-finite entry."""
+        P, D = self._packed or self.packed()
+        x, c = np.empty(self.X.shape[1]), np.empty(self.rhs.size)
+        return x, c, kernels().offset_risk(P, D, x_raw, d, x, c)
+
+    def accept(self, c, u_raw, d_fb, budget, match_tol):
+        """(code, out) of :func:`safety_filters.shields.exact.accept`: the candidates of a step
+        that need no solve (out = clipped proposal, the direct candidate's free part, its risk).
+        The proposal is clipped to the box of d's first m entries, the input box."""
+        P, D = self._packed or self.packed()
+        out = np.empty(self.m + self.n_d + 1)
+        return kernels().accept(P, D, c, u_raw, d_fb, budget, match_tol, out), out
 
     def risk(self, c, d) -> float:
         """The exact Boole risk of the plan with free part d (module docstring)."""
