@@ -14,7 +14,12 @@ steps (first episode of each round discarded: models built, kernels compiled). C
 shield), ``x bare`` their ratio, ``reset`` the ShieldWrapper reset (µs; the env's reset included), ``interv.`` the
 interventions per step, ``accepted`` the share of steps whose proposal passed unchanged,
 ``direct x`` the median cost of the steps accepted without a solve (the plan's own input, or
-the proposal with the previous remainder) as a multiple of the bare step.
+the proposal with the previous remainder) as a multiple of the bare step, ``viol bare`` /
+``viol sh.`` the episodes that left the tube without / behind the shield (the proposals are the
+same policy's), ``forced`` (``--explain``, CWH) the share of overrides where *no* plan with the
+proposal as its first input fits the step's budget b_t (the least exact risk over the
+remainder, u_t fixed, is above b_t): 1.0 means every override was the budget's, none the
+solver's.
 
 Cases (issue [M] targets in brackets): CWH with uniformly random proposals [≤ 5× bare], CWH
 with the near-plan agent — the certified plan computed once at reset from x0
@@ -49,7 +54,7 @@ CASES = {
 }
 
 
-def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
+def _measure(case: str, episodes: int, seed: int, profile: bool, explain: bool = False) -> dict:
     """Run one case in this process (the code on sys.path) and return its raw timings."""
     import time
     import warnings
@@ -89,8 +94,22 @@ def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
         base = env.unwrapped
         return np.asarray(sreach_point(base.problem, base.state, "chance-open").controller.d, float)
 
+    explain = explain and env_id == "sreach_gym/CwhRendezvous-v0"  # the forced-override check (chance-open rows)
+
+    def admissible(env, a):
+        """Whether some plan with first input a (clipped to U) fits the step's budget: the least
+        exact risk over the remainder (StepRows.min_risk with u_t fixed; the sublevel set is
+        convex) against b_t — an override of such a proposal is the shield's, not the budget's."""
+        sh = env.get_wrapper_attr("shield")
+        rows = sh.step_rows(sh.t, sh.plan)
+        d0 = np.array(sh.plan.free, dtype=float)
+        d0[: sh.m] = np.clip(a, sh.u_lo, sh.u_hi)
+        _, R = rows.min_risk(rows.offset(sh.x), d0, n_fixed=sh.m)
+        return R <= sh.budget
+
     def run(env, shielded, E):
         steps, resets, interv, acc, statuses, direct = [], [], 0, 0, {}, []
+        viol, unforced = 0, 0
         for ep in range(E):
             t0 = time.perf_counter()
             env.reset(seed=1000 + ep)
@@ -99,6 +118,7 @@ def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
             done = False
             while not done:
                 a = propose(env, plan)
+                adm = explain and shielded and ep > 0 and admissible(env, a)  # (untimed)
                 t0 = time.perf_counter()
                 _, _, term, trunc, info = env.step(a)
                 dt = time.perf_counter() - t0
@@ -106,7 +126,10 @@ def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
                 if ep == 0:
                     continue  # warm-up episode: models built, kernels compiled
                 steps.append(dt)
+                if done:
+                    viol += int(bool(info.get("violated", not info.get("in_tube", True))))
                 if shielded:
+                    unforced += int(bool(info["shield/intervened"]) and adm)
                     interv += int(info["shield/intervened"])
                     st = str(info["shield/status"])
                     statuses[st] = statuses.get(st, 0) + 1
@@ -114,7 +137,8 @@ def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
                     if st == "accepted-plan" or (st == "accepted" and str(info["shield/solver"]) == "exact"):
                         direct.append(dt)  # accepted without a solve (own input / old remainder)
         return {"steps": steps, "resets": resets[1:], "interventions": interv, "accepted": acc,
-                "statuses": statuses, "direct": direct}
+                "statuses": statuses, "direct": direct, "violations": viol, "episodes": E - 1,
+                "unforced": unforced if explain else -1}
 
     bare = run(gym.make(env_id, **kw), False, max(2, episodes // 3))
     env = ShieldWrapper(gym.make(env_id, **kw))
@@ -135,13 +159,15 @@ def _measure(case: str, episodes: int, seed: int, profile: bool) -> dict:
         sh = run(env, True, episodes)
     return {"bare": bare["steps"], "shielded": sh["steps"], "resets": sh["resets"],
             "interventions": sh["interventions"], "accepted": sh["accepted"], "statuses": sh["statuses"],
-            "direct": sh["direct"], "profile": sh.get("profile", "")}
+            "direct": sh["direct"], "profile": sh.get("profile", ""),
+            "viol_bare": [bare["violations"], bare["episodes"]], "viol_shielded": [sh["violations"], sh["episodes"]],
+            "unforced": sh["unforced"]}
 
 
-def _run_in(root: Path, case: str, episodes: int, seed: int, profile: bool) -> dict:
+def _run_in(root: Path, case: str, episodes: int, seed: int, profile: bool, explain: bool = False) -> dict:
     code = ("import json, sys; sys.path.insert(0, %r); sys.path.insert(0, %r); import bench_step; "
-            "print('@@' + json.dumps(bench_step._measure(%r, %d, %d, %r)))"
-            % (str(root), str(ROOT / "benchmarks"), case, episodes, seed, profile))
+            "print('@@' + json.dumps(bench_step._measure(%r, %d, %d, %r, %r)))"
+            % (str(root), str(ROOT / "benchmarks"), case, episodes, seed, profile, explain))
     env = dict(os.environ, PYTHONPATH=str(root), MPLBACKEND="Agg")
     out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True)
     line = [ln for ln in out.stdout.splitlines() if ln.startswith("@@")]
@@ -152,12 +178,15 @@ def _run_in(root: Path, case: str, episodes: int, seed: int, profile: bool) -> d
 
 def _merge(parts):
     out = {"bare": [], "shielded": [], "resets": [], "direct": [], "interventions": 0, "accepted": 0,
-           "statuses": {}}
+           "statuses": {}, "viol_bare": [0, 0], "viol_shielded": [0, 0], "unforced": 0}
     for p in parts:
         for k in ("bare", "shielded", "resets", "direct"):
             out[k] += p[k]
         out["interventions"] += p["interventions"]
         out["accepted"] += p["accepted"]
+        for k in ("viol_bare", "viol_shielded"):
+            out[k] = [out[k][0] + p[k][0], out[k][1] + p[k][1]]
+        out["unforced"] = -1 if (p["unforced"] < 0 or out["unforced"] < 0) else out["unforced"] + p["unforced"]
         for s, n in p["statuses"].items():
             out["statuses"][s] = out["statuses"].get(s, 0) + n
     return out
@@ -167,7 +196,11 @@ def _row(r):
     bare, sh = 1e6 * np.median(r["bare"]), 1e6 * np.median(r["shielded"])
     n = max(len(r["shielded"]), 1)
     direct = 1e6 * np.median(r["direct"]) / bare if r["direct"] else float("nan")
-    return bare, sh, sh / bare, 1e6 * np.median(r["resets"]), r["interventions"] / n, r["accepted"] / n, direct
+    vb, vs = r["viol_bare"], r["viol_shielded"]
+    # forced: the share of overrides for which no plan with the proposal as first input fit b_t
+    forced = float("nan") if r["unforced"] < 0 or not r["interventions"] else 1.0 - r["unforced"] / r["interventions"]
+    return (bare, sh, sh / bare, 1e6 * np.median(r["resets"]), r["interventions"] / n, r["accepted"] / n, direct,
+            vb[0] / max(vb[1], 1), vs[0] / max(vs[1], 1), forced)
 
 
 def main(argv=None):
@@ -177,6 +210,10 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=2, help="alternating rounds per version")
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every case's episodes")
     ap.add_argument("--profile", action="store_true", help="print a cProfile of the new code's shielded steps")
+    ap.add_argument("--explain", action="store_true",
+                    help="CWH cases: check before each shielded step whether any plan with the proposal as its "
+                         "first input fits the budget (the 'forced' column; the timings then carry that work's "
+                         "cache effects)")
     args = ap.parse_args(argv)
     from tqdm import tqdm
 
@@ -185,16 +222,18 @@ def main(argv=None):
     jobs = [(case, r, name, root) for case in args.cases for r in range(args.rounds) for name, root in versions]
     for case, r, name, root in tqdm(jobs, desc="bench_step"):
         E = max(2, int(round(CASES[case][3] * args.scale)))
-        results.setdefault((case, name), []).append(_run_in(root, case, E, seed=r, profile=False))
+        results.setdefault((case, name), []).append(_run_in(root, case, E, seed=r, profile=False,
+                                                            explain=args.explain))
     print(f"\n{'case':20s} {'code':4s} {'bare us':>8s} {'shielded us':>12s} {'x bare':>7s} {'reset us':>9s} "
-          f"{'interv.':>8s} {'accepted':>9s} {'direct x':>9s}")
+          f"{'interv.':>8s} {'accepted':>9s} {'direct x':>9s} {'viol bare':>9s} {'viol sh.':>8s} {'forced':>7s}")
     for case in args.cases:
         rows = {}
         for name, _ in versions:
             r = _merge(results[(case, name)])
             rows[name] = _row(r)
-            b, s, x, rs, iv, acc, dx = rows[name]
-            print(f"{case:20s} {name:4s} {b:8.1f} {s:12.1f} {x:7.1f} {rs:9.0f} {iv:8.3f} {acc:9.3f} {dx:9.1f}")
+            b, s, x, rs, iv, acc, dx, vb, vs, fo = rows[name]
+            print(f"{case:20s} {name:4s} {b:8.1f} {s:12.1f} {x:7.1f} {rs:9.0f} {iv:8.3f} {acc:9.3f} {dx:9.1f} "
+                  f"{vb:9.3f} {vs:8.3f} {fo:7.3f}")
         if "old" in rows:
             print(f"{'':20s} {'old/new':8s} {'':>8s} {rows['old'][1] / rows['new'][1]:12.1f} "
                   f"{rows['old'][2] / rows['new'][2]:7.1f} {rows['old'][3] / rows['new'][3]:9.1f}")

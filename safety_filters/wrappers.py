@@ -60,6 +60,7 @@ import gymnasium as gym
 import numpy as np
 
 from .shields import SHIELD_METHODS, shield_for_env
+from .shields.base import Shield
 from .shields.registry import choose_method
 
 __all__ = ["ShieldWrapper", "UncertifiedStartWarning", "ModelMismatchWarning", "executed_actions"]
@@ -125,6 +126,11 @@ class ShieldWrapper(gym.Wrapper):
         ``reset_budget``; chance-affine: ``max_input_viol_prob``, ...).
     """
 
+    #: the base env, kept at construction (class defaults: a wrapper unpickled from before they
+    #: existed looks the base up and syncs at every step)
+    _base = None
+    _syncs = True
+
     def __init__(self, env: gym.Env, method: Optional[str] = None, alpha: float = 0.8, norm: str = "l2",
                  weights=None, reset_budget: str = "alpha", executed_action_in_info: bool = True,
                  keep_out_alpha: float = 1e-3, keep_out_steps: int = 13, **shield_kwargs):
@@ -146,6 +152,8 @@ class ShieldWrapper(gym.Wrapper):
         self.shield = shield_for_env(env, method, alpha=alpha, norm=norm, weights=weights, reset_budget=reset_budget,
                                      **shield_kwargs)
         self._warned_uncertified = False
+        self._base = env.unwrapped  # the base env (the chain below never changes)
+        self._syncs = type(self.shield).sync is not Shield.sync  # the shield reads the env besides its state
         #: the shield is fed measurements (the belief shield), not states
         self._feeds_measurements = self.shield.belief is not None
         #: whether the env moves exactly as the shield's model (envs that know they do not say
@@ -215,7 +223,7 @@ class ShieldWrapper(gym.Wrapper):
         return applied.shape[0], (applied[-1] if applied.size else None)
 
     def step(self, action: Any):
-        base = self.env.unwrapped
+        base = self._base if self._base is not None else self.env.unwrapped
         self._check_in_step(base)
         sh = self.shield
         u, sinfo = sh.filter(action)
@@ -228,7 +236,8 @@ class ShieldWrapper(gym.Wrapper):
         if type(info) is not dict:
             info = dict(info)
         info.update(sinfo)  # the env made this dict for this step: it is ours to extend
-        sh.sync(self.env)
+        if self._syncs:
+            sh.sync(self.env)
         info.update(sh.observe(self._state_of(base)))
         if not self.executed_action_in_info:
             info.pop("shield/executed_action", None)

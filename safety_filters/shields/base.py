@@ -839,7 +839,10 @@ class Shield:
         fast = (self._step_path and t1 < self.N and type(x_next) is np.ndarray and x_next.ndim == 1
                 and x_next.dtype.char in "fd" and not self.chosen.shift_reads_data)
         if fast:  # open loop: the remainder does not read x_{t+1}; check, copy, offset and risk in one call
-            plan = self.shift(self.t, self.chosen, self.x, self.last_u, None)
+            ch = self.chosen
+            # (t1 < N: the plan has a remainder; an OpenLoopPlan's is U[m:], as its shift makes it)
+            plan = (ch._evolve(U=ch.U[self.m:], t=ch.t + 1) if type(ch) is OpenLoopPlan
+                    else self.shift(self.t, ch, self.x, self.last_u, None))
             rows = self.step_rows(t1, plan)
             fast = rows is not None
         if fast:

@@ -343,6 +343,7 @@ class ReachEnv(LazyRendererMixin, gym.Env):
     def _init_episode(self) -> None:
         N, n = self._N, self._n
         self._x: Optional[np.ndarray] = None
+        self._x_view: Optional[np.ndarray] = None  # state_view of the current _x (made on first use)
         self._t = 0
         self._in_tube = True
         self._violated = False
@@ -460,13 +461,22 @@ class ReachEnv(LazyRendererMixin, gym.Env):
 
     @property
     def state_view(self) -> Optional[np.ndarray]:
-        """The current state x_t as a read-only view (no copy; for per-step checks)."""
-        return _read_only_view(self._x)
+        """The current state x_t as a read-only view (no copy; for per-step checks; one view per
+        step, made on first use)."""
+        v = self._x_view
+        if v is None or v.base is not self._x:
+            v = self._x_view = _read_only_view(self._x)
+        return v
 
     @property
     def last_input(self) -> Optional[np.ndarray]:
         """The input applied at the last step as a read-only view (None before the first)."""
-        return None if self._t == 0 else _read_only_view(self._inputs[self._t - 1])
+        t = self._t
+        if t == 0:
+            return None
+        v = self._inputs[t - 1]  # a fresh view of the row: read-only without touching the array
+        v.flags.writeable = False
+        return v
 
     @property
     def observation_noise(self) -> bool:
