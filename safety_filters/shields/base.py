@@ -585,14 +585,16 @@ class Shield:
             u_prop = out[: self.m].copy()  # the proposal clipped to U
             up = u_prop.tolist()
             b_eff, fb_risk, exhausted, fb_first = self.budget, self.fb_risk, False, fb.free[: self.m].tolist()
+            direct = (out[self.m:-1].copy(), float(out[-1]))  # its risk is above b_t: not evaluated again
         else:  # the general path (its checks raise on a bad proposal)
             u_prop_raw = self.check_proposal(u_rl)
             up = [lo if v < lo else (hi if v > hi else v) for v, lo, hi in zip(u_prop_raw.tolist(), self._lo_l, self._hi_l)]
             u_prop = np.array(up)
             fb, b_eff, fb_risk, exhausted, fb_first = self._fallback()
             rows = self.step_rows(self.t, fb) if not exhausted else None
+            direct = None
         if rows is not None:
-            chosen, status, risk, code = self._choose_rows(rows, u_prop, fb, b_eff, fb_risk, up, fb_first)
+            chosen, status, risk, code = self._choose_rows(rows, u_prop, fb, b_eff, fb_risk, up, fb_first, direct)
         else:
             chosen, status, risk, code = self._choose(u_prop, fb, b_eff, fb_risk, exhausted)
         if exhausted and status in _FALLBACKS:
@@ -658,13 +660,14 @@ class Shield:
         r = self.risk(self.t, self.x, fb)
         return fb, r, r, True, fb.free[: self.m].tolist()
 
-    def _choose_rows(self, rows, u_prop, fb, budget, fb_risk, up=None, fb_first=None):
+    def _choose_rows(self, rows, u_prop, fb, budget, fb_risk, up=None, fb_first=None, direct=None):
         """:meth:`_choose` for shields with compiled rows (the step path): the same candidates
         in the same order — the fallback's own input, the proposal followed by the
         fallback's remainder, the exact-risk projection — in one compiled call
         (:meth:`StepRows.step <safety_filters.shields.step_rows.StepRows.step>`), each checked by
         its exact risk before any plan object is made. With ``step_solver="lp"`` the
-        projection is the LP's (:meth:`_choose`)."""
+        projection is the LP's (:meth:`_choose`). ``direct``: the direct candidate's (d, R) when
+        the step path found R above the budget (not evaluated again)."""
         m = self.m
         d_fb = fb.free
         up = u_prop.tolist() if up is None else up
@@ -681,7 +684,7 @@ class Shield:
             if R <= budget:
                 return cand, ShieldStatus.ACCEPTED, R, "exact"
         try:
-            code, d, R = rows.step(c, u_prop, d_fb, budget, self.weights, self._box_scale2, exact)
+            code, d, R = rows.step(c, u_prop, d_fb, budget, self.weights, self._box_scale2, exact, direct)
         except Exception:  # solver trouble: the LP path (every candidate verified there too)
             return self._choose(u_prop, fb, budget, fb_risk, False, lp_only=True)
         if code == 1:

@@ -242,11 +242,25 @@ class StepRows:
             return status, dw
         return status, np.concatenate([dw, d_start[k:]])
 
-    def step(self, c, u, d_fb, budget, weights, eps_scale: float, solve: bool):
+    def step(self, c, u, d_fb, budget, weights, eps_scale: float, solve: bool, direct=None):
         """(code, d, R(d)) of :func:`safety_filters.shields.exact.step` (the direct candidate, then
-        the projection), R always the exact risk of the full free part d (window included)."""
+        the projection), R always the exact risk of the full free part d (window included).
+        ``direct``: the direct candidate's (d, R) when the caller has it and R > budget
+        (:meth:`accept`'s code 2) — not evaluated again (on Dubins N = 50 one evaluation is
+        ~5000 rows)."""
         k = self.window
         solve = solve and budget > MIN_BUDGET
+        if direct is not None:
+            d, R = direct
+            if not solve:
+                return 0, d, R
+            if k == self.n_d:  # exact.step's projection, as it makes it (a writable copy of d_fb)
+                _, d2, _, _ = kernels().project(self.A, c, self.sigma, self.tol, self.lo, self.hi, self.m, weights, u,
+                                                budget, np.array(d_fb), RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale,
+                                                SOLVER_ITERATIONS, self.model, self.det_margin)
+                R2 = self.risk(c, d2)
+                return (2 if R2 <= budget else 3), d2, R2
+            return self._window_step(c, u, d_fb, budget, weights, eps_scale)
         if k == self.n_d:
             code, d, R, _ = kernels().step(self.A, c, self.sigma, self.tol, self.lo, self.hi, INPUT_TOL, self.m, weights,
                                        u, d_fb, budget, RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale,
@@ -259,6 +273,10 @@ class StepRows:
             return 1, d, R
         if not solve:
             return 0, d, R
+        return self._window_step(c, u, d_fb, budget, weights, eps_scale)
+
+    def _window_step(self, c, u, d_fb, budget, weights, eps_scale):
+        """:meth:`step`'s projection on the window (the entries beyond it kept)."""
         # the window's offset c − A_rest d_rest carries its own round-off (~1e-9 of the risk on
         # Dubins N = 50): the window is solved for a budget that much smaller
         _, d2 = self.project(c, u, budget * (1.0 - WINDOW_MARGIN), d_fb, weights, eps_scale)
