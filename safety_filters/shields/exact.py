@@ -434,11 +434,27 @@ def _value(A, c, sig, tol, lo, hi, d, z, logsafe, model):
     """The descent's objective at d: R(d), or the log-safety Σ −log Φ(z_i) over the random rows
     (convex everywhere, ≥ R, nonvanishing gradient where rows are violated); fills z."""
     if not logsafe:  # (the distribution-free models on their convex surrogate)
-        return _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model, model != 0)
+        if model != 0:
+            return _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model, True)
+        # R itself; Gaussian rows beyond _FAR standard deviations add < 1e-17 each: not evaluated
+        # (a descent's working value — every risk that is reported or verified is risk()'s)
+        L, n = A.shape
+        _zscores(A, c, sig, d, z)
+        total = 0.0
+        for i in range(L):
+            if sig[i] > 0.0:
+                if z[i] < _FAR:
+                    total += 0.5 * math.erfc(z[i] * _SQRT1_2)
+            elif z[i] < -tol[i]:
+                total += 1.0
+        for j in range(n):
+            if d[j] < lo[j] or d[j] > hi[j]:
+                total += 1.0
+        return total
     _zscores(A, c, sig, d, z)
     total = 0.0
     for i in range(A.shape[0]):
-        if sig[i] > 0.0:
+        if sig[i] > 0.0 and z[i] < _FAR:  # (−log Φ(z) < 1e-17 beyond _FAR: not evaluated)
             lp, _ = _log_phi(z[i])
             total -= lp
     return total
@@ -453,7 +469,7 @@ def _grad_hess_log(A, sig, z, g, H):
         for k in range(n):
             H[j, k] = 0.0
     for i in range(L):
-        if sig[i] <= 0.0 or z[i] > 38.0:
+        if sig[i] <= 0.0 or z[i] >= _FAR:  # (φ/Φ < 1e-16 beyond _FAR: nothing to the step)
             continue
         _, lam = _log_phi(z[i])
         gi = lam / sig[i]
@@ -490,7 +506,7 @@ def _descend(A, c, sig, tol, lo, hi, d, m, dhat, rho, maxit, z, zt, g, H, C, fre
         if logsafe:
             _grad_hess_log(A, sig, z, g, H)
         else:
-            _grad_hess(A, sig, z, g, H, True, model)
+            _grad_hess(A, sig, z, g, H, True, model, _FAR)
         for j in range(m, n):
             g[j] += rho * (d[j] - dhat[j])
             H[j, j] += rho
