@@ -365,7 +365,7 @@ class Shield:
         self._exact = self._uses_exact()
         #: whether the shield refines candidates (:meth:`refine` overridden)
         self._refines = type(self).refine is not Shield.refine
-        #: whether filter/observe may take the compiled step path (:meth:`_filter_direct`): the
+        #: whether filter/observe may take the compiled step path (:meth:`_direct`): the
         #: base's candidates, shift and risk, not a subclass's own
         self._step_path = not self._refines and type(self).risk is Shield.risk and type(self).shift is Shield.shift
         self._offsets = (None, None, None)  # (rows, x, c): the rows' offset at the current state
@@ -842,10 +842,7 @@ class Shield:
         fast = (self._step_path and t1 < self.N and type(x_next) is np.ndarray and x_next.ndim == 1
                 and x_next.dtype.char in "fd" and not self.chosen.shift_reads_data)
         if fast:  # open loop: the remainder does not read x_{t+1}; check, copy, offset and risk in one call
-            ch = self.chosen
-            # (t1 < N: the plan has a remainder; an OpenLoopPlan's is U[m:], as its shift makes it)
-            plan = (ch._evolve(U=ch.U[self.m:], t=ch.t + 1) if type(ch) is OpenLoopPlan
-                    else self.shift(self.t, ch, self.x, self.last_u, None))
+            plan = self.shift(self.t, self.chosen, self.x, self.last_u, None)
             rows = self.step_rows(t1, plan)
             fast = rows is not None
         if fast:

@@ -164,14 +164,17 @@ def _zscores(A, c, sig, d, z):
 
 
 @njit(cache=True, nogil=True)
-def _tails(A, c, sig, tol, lo, hi, btol, d, z, model, convex=False):
+def _tails(A, c, sig, tol, lo, hi, btol, d, z, model, convex=False, far=1e300):
     """R(d) (with ``convex`` the random rows on the solvers' surrogate :func:`_tail_convex`);
-    fills z (:func:`_zscores`)."""
+    fills z (:func:`_zscores`). ``far``: Gaussian rows with z ≥ far are not evaluated (a
+    descent's working value, never a risk that is reported or verified)."""
     L, n = A.shape
     _zscores(A, c, sig, d, z)
     total = 0.0
     for i in range(L):
         if sig[i] > 0.0:
+            if model == 0 and z[i] >= far:
+                continue
             total += _tail_convex(z[i], model) if convex else _tail(z[i], model)
         elif z[i] < -tol[i]:
             total += 1.0
@@ -433,24 +436,9 @@ def _log_phi(z):
 def _value(A, c, sig, tol, lo, hi, d, z, logsafe, model):
     """The descent's objective at d: R(d), or the log-safety Σ −log Φ(z_i) over the random rows
     (convex everywhere, ≥ R, nonvanishing gradient where rows are violated); fills z."""
-    if not logsafe:  # (the distribution-free models on their convex surrogate)
-        if model != 0:
-            return _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model, True)
-        # R itself; Gaussian rows beyond _FAR standard deviations add < 1e-17 each: not evaluated
-        # (a descent's working value — every risk that is reported or verified is risk()'s)
-        L, n = A.shape
-        _zscores(A, c, sig, d, z)
-        total = 0.0
-        for i in range(L):
-            if sig[i] > 0.0:
-                if z[i] < _FAR:
-                    total += 0.5 * math.erfc(z[i] * _SQRT1_2)
-            elif z[i] < -tol[i]:
-                total += 1.0
-        for j in range(n):
-            if d[j] < lo[j] or d[j] > hi[j]:
-                total += 1.0
-        return total
+    if not logsafe:  # (the distribution-free models on their convex surrogate; Gaussian rows
+        # beyond _FAR standard deviations add < 1e-17 each and are not evaluated)
+        return _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model, model != 0, _FAR)
     _zscores(A, c, sig, d, z)
     total = 0.0
     for i in range(A.shape[0]):
@@ -1027,7 +1015,7 @@ def min_risk(A, c, sig, tol, lo, hi, d0, n_fixed, rho, maxit, model, dm):
 
 
 @njit(cache=True, nogil=True)
-def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve, model, dm):
+def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve, model, dm, known=-1.0):
     """One shield step's candidates in one call, cheapest first (the risks are :func:`risk`'s):
 
     1. the proposal u followed by the fallback's remainder — (1, d, R(d)) when R(d) ≤ b;
@@ -1046,7 +1034,8 @@ def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve,
     for j in range(m):
         d[j] = u[j]
     z = np.empty(L)
-    R = _tails(A, c, sig, tol, lo, hi, btol, d, z, model)
+    # (known ≥ 0: the caller's R(d) of this same candidate — StepRows.accept's — not evaluated again)
+    R = known if known >= 0.0 else _tails(A, c, sig, tol, lo, hi, btol, d, z, model)
     if R <= b:
         return 1, d, R, 0
     if not solve:

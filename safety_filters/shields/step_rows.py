@@ -250,33 +250,22 @@ class StepRows:
         ~5000 rows)."""
         k = self.window
         solve = solve and budget > MIN_BUDGET
-        if direct is not None:
-            d, R = direct
-            if not solve:
-                return 0, d, R
-            if k == self.n_d:  # exact.step's projection, as it makes it (a writable copy of d_fb)
-                _, d2, _, _ = kernels().project(self.A, c, self.sigma, self.tol, self.lo, self.hi, self.m, weights, u,
-                                                budget, np.array(d_fb), RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale,
-                                                SOLVER_ITERATIONS, self.model, self.det_margin)
-                R2 = self.risk(c, d2)
-                return (2 if R2 <= budget else 3), d2, R2
-            return self._window_step(c, u, d_fb, budget, weights, eps_scale)
         if k == self.n_d:
             code, d, R, _ = kernels().step(self.A, c, self.sigma, self.tol, self.lo, self.hi, INPUT_TOL, self.m, weights,
                                        u, d_fb, budget, RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale,
-                                       SOLVER_ITERATIONS, solve, self.model, self.det_margin)
+                                       SOLVER_ITERATIONS, solve, self.model, self.det_margin,
+                                       -1.0 if direct is None else float(direct[1]))
             return code, d, R
-        d = d_fb.copy()
-        d[: self.m] = u
-        R = self.risk(c, d)
+        if direct is None:
+            d = d_fb.copy()
+            d[: self.m] = u
+            R = self.risk(c, d)
+        else:
+            d, R = direct
         if R <= budget:
             return 1, d, R
         if not solve:
             return 0, d, R
-        return self._window_step(c, u, d_fb, budget, weights, eps_scale)
-
-    def _window_step(self, c, u, d_fb, budget, weights, eps_scale):
-        """:meth:`step`'s projection on the window (the entries beyond it kept)."""
         # the window's offset c − A_rest d_rest carries its own round-off (~1e-9 of the risk on
         # Dubins N = 50): the window is solved for a budget that much smaller
         _, d2 = self.project(c, u, budget * (1.0 - WINDOW_MARGIN), d_fb, weights, eps_scale)
