@@ -13,8 +13,9 @@ Each run is ``agents.train`` on ``sreach_gym/CwhRendezvous-v0`` (seed 0, one tor
 CPU, no TensorBoard, no files) in its own subprocess (``PYTHONPATH`` = the checkout), after an
 untimed warm-up run in the same process (imports, torch's first calls, compiled kernels);
 versions and configurations alternate within each repeat. The table shows the median steps/s
-over the repeats and the median over repeats of the ratio to the unshielded run of the same
-repeat and version. Target (issue [M]): shielded / unshielded ≥ 0.75 with PPO.
+over the repeats, the median over repeats of the ratio to the unshielded run of the same
+repeat and version, and that ratio's range over the repeats. Target (issue [M]): shielded /
+unshielded ≥ 0.75 with PPO — ``ok`` when every repeat clears it, ``~`` when only the median does.
 
 ``--profile`` runs one more shielded PPO training under ``cProfile`` (this checkout) and splits
 its time into the shield's step, the shield's reset, PPO's gradient updates, the policy's
@@ -88,15 +89,20 @@ def throughput(algos, timesteps: dict, repeats: int, baseline) -> None:
         rates.setdefault((algo, name, cfg), []).append(_run_in(root, algo, cfg, timesteps[algo]))
     print(f"\nTraining throughput on {ENV} ({repeats} repeat(s); steps per run: "
           + ", ".join(f"{a} {timesteps[a]}" for a in algos) + ")")
-    print(f"{'algo':5s} {'code':4s} {'configuration':28s} {'steps/s':>9s} {'ratio':>7s} {'target':>7s}")
+    print(f"{'algo':5s} {'code':4s} {'configuration':28s} {'steps/s':>9s} {'ratio':>7s} {'range':>11s} {'target':>7s}")
     for algo in algos:
         for name, _ in versions:
             base = rates[(algo, name, "unshielded")]
             for cfg in CONFIGS:
                 r = rates[(algo, name, cfg)]
-                ratio = statistics.median(x / b for x, b in zip(r, base))
-                target = "" if cfg == "unshielded" or algo != "ppo" else ("ok" if ratio >= 0.75 else "< 0.75")
-                print(f"{algo:5s} {name:4s} {cfg:28s} {statistics.median(r):9.1f} {ratio:7.2f} {target:>7s}")
+                ratios = [x / b for x, b in zip(r, base)]
+                ratio = statistics.median(ratios)
+                # the repeats' spread: on a shared VM one run moves by ±20 %, so a target is met only
+                # where the whole range clears it ("ok"), "~" where the median does and the range does not
+                spread = "" if cfg == "unshielded" else f"{min(ratios):.2f}-{max(ratios):.2f}"
+                target = "" if cfg == "unshielded" or algo != "ppo" else (
+                    "ok" if min(ratios) >= 0.75 else ("~" if ratio >= 0.75 else "< 0.75"))
+                print(f"{algo:5s} {name:4s} {cfg:28s} {statistics.median(r):9.1f} {ratio:7.2f} {spread:>11s} {target:>7s}")
 
 
 def profile(timesteps: int) -> None:

@@ -48,9 +48,12 @@ def _moment_blocks(mom):
     return [(mom["state_margin"], mom["state_sigma"], 0.0), (mom["input_margin"], mom["input_sigma"], INPUT_TOL)]
 
 
+_FLOAT64 = np.dtype(np.float64)  # numpy's one native float64 dtype object
+
+
 def _owned(a) -> np.ndarray:
     """A float64 vector the caller just made (no other reference): frozen in place, no copy."""
-    if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == 1:
+    if type(a) is np.ndarray and a.ndim == 1 and a.dtype is _FLOAT64:  # (native float64; the step path: ~0.1 µs)
         a.setflags(write=False)
         return a
     return _frozen(a).reshape(-1)
@@ -65,12 +68,13 @@ class Plan:
     m: int
     t: int
 
-    def _evolve(self, **changes) -> "Plan":
-        """A copy with some fields replaced, without re-validation: for the step path, where
-        the new fields are made by the plan's own methods (shapes known, arrays frozen)."""
+    def _replaced(self, name: str, value) -> "Plan":
+        """A copy with the field ``name`` replaced, without re-validation: for the step path,
+        where the new field is made by the plan's own methods (shape known, array frozen)."""
         new = object.__new__(type(self))
-        new.__dict__.update(self.__dict__)
-        new.__dict__.update(changes)
+        state = new.__dict__
+        state.update(self.__dict__)
+        state[name] = value
         return new
 
     @property
@@ -171,13 +175,19 @@ class OpenLoopPlan(Plan):
         d = _owned(d) if owned else _frozen(d).reshape(-1)
         if d.shape != self.U.shape:
             raise ValueError(f"plan: expected {self.U.size} inputs, got shape {d.shape}")
-        return self._evolve(U=d)
+        return self._replaced("U", d)
 
     def shift(self, data_t=None, x=None, u=None, x_next=None) -> Optional["OpenLoopPlan"]:
-        if self.steps <= 1:
+        U, m = self.U, self.m
+        if U.size <= m:  # (one step left)
             return None
-        return self._evolve(U=self.U[self.m:], t=self.t + 1) if type(self) is OpenLoopPlan else \
-            OpenLoopPlan(self.U[self.m:], self.m, self.t + 1)
+        if type(self) is not OpenLoopPlan:  # a subclass's fields (ObstaclePlan's normals) belong to time t
+            return OpenLoopPlan(U[m:], m, self.t + 1)
+        new = object.__new__(OpenLoopPlan)
+        state = new.__dict__
+        state.update(self.__dict__)
+        state["U"], state["t"] = U[m:], self.t + 1  # (a view of a read-only array is read-only)
+        return new
 
     def controller(self, p: int) -> AffineController:
         return AffineController.open_loop(self.U, self.m, p)
@@ -237,7 +247,7 @@ class AffinePlan(Plan):
         d = _owned(d) if owned else _frozen(d).reshape(-1)
         if d.shape != self.d.shape:
             raise ValueError(f"plan: expected a bias of {self.d.size} entries, got shape {d.shape}")
-        return self._evolve(d=d)
+        return self._replaced("d", d)
 
     @property
     def free(self) -> np.ndarray:
