@@ -141,7 +141,8 @@ def _matvec(A, d, out):
 
 @njit(cache=True, nogil=True)
 def _rank_update(A, w, H):
-    """H += Σ_i w_i a_i a_iᵀ over the rows with w_i ≠ 0."""
+    """H += Σ_i w_i a_i a_iᵀ over the rows with w_i ≠ 0, on the lower triangle (k ≤ j) only:
+    the one the Cholesky factor :func:`_factor` reads (the upper triangle is left as it was)."""
     L, n = A.shape
     for i in range(L):
         wi = w[i]
@@ -149,7 +150,7 @@ def _rank_update(A, w, H):
             continue
         for j in range(n):
             aij = wi * A[i, j]
-            for k in range(n):
+            for k in range(j + 1):
                 H[j, k] += aij * A[i, k]
 
 
@@ -343,7 +344,8 @@ def risk_parts(A, c, sig, tol, d, model):
 @njit(cache=True, nogil=True)
 def _grad_hess(A, sig, z, g, H, want_h, model, far=38.0):
     """g = ∇R = Σ φ(z_i)/σ_i a_i and H = ∇²R = Σ max(z_i, 0) φ(z_i)/σ_i² a_i a_iᵀ (random rows;
-    z clamped at 0: a convex model; rows beyond ``far`` left out)."""
+    z clamped at 0: a convex model; rows beyond ``far`` left out). H: its lower triangle only
+    (every reader — :func:`_factor`, the diagonal — reads that one; the upper is not written)."""
     L, n = A.shape
     wg = np.zeros(L)
     wh = np.zeros(L)
@@ -365,7 +367,7 @@ def _grad_hess(A, sig, z, g, H, want_h, model, far=38.0):
                 g[j] += wi * A[i, j]
     if want_h:
         for j in range(n):
-            for k in range(n):
+            for k in range(j + 1):
                 H[j, k] = 0.0
         _rank_update(A, wh, H)
 
@@ -698,9 +700,10 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit, model, dm
             rdet[k] = Ad[k] - cdet[k] + sd[k]
             mu_avg += ld[k] * sd[k]
         mu_avg /= ncomp
-        # M = ∇²F + λ0 ∇²R + (λ0/s0) ∇R∇Rᵀ + Σ (λ_i/s_i) a_i a_iᵀ + diag(zl/sl + zu/su)
+        # M = ∇²F + λ0 ∇²R + (λ0/s0) ∇R∇Rᵀ + Σ (λ_i/s_i) a_i a_iᵀ + diag(zl/sl + zu/su), its
+        # lower triangle (all that _factor reads; HR and _rank_update fill only that one)
         for j in range(n):
-            for k in range(n):
+            for k in range(j + 1):
                 M[j, k] = (eps + lam0) * HR[j, k] + ((lam0 / s0) * gR[j] * gR[k] if row else 0.0)
             M[j, j] += q[j]
             if has_lo[j]:
