@@ -853,6 +853,49 @@ def project(A, c, sig, tol, lo, hi, m, w, r, b, d_fb, eps, rho, maxit, model, dm
 
 
 @njit(cache=True, nogil=True)
+def project_window(A, cw, sig, tol, lo, hi, m, w, r, b, d_start, eps, rho, maxit, model, dm, gain, pos, screen):
+    """:func:`project` on a window of the free part (:meth:`StepRows.project
+    <safety_filters.shields.step_rows.StepRows.project>`): A (L, k) the window's columns, cw the
+    offset with the kept entries d_start[k:] moved to the right-hand side; the rows that cannot
+    matter over the window's box left out first — deterministic rows whose worst margin
+    ``cw − gain`` stays above their dm, random rows whose worst margin stays above ``screen``
+    standard deviations (Gaussian model only; the distribution-free bounds never vanish). Returns
+    :func:`project`'s (status, d, R, iterations) with d the whole free part (d_start[k:] kept)
+    and R the window problem's risk. The same arrays as the screening in numpy, in one call."""
+    L, k = A.shape
+    n = d_start.size
+    if cw.size != L or gain.size != L or pos.size != L or dm.size != L or k > n:
+        raise ValueError("exact: cw, gain, pos and dm need one entry per row of A, d_start at least k")
+    keep = np.empty(L, dtype=np.bool_)
+    nk = 0
+    for i in range(L):
+        worst = cw[i] - gain[i]
+        if pos[i]:
+            keep[i] = worst < screen * sig[i] or model != 0
+        else:
+            keep[i] = worst < dm[i]
+        if keep[i]:
+            nk += 1
+    d0 = d_start[:k].copy()
+    if nk == L:
+        status, dw, R, it = project(A, cw, sig, tol, lo, hi, m, w, r, b, d0, eps, rho, maxit, model, dm)
+    else:
+        A2, c2, s2, t2, m2 = np.empty((nk, k)), np.empty(nk), np.empty(nk), np.empty(nk), np.empty(nk)
+        a = 0
+        for i in range(L):
+            if keep[i]:
+                for j in range(k):
+                    A2[a, j] = A[i, j]
+                c2[a], s2[a], t2[a], m2[a] = cw[i], sig[i], tol[i], dm[i]
+                a += 1
+        status, dw, R, it = project(A2, c2, s2, t2, lo, hi, m, w, r, b, d0, eps, rho, maxit, model, m2)
+    d = np.empty(n)
+    for j in range(n):
+        d[j] = dw[j] if j < k else d_start[j]
+    return status, d, R, it
+
+
+@njit(cache=True, nogil=True)
 def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, model, dm):
     """The interior point's admissible neighbour (in place in d, also returned): u_t snapped to
     r when that keeps R ≤ bt (the proposal accepted exactly); otherwise, when R(d) > b, the

@@ -225,22 +225,16 @@ class StepRows:
         window, from d_start; the entries beyond the window kept). ``eps_scale``: the squared
         weighted size of the input box (the tie-break ε and the remainder's proximal weight
         ρ are relative to it). A candidate: verify it."""
-        k = self.window
         cw = self._window(c, d_start)
-        A, sig, tol, dm = self.A_w, self.sigma, self.tol, self.det_margin
-        # screening: deterministic rows that hold over the whole box with their margin dm, random rows whose margin
-        # stays above SCREEN_SIGMAS standard deviations there (tail < 1e-23) — the window's
-        # problem without them is the same to within that (its candidate is verified on all rows)
-        worst = cw - self._gain
-        keep = np.where(self._pos, (worst < SCREEN_SIGMAS * sig) | (self.model != 0), worst < dm)
-        if not keep.all():
-            A, sig, tol, cw, dm = A[keep], sig[keep], tol[keep], cw[keep], dm[keep]
-        status, dw, _, _ = kernels().project(A, cw, sig, tol, self.lo_w, self.hi_w, self.m, weights,
-                                         r, budget, np.array(d_start[:k]), RISK_TIE_BREAK * eps_scale,
-                                         1e-8 * eps_scale, SOLVER_ITERATIONS, self.model, dm)
-        if k == self.n_d:
-            return status, dw
-        return status, np.concatenate([dw, d_start[k:]])
+        # screening (in the kernel): deterministic rows that hold over the whole box with their
+        # margin dm, random rows whose margin stays above SCREEN_SIGMAS standard deviations there
+        # (tail < 1e-23) — the window's problem without them is the same to within that (its
+        # candidate is verified on all rows)
+        status, d, _, _ = kernels().project_window(
+            self.A_w, cw, self.sigma, self.tol, self.lo_w, self.hi_w, self.m, weights, r, budget,
+            np.array(d_start, dtype=float), RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale,
+            SOLVER_ITERATIONS, self.model, self.det_margin, self._gain, self._pos, SCREEN_SIGMAS)
+        return status, d
 
     def step(self, c, u, d_fb, budget, weights, eps_scale: float, solve: bool, direct=None):
         """(code, d, R(d)) of :func:`safety_filters.shields.exact.step` (the direct candidate, then
