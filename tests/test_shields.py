@@ -991,3 +991,40 @@ def test_step_path_refuses_bad_input_like_the_general_path():
         sh.observe(np.zeros(sh.problem.state_dim + 1))
     info = sh.observe(np.asarray(env.unwrapped.state, float))  # the shield is still usable
     assert sh.t == 1 and np.isfinite(info["shield/budget"])
+
+
+def test_window_projection_screens_the_rows_numpy_would():
+    """exact.project_window (the windowed projection with its row screening in the kernel) gives
+    bit for bit what the screening in numpy and exact.project on the kept rows give: the same
+    kept rows, the same iterates (Dubins N = 50: a window of 10 of 50 inputs, most rows screened)."""
+    from safety_filters.shields import exact
+    from safety_filters.shields.step_rows import RISK_TIE_BREAK, SCREEN_SIGMAS, SOLVER_ITERATIONS
+
+    env = ShieldWrapper(gym.make("sreach_gym/DubinsTube-v0"))
+    sh = env.shield
+    rng = np.random.default_rng(3)
+    lo, hi = env.action_space.low.astype(float), env.action_space.high.astype(float)
+    env.reset(seed=0)
+    screened = 0
+    for _ in range(12):
+        rows = sh.step_rows(sh.t, sh.plan)
+        assert rows.window < rows.n_d
+        c, d0, u = rows.offset(sh.x), np.array(sh.plan.free), rng.uniform(lo, hi)
+        eps = RISK_TIE_BREAK * sh._box_scale2
+        for b in (0.5 * sh.budget, sh.budget):
+            cw = rows._window(c, d0)
+            worst = cw - rows._gain
+            keep = np.where(rows._pos, (worst < SCREEN_SIGMAS * rows.sigma) | (rows.model != 0), worst < rows.det_margin)
+            screened += int((~keep).sum())
+            st1, dw, R1, it1 = exact.project(
+                np.ascontiguousarray(rows.A_w[keep]), cw[keep], rows.sigma[keep], rows.tol[keep], rows.lo_w, rows.hi_w,
+                sh.m, sh.weights, u, b, d0[: rows.window].copy(), eps, 1e-8 * sh._box_scale2, SOLVER_ITERATIONS,
+                rows.model, rows.det_margin[keep])
+            st2, d2, R2, it2 = exact.project_window(
+                rows.A_w, cw, rows.sigma, rows.tol, rows.lo_w, rows.hi_w, sh.m, sh.weights, u, b, d0.copy(), eps,
+                1e-8 * sh._box_scale2, SOLVER_ITERATIONS, rows.model, rows.det_margin, rows._gain, rows._pos,
+                SCREEN_SIGMAS)
+            assert (st1, R1, it1) == (st2, R2, it2)
+            assert np.array_equal(np.concatenate([dw, d0[rows.window:]]), d2)
+        env.step(rng.uniform(lo, hi))
+    assert screened > 0  # the screening was exercised
