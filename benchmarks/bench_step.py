@@ -8,7 +8,10 @@ Usage::
     python benchmarks/bench_step.py --profile                 # + where a shielded step's time goes
 
 Each case runs in its own subprocess per code version (``PYTHONPATH`` = that checkout), the
-versions alternate for ``--rounds`` rounds and the table reports medians over all of a case's
+versions alternate for ``--rounds`` rounds (``--paired``: a round's two versions run at the same
+time, each pinned to its own CPU, swapped every round, and the per-round old/new ratio of the
+shielded step is printed — on a shared VM whose speed drifts by ±25 % between runs, a comparison
+that drift moves less; the two CPUs may still share a core, so read the per-round spread too) and the table reports medians over all of a case's
 steps (first episode of each round discarded: models built, kernels compiled). Columns:
 ``bare`` the env step without a shield (µs), ``shielded`` the ShieldWrapper step (µs; env +
 shield), ``x bare`` their ratio, ``reset`` the ShieldWrapper reset (µs; the env's reset included), ``interv.`` the
@@ -39,6 +42,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -164,16 +168,28 @@ def _measure(case: str, episodes: int, seed: int, profile: bool, explain: bool =
             "unforced": sh["unforced"]}
 
 
-def _run_in(root: Path, case: str, episodes: int, seed: int, profile: bool, explain: bool = False) -> dict:
+def _start(root: Path, case: str, episodes: int, seed: int, profile: bool, explain: bool = False,
+           cpu: Optional[int] = None) -> subprocess.Popen:
+    """One case in a subprocess with ``PYTHONPATH`` = root (pinned to ``cpu`` when given)."""
     code = ("import json, sys; sys.path.insert(0, %r); sys.path.insert(0, %r); import bench_step; "
             "print('@@' + json.dumps(bench_step._measure(%r, %d, %d, %r, %r)))"
             % (str(root), str(ROOT / "benchmarks"), case, episodes, seed, profile, explain))
     env = dict(os.environ, PYTHONPATH=str(root), MPLBACKEND="Agg")
-    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True)
-    line = [ln for ln in out.stdout.splitlines() if ln.startswith("@@")]
+    pin = None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
+    return subprocess.Popen([sys.executable, "-c", code], cwd=root, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=pin)
+
+
+def _collect(proc: subprocess.Popen, what: str) -> dict:
+    out, err = proc.communicate()
+    line = [ln for ln in out.splitlines() if ln.startswith("@@")]
     if not line:
-        raise RuntimeError(f"{case} in {root} failed:\n{out.stderr[-2000:]}")
+        raise RuntimeError(f"{what} failed:\n{err[-2000:]}")
     return json.loads(line[-1][2:])
+
+
+def _run_in(root: Path, case: str, episodes: int, seed: int, profile: bool, explain: bool = False) -> dict:
+    return _collect(_start(root, case, episodes, seed, profile, explain), f"{case} in {root}")
 
 
 def _merge(parts):
@@ -210,6 +226,10 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=2, help="alternating rounds per version")
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every case's episodes")
     ap.add_argument("--profile", action="store_true", help="print a cProfile of the new code's shielded steps")
+    ap.add_argument("--paired", action="store_true",
+                    help="with --baseline: run each round's old and new subprocesses at the same time, each pinned to "
+                         "its own CPU (swapped every round), and print the per-round old/new ratio of the shielded "
+                         "step — the machine's load then hits both alike (Linux, 2+ CPUs)")
     ap.add_argument("--explain", action="store_true",
                     help="CWH cases: check before each shielded step whether any plan with the proposal as its "
                          "first input fits the budget (the 'forced' column; the timings then carry that work's "
@@ -218,12 +238,25 @@ def main(argv=None):
     from tqdm import tqdm
 
     versions = [("new", ROOT)] + ([("old", args.baseline.resolve())] if args.baseline else [])
+    paired = args.paired and len(versions) == 2
+    if paired and not (hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) >= 2):
+        raise SystemExit("--paired needs Linux and at least 2 CPUs")
     results = {}
-    jobs = [(case, r, name, root) for case in args.cases for r in range(args.rounds) for name, root in versions]
-    for case, r, name, root in tqdm(jobs, desc="bench_step"):
-        E = max(2, int(round(CASES[case][3] * args.scale)))
-        results.setdefault((case, name), []).append(_run_in(root, case, E, seed=r, profile=False,
-                                                            explain=args.explain))
+    if paired:  # both versions of a round at once, on CPUs of their own (swapped every round)
+        cpus = sorted(os.sched_getaffinity(0))[:2]
+        jobs = [(case, r) for case in args.cases for r in range(args.rounds)]
+        for case, r in tqdm(jobs, desc="bench_step (paired)"):
+            E = max(2, int(round(CASES[case][3] * args.scale)))
+            procs = [(name, _start(root, case, E, r, False, args.explain, cpu=cpus[(i + r) % 2]))
+                     for i, (name, root) in enumerate(versions)]
+            for name, proc in procs:
+                results.setdefault((case, name), []).append(_collect(proc, f"{case} ({name})"))
+    else:
+        jobs = [(case, r, name, root) for case in args.cases for r in range(args.rounds) for name, root in versions]
+        for case, r, name, root in tqdm(jobs, desc="bench_step"):
+            E = max(2, int(round(CASES[case][3] * args.scale)))
+            results.setdefault((case, name), []).append(_run_in(root, case, E, seed=r, profile=False,
+                                                                explain=args.explain))
     print(f"\n{'case':20s} {'code':4s} {'bare us':>8s} {'shielded us':>12s} {'x bare':>7s} {'reset us':>9s} "
           f"{'interv.':>8s} {'accepted':>9s} {'direct x':>9s} {'viol bare':>9s} {'viol sh.':>8s} {'forced':>7s}")
     for case in args.cases:
@@ -237,6 +270,11 @@ def main(argv=None):
         if "old" in rows:
             print(f"{'':20s} {'old/new':8s} {'':>8s} {rows['old'][1] / rows['new'][1]:12.1f} "
                   f"{rows['old'][2] / rows['new'][2]:7.1f} {rows['old'][3] / rows['new'][3]:9.1f}")
+        if paired:  # per round: old/new of the shielded step's median, both measured at the same time
+            per = [np.median(o["shielded"]) / np.median(n["shielded"])
+                   for o, n in zip(results[(case, "old")], results[(case, "new")])]
+            print(f"{'':20s} paired old/new per round: " + " ".join(f"{v:.2f}" for v in per)
+                  + f"  (median {np.median(per):.2f})")
         statuses = _merge(results[(case, "new")])["statuses"]
         tot = max(sum(statuses.values()), 1)
         print(f"{'':20s} new statuses: " + ", ".join(f"{k} {v / tot:.2f}" for k, v in sorted(statuses.items())))
