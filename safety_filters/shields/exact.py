@@ -896,6 +896,64 @@ def project_window(A, cw, sig, tol, lo, hi, m, w, r, b, d_start, eps, rho, maxit
 
 
 @njit(cache=True, nogil=True)
+def avoidance_rows(pr, means, covs, Sr, normals, sep, n_new, mg, sg):
+    """The linearised avoidance rows of the obstacle shield
+    (:meth:`ObstacleShield._best_normals <safety_filters.shields.obstacles.ObstacleShield._best_normals>`)
+    about two sets of normals, with numpy's elementwise arithmetic in one call: for the robot's
+    mean positions pr (K, 2) and position covariances Sr (K, 2, 2), the obstacles' means (K, J, 2)
+    and covariances (K, J, 2, 2) and separations sep (J,), n_new ← the unit vectors from each
+    obstacle's mean to the robot's ((1, 0) where they meet), and for q = 0 (``normals``) and
+    q = 1 (n_new) mg[q] ← nᵀ(p_r − μ_j) − sep_j, sg[q] ← √(max(nᵀ(Σ_j + Σ_r) n, 0))."""
+    K, J = means.shape[0], means.shape[1]
+    for k in range(K):
+        for j in range(J):
+            dx = pr[k, 0] - means[k, j, 0]
+            dy = pr[k, 1] - means[k, j, 1]
+            nrm = math.sqrt(dx * dx + dy * dy)
+            if nrm > 1e-12:
+                n_new[k, j, 0], n_new[k, j, 1] = dx / nrm, dy / nrm
+            else:
+                n_new[k, j, 0], n_new[k, j, 1] = 1.0, 0.0
+            s00 = covs[k, j, 0, 0] + Sr[k, 0, 0]
+            s01 = covs[k, j, 0, 1] + Sr[k, 0, 1]
+            s11 = covs[k, j, 1, 1] + Sr[k, 1, 1]
+            for q in range(2):
+                if q == 0:
+                    n0, n1 = normals[k, j, 0], normals[k, j, 1]
+                else:
+                    n0, n1 = n_new[k, j, 0], n_new[k, j, 1]
+                mg[q, k, j] = n0 * dx + n1 * dy - sep[j]
+                v = n0 * n0 * s00 + 2.0 * n0 * n1 * s01 + n1 * n1 * s11
+                sg[q, k, j] = math.sqrt(v if (v >= 0.0 or v != v) else 0.0)  # (np.maximum(v, 0): NaN kept)
+
+
+@njit(cache=True, nogil=True)
+def avoidance_arrays(normals, H, Abar, EmuW, means, covs, Sr, sep, A, X, r, sig):
+    """The obstacle shield's linearised avoidance rows as step rows
+    (:meth:`ObstacleShield._avoidance_arrays <safety_filters.shields.obstacles.ObstacleShield._avoidance_arrays>`),
+    row i = k J + j for the normal n = normals[k, j] of obstacle j at time k:
+    A[i] ← −nᵀ H_pos(k), X[i] ← −nᵀ Ā_pos(k), r[i] ← −sep_j − nᵀ μ_j(k) + nᵀ (E μ_W)_pos(k),
+    sig[i] ← √(max(nᵀ (Σ_j(k) + Σ_r(k)) n, 0)) — H (K, n, mK), Abar (K, n, n) and EmuW (K, n) the
+    lifted matrices per time (the position is the state's first two entries); numpy's einsum
+    arithmetic (the same sums in the same order: bit for bit), in one call."""
+    K, J = normals.shape[0], normals.shape[1]
+    nc, n = H.shape[2], Abar.shape[2]
+    for k in range(K):
+        for j in range(J):
+            i = k * J + j
+            n0, n1 = normals[k, j, 0], normals[k, j, 1]
+            for c in range(nc):
+                A[i, c] = -(n0 * H[k, 0, c] + n1 * H[k, 1, c])
+            for c in range(n):
+                X[i, c] = -(n0 * Abar[k, 0, c] + n1 * Abar[k, 1, c])
+            r[i] = (-sep[j] - (n0 * means[k, j, 0] + n1 * means[k, j, 1])) + (n0 * EmuW[k, 0] + n1 * EmuW[k, 1])
+            s00, s01 = covs[k, j, 0, 0] + Sr[k, 0, 0], covs[k, j, 0, 1] + Sr[k, 0, 1]
+            s10, s11 = covs[k, j, 1, 0] + Sr[k, 1, 0], covs[k, j, 1, 1] + Sr[k, 1, 1]
+            v = n0 * s00 * n0 + n0 * s01 * n1 + n1 * s10 * n0 + n1 * s11 * n1
+            sig[i] = math.sqrt(v if (v >= 0.0 or v != v) else 0.0)  # (np.maximum(v, 0): NaN kept)
+
+
+@njit(cache=True, nogil=True)
 def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, model, dm):
     """The interior point's admissible neighbour (in place in d, also returned): u_t snapped to
     r when that keeps R ≤ bt (the proposal accepted exactly); otherwise, when R(d) > b, the

@@ -65,7 +65,7 @@ from safety_filters.reach.chance import ChanceRows, gaussian_tail, pwa_quantile
 from .base import Shield
 from .plans import OpenLoopPlan
 from .step_lp import StepLP
-from .step_rows import StepRows
+from .step_rows import StepRows, kernels
 
 __all__ = ["ObstacleShield", "ObstaclePlan", "simulate_model_exact"]
 
@@ -175,15 +175,24 @@ class ObstacleShield(Shield):
     def _robot(self, t, x, U):
         """Mean robot positions (K, 2) at t+1..N, and their covariances (K, 2, 2)."""
         data = self.data(t)
+        pos = (data.Abar @ x + data.H @ U + self._e_mu_w(t)).reshape(data.N, data.n)[:, :2]
+        return pos, self._robot_cov(t)
+
+    def _e_mu_w(self, t):
+        """E μ_W of the tail data from t (the disturbance's mean effect on the lifted states)."""
+        data = self.data(t)
+        return data.memo("E-mu_W", lambda: data.E @ data.mu_W)
+
+    def _robot_cov(self, t):
+        """The robot's position covariances (K, 2, 2) at t+1..N (they do not depend on the plan)."""
+        data = self.data(t)
         n, K = data.n, data.N
-        EmuW = data.memo("E-mu_W", lambda: data.E @ data.mu_W)
-        pos = (data.Abar @ x + data.H @ U + EmuW).reshape(K, n)[:, :2]
 
         def position_cov():
             XS = data.XS.reshape(K, n, -1)[:, :2, :]
             return np.einsum("kir,kjr->kij", XS, XS)
 
-        return pos, data.memo("robot-position-cov", position_cov)
+        return data.memo("robot-position-cov", position_cov)
 
     def _rows(self, t, x, U, normals):
         """margin (K, J), σ (K, J) of the avoidance rows of plan (U, normals) from x at t."""
@@ -221,15 +230,11 @@ class ObstacleShield(Shield):
         data = self.data(t)
         n, K, m = data.n, data.N, self.m
         means, covs = self._predictions(t)
-        _, Sr = self._robot(t, np.zeros(n), np.zeros(m * K))
-        Hpos = data.H.reshape(K, n, m * K)[:, :2, :]
-        Apos = data.Abar.reshape(K, n, n)[:, :2, :]
-        Epos = (data.E @ data.mu_W).reshape(K, n)[:, :2]
-        A = -np.einsum("kjd,kdc->kjc", normals, Hpos).reshape(K * self.J, m * K)
-        X = -np.einsum("kjd,kdc->kjc", normals, Apos).reshape(K * self.J, n)
-        r = (-self.sep[None, :] - np.einsum("kjd,kjd->kj", normals, means)
-             + np.einsum("kjd,kd->kj", normals, Epos)).ravel()
-        sig = np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, covs + Sr[:, None], normals), 0.0)).ravel()
+        L = K * self.J
+        A, X, r, sig = np.empty((L, m * K)), np.empty((L, n)), np.empty(L), np.empty(L)
+        kernels().avoidance_arrays(np.ascontiguousarray(normals), data.H.reshape(K, n, m * K),
+                                   data.Abar.reshape(K, n, n), self._e_mu_w(t).reshape(K, n), means, covs,
+                                   self._robot_cov(t), self.sep, A, X, r, sig)
         return A, X, r, sig
 
     def step_rows(self, t, plan=None):
@@ -347,18 +352,13 @@ class ObstacleShield(Shield):
         With ``with_risk`` also the chosen rows' summed tails."""
         means, covs = self._predictions(t)
         pr, Sr = self._robot(t, x, U)
-        diff = pr[:, None, :] - means
-        nrm = np.linalg.norm(diff, axis=2, keepdims=True)
-        n_new = np.where(nrm > 1e-12, diff / np.maximum(nrm, 1e-300), np.array([1.0, 0.0]))
-        S = covs + Sr[:, None]
-        s00, s01, s11 = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
-        dx, dy = diff[..., 0], diff[..., 1]
-        p = []
-        for nv in (normals, n_new):  # 2-D normals: nᵀ diff and nᵀ S n written out (no einsum)
-            n0, n1 = nv[..., 0], nv[..., 1]
-            mg = n0 * dx + n1 * dy - self.sep[None, :]
-            sg = np.sqrt(np.maximum(n0 * n0 * s00 + 2.0 * n0 * n1 * s01 + n1 * n1 * s11, 0.0))
-            p.append(gaussian_tail(mg.ravel(), sg.ravel()).reshape(mg.shape))
+        K, J = means.shape[:2]
+        # both sets' rows (the given normals, and n_new about U) in one compiled call, their exact
+        # tails in one vectorised call
+        n_new, mg, sg = np.empty((K, J, 2)), np.empty((2, K, J)), np.empty((2, K, J))
+        kernels().avoidance_rows(np.ascontiguousarray(pr), means, covs, Sr, np.ascontiguousarray(normals), self.sep,
+                                 n_new, mg, sg)
+        p = gaussian_tail(mg.ravel(), sg.ravel()).reshape(2, K, J)
         better = p[1] < p[0]
         best = np.where(better[..., None], n_new, normals)
         if with_risk:
