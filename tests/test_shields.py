@@ -1028,3 +1028,56 @@ def test_window_projection_screens_the_rows_numpy_would():
             assert np.array_equal(np.concatenate([dw, d0[rows.window:]]), d2)
         env.step(rng.uniform(lo, hi))
     assert screened > 0  # the screening was exercised
+
+
+def test_obstacle_kernels_are_numpys_formulas_bit_for_bit():
+    """The obstacle shield's compiled avoidance rows (exact.avoidance_rows for the two
+    linearisations of _best_normals, exact.avoidance_arrays for the step rows) equal the numpy
+    formulas they replaced, bit for bit, along a shielded chase episode."""
+    from safety_filters.reach.chance import gaussian_tail
+    from safety_filters.shields import exact
+
+    env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0"))
+    sh = env.shield
+    env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        t, x, plan = sh.t, sh.x, sh.plan
+        data = sh.data(t)
+        n, K, m = data.n, data.N, sh.m
+        means, covs = sh._predictions(t)
+        pr, Sr = sh._robot(t, x, plan.U)
+        normals = plan.normals
+        # _best_normals: the given normals or the ones re-linearised about U, per row
+        diff = pr[:, None, :] - means
+        nrm = np.linalg.norm(diff, axis=2, keepdims=True)
+        n_new = np.where(nrm > 1e-12, diff / np.maximum(nrm, 1e-300), np.array([1.0, 0.0]))
+        S = covs + Sr[:, None]
+        p, mgs, sgs = [], [], []
+        for nv in (normals, n_new):
+            n0, n1 = nv[..., 0], nv[..., 1]
+            mg = n0 * diff[..., 0] + n1 * diff[..., 1] - sh.sep[None, :]
+            sg = np.sqrt(np.maximum(n0 * n0 * S[..., 0, 0] + 2.0 * n0 * n1 * S[..., 0, 1] + n1 * n1 * S[..., 1, 1], 0.0))
+            p.append(gaussian_tail(mg.ravel(), sg.ravel()).reshape(mg.shape))
+            mgs.append(mg)
+            sgs.append(sg)
+        J = sh.J
+        kn, kmg, ksg = np.empty((K, J, 2)), np.empty((2, K, J)), np.empty((2, K, J))
+        exact.avoidance_rows(np.ascontiguousarray(pr), means, covs, Sr, np.ascontiguousarray(normals), sh.sep,
+                             kn, kmg, ksg)
+        assert np.array_equal(kn, n_new) and np.array_equal(kmg, np.stack(mgs)) and np.array_equal(ksg, np.stack(sgs))
+        better = p[1] < p[0]
+        best, risk = sh._best_normals(t, x, plan.U, normals, with_risk=True)
+        assert np.array_equal(best, np.where(better[..., None], n_new, normals))
+        assert risk == float(np.sum(np.where(better, p[1], p[0])))
+        # _avoidance_arrays: the avoidance rows as step rows
+        A, X, r, sig = sh._avoidance_arrays(t, normals)
+        Hpos = data.H.reshape(K, n, m * K)[:, :2, :]
+        Epos = (data.E @ data.mu_W).reshape(K, n)[:, :2]
+        assert np.array_equal(A, -np.einsum("kjd,kdc->kjc", normals, Hpos).reshape(K * sh.J, m * K))
+        assert np.array_equal(X, -np.einsum("kjd,kdc->kjc", normals, data.Abar.reshape(K, n, n)[:, :2, :])
+                              .reshape(K * sh.J, n))
+        assert np.array_equal(r, (-sh.sep[None, :] - np.einsum("kjd,kjd->kj", normals, means)
+                                  + np.einsum("kjd,kd->kj", normals, Epos)).ravel())
+        assert np.array_equal(sig, np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, S, normals), 0.0)).ravel())
+        env.step(chase_obstacle_policy(env, rng))
