@@ -247,12 +247,7 @@ class ObstacleShield(Shield):
         cached = self._obs_rows
         if cached is not None and cached[0] == key and cached[1] is plan.normals:
             return cached[2]
-        data = self.data(t)
-        At, Xt, rt, st = self._tube_arrays(t)
-        Ao, Xo, ro, so = self._avoidance_arrays(t, plan.normals)
-        rows = StepRows.from_arrays(np.vstack([At, Ao]), np.vstack([Xt, Xo]), np.concatenate([rt, ro]),
-                                    np.concatenate([st, so]), data.input_lower, data.input_upper, self.m,
-                                    window=self.window)
+        rows = self._tube_rows(t).stacked(*self._avoidance_arrays(t, plan.normals))
         self._obs_rows = (key, plan.normals, rows)
         return rows
 
@@ -262,9 +257,9 @@ class ObstacleShield(Shield):
 
         def build():
             At, Xt, rt, st = self._tube_arrays(t)
-            return StepRows.from_arrays(At, Xt, rt, st, data.input_lower, data.input_upper, self.m)
+            return StepRows.from_arrays(At, Xt, rt, st, data.input_lower, data.input_upper, self.m, window=self.window)
 
-        return data.memo(("shield-obstacle-tube-rows",), build)
+        return data.memo(("shield-obstacle-tube-rows", self.window), build)
 
     def risk(self, t, x, plan):
         """R_t of (U, normals): the compiled rows' risk when the step's rows are those of the

@@ -139,19 +139,50 @@ class StepRows:
         self.A_rest = np.array(self.A[:, k:], order="C")
         self.lo_w, self.hi_w = np.array(self.lo[:k]), np.array(self.hi[:k])
         self._zeros = np.zeros(L)
-        # the largest a_iᵀ d_w over the window's box (interval arithmetic; +inf where a row has
-        # weight on an unbounded entry): a row whose margin stays large over the whole box
-        # cannot matter to the window's problem (screened out of it, never out of a risk)
-        with np.errstate(invalid="ignore"):
-            gain = np.where(self.A_w > 0, self.A_w * self.hi_w, 0.0) + np.where(self.A_w < 0, self.A_w * self.lo_w, 0.0)
-        self._gain = np.where(np.isnan(gain), np.inf, gain).sum(axis=1)
-        self._pos = self.sigma > 0
-        # the step problems' candidates keep deterministic rows DETERMINISTIC_MARGIN · (1 + |r_i|)
-        # inside, as the LPs do (hard_row_rhs): at margin 0 the env's own arithmetic violates them
-        self.det_margin = np.where(self._pos, 0.0, DETERMINISTIC_MARGIN * (1.0 + np.abs(self.rhs)))
+        self._gain, self._pos, self.det_margin = self._row_parts(self.A_w, self.sigma, self.rhs)
         self._packed = None  # (P, D) of packed(), built on first use
         # (kept writable: the compiled kernels see one array type — a read-only flag is another
         # numba specialisation — and nothing outside this object holds them)
+
+    def _row_parts(self, A_w, sigma, rhs):
+        """(gain, random, dm) per row: the largest a_iᵀ d_w over the window's box (interval
+        arithmetic; +inf where a row has weight on an unbounded entry — a row whose margin stays
+        large over the whole box cannot matter to the window's problem: screened out of it, never
+        out of a risk), whether the row is random (σ > 0), and the margin the step problems'
+        candidates keep on deterministic rows, DETERMINISTIC_MARGIN · (1 + |r_i|), as the LPs do
+        (hard_row_rhs: at margin 0 the env's own arithmetic violates them). Row by row."""
+        with np.errstate(invalid="ignore"):
+            gain = np.where(A_w > 0, A_w * self.hi_w, 0.0) + np.where(A_w < 0, A_w * self.lo_w, 0.0)
+        pos = sigma > 0
+        return (np.where(np.isnan(gain), np.inf, gain).sum(axis=1), pos,
+                np.where(pos, 0.0, DETERMINISTIC_MARGIN * (1.0 + np.abs(rhs))))
+
+    def stacked(self, A, X, rhs, sigma) -> "StepRows":
+        """These rows followed by the dense rows (A, X, rhs, σ) (tolerance 0) with the same box,
+        window and risk model — what :meth:`from_arrays` of the stacked arrays gives, with these
+        rows' own per-row arrays reused instead of recomputed (the obstacle shield: its tube rows
+        once per time, the avoidance rows of each step's normals)."""
+        A = np.ascontiguousarray(A, dtype=float)
+        X = np.ascontiguousarray(X, dtype=float)
+        rhs, sigma = np.asarray(rhs, dtype=float).reshape(-1), np.asarray(sigma, dtype=float).reshape(-1)
+        L = A.shape[0]
+        if A.ndim != 2 or A.shape[1] != self.n_d or X.shape != (L, self.X.shape[1]) or rhs.size != L or sigma.size != L:
+            raise ValueError(f"stacked: expected A ({L}, {self.n_d}), X ({L}, {self.X.shape[1]}) and {L} right-hand "
+                             f"sides and σ's, got {A.shape}, {X.shape}, {rhs.shape}, {sigma.shape}")
+        new = object.__new__(StepRows)
+        k = self.window
+        new.risk_model, new.model, new.m, new.n_d, new.window = self.risk_model, self.model, self.m, self.n_d, k
+        new.A, new.X = np.vstack([self.A, A]), np.vstack([self.X, X])
+        new.rhs, new.sigma = np.concatenate([self.rhs, rhs]), np.concatenate([self.sigma, sigma])
+        new.tol = np.concatenate([self.tol, np.zeros(L)])
+        new.lo, new.hi, new.lo_w, new.hi_w = self.lo, self.hi, self.lo_w, self.hi_w  # (never written)
+        new.A_w, new.A_rest = np.vstack([self.A_w, A[:, :k]]), np.vstack([self.A_rest, A[:, k:]])
+        new._zeros = np.zeros(new.rhs.size)
+        gain, pos, dm = self._row_parts(A[:, :k], sigma, rhs)
+        new._gain, new._pos = np.concatenate([self._gain, gain]), np.concatenate([self._pos, pos])
+        new.det_margin = np.concatenate([self.det_margin, dm])
+        new._packed = None
+        return new
 
     # ------------------------------------------------------------------ construction
     @classmethod
