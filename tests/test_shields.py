@@ -1081,3 +1081,27 @@ def test_obstacle_kernels_are_numpys_formulas_bit_for_bit():
                                   + np.einsum("kjd,kd->kj", normals, Epos)).ravel())
         assert np.array_equal(sig, np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, S, normals), 0.0)).ravel())
         env.step(chase_obstacle_policy(env, rng))
+
+
+def test_stacked_step_rows_are_the_rows_from_the_stacked_arrays():
+    """StepRows.stacked (the obstacle shield's tube rows + a step's avoidance rows, the tube
+    part's per-row arrays reused) holds the arrays from_arrays builds from the stacked arrays,
+    bit for bit, and refuses rows of the wrong width."""
+    from safety_filters.shields.step_rows import StepRows
+
+    env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0"))
+    sh = env.shield
+    env.reset(seed=1)
+    t, data = sh.t, sh.data(sh.t)
+    At, Xt, rt, st = sh._tube_arrays(t)
+    Ao, Xo, ro, so = sh._avoidance_arrays(t, sh.plan.normals)
+    ref = StepRows.from_arrays(np.vstack([At, Ao]), np.vstack([Xt, Xo]), np.concatenate([rt, ro]),
+                               np.concatenate([st, so]), data.input_lower, data.input_upper, sh.m, window=sh.window)
+    new = sh._tube_rows(t).stacked(Ao, Xo, ro, so)
+    assert ref.window == new.window < ref.n_d and (ref.m, ref.n_d) == (new.m, new.n_d)
+    for name in ("A", "X", "rhs", "sigma", "tol", "lo", "hi", "A_w", "A_rest", "lo_w", "hi_w", "_gain", "_pos",
+                 "det_margin"):
+        assert np.array_equal(getattr(ref, name), getattr(new, name)), name
+    assert np.isinf(new._gain).sum() == np.isinf(ref._gain).sum()
+    with pytest.raises(ValueError, match="stacked"):
+        sh._tube_rows(t).stacked(Ao[:, 1:], Xo, ro, so)
