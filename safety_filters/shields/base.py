@@ -607,14 +607,20 @@ class Shield:
         if not all(map(math.isfinite, ul)):
             raise RuntimeError(f"shield: internal error, executed input {ul}")  # pragma: no cover
         u = np.array(ul)  # u_t (clipped: the plan that is verified is the plan that is executed)
+        # an intervention: the shield changed the (box-clipped) proposal
+        intervened = max(abs(a - b) for a, b in zip(ul, up)) > self.match_tol
+        return self._taken(chosen, risk, u, b_eff, intervened, u_prop_raw, status, str(code), t_start)
+
+    def _taken(self, chosen, risk, u, budget, intervened, u_prop_raw, status, solver, t_start):
+        """(u_t, the step's ``info`` entries) once the plan is chosen — the one place both of
+        :meth:`filter`'s paths record the choice (for :meth:`observe`) and report it."""
         self.chosen, self.chosen_risk, self.last_u = chosen, risk, u
-        self.step_budget = b_eff
+        self.step_budget = budget
         return u, {
-            "shield/step_budget": b_eff, "shield/plan_risk": risk, "shield/slack": b_eff - risk,
-            # an intervention: the shield changed the (box-clipped) proposal
-            "shield/intervened": max(abs(a - b) for a, b in zip(ul, up)) > self.match_tol,
+            "shield/step_budget": budget, "shield/plan_risk": risk, "shield/slack": budget - risk,
+            "shield/intervened": intervened,
             "shield/proposed_action": u_prop_raw, "shield/executed_action": u.copy(),
-            "shield/status": status, "shield/solver": str(code),
+            "shield/status": status, "shield/solver": solver,
             "shield/solve_ms": 1e3 * (time.perf_counter() - t_start), "shield/certified": self.certified,
             "shield/reset_certificate": max(0.0, 1.0 - self.reset_risk),
         }
@@ -633,17 +639,8 @@ class Shield:
             chosen = fb.with_free(out[m:-1], owned=True)
             status, solver = ShieldStatus.ACCEPTED, "exact"
             u = out[:m].copy()
-        b = self.budget
-        self.chosen, self.chosen_risk, self.last_u = chosen, risk, u
-        self.step_budget = b
-        return u, {
-            "shield/step_budget": b, "shield/plan_risk": risk, "shield/slack": b - risk,
-            "shield/intervened": False,  # the box-clipped proposal is what is executed (within match_tol)
-            "shield/proposed_action": u_rl.astype(np.float64), "shield/executed_action": u.copy(),
-            "shield/status": status, "shield/solver": solver,
-            "shield/solve_ms": 1e3 * (time.perf_counter() - t_start), "shield/certified": self.certified,
-            "shield/reset_certificate": max(0.0, 1.0 - self.reset_risk),
-        }
+        # not an intervention: the box-clipped proposal is what is executed (within match_tol)
+        return self._taken(chosen, risk, u, self.budget, False, u_rl.astype(np.float64), status, solver, t_start)
 
     def _fallback(self):
         """(fallback plan, step budget, its risk, exhausted, its first input as a list).

@@ -299,9 +299,9 @@ class ObstacleShield(Shield):
         data = self.data(t)
         n, K, m = data.n, data.N, self.m
         means, covs = self._predictions(t)
-        _, Sr = self._robot(t, x, np.zeros(m * K))
+        Sr = self._robot_cov(t)
         Hpos = data.H.reshape(K, n, m * K)[:, :2, :]  # (K, 2, mK)
-        bpos = (data.Abar @ x + data.E @ data.mu_W).reshape(K, n)[:, :2]
+        bpos = (data.Abar @ x + self._e_mu_w(t)).reshape(K, n)[:, :2]
         # row (k, j): −nᵀ H_pos(k) U + σ z ≤ −r_j − nᵀ μ_j(k) + nᵀ base_pos(k)
         G_obs = -np.einsum("kjd,kdc->kjc", normals, Hpos).reshape(K * self.J, m * K)
         rhs_obs = (-self.sep[None, :] - np.einsum("kjd,kjd->kj", normals, means)

@@ -103,7 +103,7 @@ class StepRows:
     """
 
     __slots__ = ("A", "X", "rhs", "sigma", "tol", "lo", "hi", "m", "n_d", "window", "A_w", "A_rest", "lo_w",
-                 "hi_w", "_zeros", "_gain", "_pos", "model", "risk_model", "det_margin", "_packed")
+                 "hi_w", "_gain", "_pos", "model", "risk_model", "det_margin", "_packed")
 
     def __init__(self, rows: ChanceRows, x_coeffs, d_lower, d_upper, m: int, row_tol=None,
                  window: Optional[int] = None, risk_model=None):
@@ -138,7 +138,6 @@ class StepRows:
         self.A_w = np.array(self.A[:, :k], order="C")
         self.A_rest = np.array(self.A[:, k:], order="C")
         self.lo_w, self.hi_w = np.array(self.lo[:k]), np.array(self.hi[:k])
-        self._zeros = np.zeros(L)
         self._gain, self._pos, self.det_margin = self._row_parts(self.A_w, self.sigma, self.rhs)
         self._packed = None  # (P, D) of packed(), built on first use
         # (kept writable: the compiled kernels see one array type — a read-only flag is another
@@ -177,7 +176,6 @@ class StepRows:
         new.tol = np.concatenate([self.tol, np.zeros(L)])
         new.lo, new.hi, new.lo_w, new.hi_w = self.lo, self.hi, self.lo_w, self.hi_w  # (never written)
         new.A_w, new.A_rest = np.vstack([self.A_w, A[:, :k]]), np.vstack([self.A_rest, A[:, k:]])
-        new._zeros = np.zeros(new.rhs.size)
         gain, pos, dm = self._row_parts(A[:, :k], sigma, rhs)
         new._gain, new._pos = np.concatenate([self._gain, gain]), np.concatenate([self._pos, pos])
         new.det_margin = np.concatenate([self.det_margin, dm])
