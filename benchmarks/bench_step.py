@@ -28,7 +28,11 @@ Cases (issue [M] targets in brackets): CWH with uniformly random proposals [≤ 
 with the near-plan agent — the certified plan computed once at reset from x0
 (``sreach_point(problem, x0, "chance-open")``) plus Gaussian noise of 2 % of the input box's
 half-width, proposed open loop [≤ 5 % of steps overridden; accepted steps ≤ 2× bare], and
-with 10 % noise [≤ 20 %], CWH with a follower of the shield's own current plan (+ 2 %
+with 10 % noise [≤ 20 %], the same with the plan the shield itself certified at the reset
+(``shield.plan`` right after ``reset``: the default shield's reset plan is the exact max-safety
+plan, another point of CWH's flat valley of least risk than the LP's, and an open-loop agent is
+overridden least when the shield's fallback is its own plan — module docstring of
+:mod:`safety_filters.shields.chance_open`), CWH with a follower of the shield's own current plan (+ 2 %
 noise: the accept path without a solve) [accepted steps ≤ 2× bare], Dubins N = 50 with random
 proposals (default affine shield) [≤ 20×], the obstacle scene with the agent that chases the
 nearest obstacle [≤ 1.5 ms per shielded step].
@@ -52,6 +56,8 @@ CASES = {
     "cwh-random": ("sreach_gym/CwhRendezvous-v0", {}, "random", 300),
     "cwh-near-plan-2%": ("sreach_gym/CwhRendezvous-v0", {}, "near-plan:0.02", 300),
     "cwh-near-plan-10%": ("sreach_gym/CwhRendezvous-v0", {}, "near-plan:0.10", 300),
+    "cwh-shield-plan-2%": ("sreach_gym/CwhRendezvous-v0", {}, "shield-plan:0.02", 300),
+    "cwh-shield-plan-10%": ("sreach_gym/CwhRendezvous-v0", {}, "shield-plan:0.10", 300),
     "cwh-plan-follower-2%": ("sreach_gym/CwhRendezvous-v0", {}, "follower:0.02", 300),
     "dubins50-random": ("sreach_gym/DubinsTube-v0", {}, "random", 12),
     "obstacles-chase": ("sreach_gym/StochasticObstacles-v0", {}, "chase", 4),
@@ -92,7 +98,21 @@ def _measure(case: str, episodes: int, seed: int, profile: bool, explain: bool =
                 plan, t = 0.5 * (lo + hi), 0
         return plan[t * m:(t + 1) * m] + rng.normal(0.0, noise * 0.5 * (hi - lo))
 
+    own = {}  # the bare env's copy of the default shield (its reset plans)
+
+    def inputs(plan):  # an open-loop plan's input sequence (older code: .U)
+        return np.array(plan.free if hasattr(plan, "free") else plan.U, dtype=float)
+
     def reset_plan(env):
+        if policy.startswith("shield-plan"):  # the plan the shield certified at this reset
+            try:
+                return inputs(env.get_wrapper_attr("shield").plan)
+            except AttributeError:  # the bare env: the same plan as the shield's default reset
+                from safety_filters.shields import ChanceOpenShield
+
+                sh = own.setdefault(id(env), ChanceOpenShield(env.unwrapped.problem))
+                sh.reset(env.unwrapped.state)
+                return inputs(sh.plan)
         if not policy.startswith("near-plan"):
             return None
         base = env.unwrapped

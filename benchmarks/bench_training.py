@@ -16,6 +16,9 @@ versions and configurations alternate within each repeat. The table shows the me
 over the repeats, the median over repeats of the ratio to the unshielded run of the same
 repeat and version, and that ratio's range over the repeats. Target (issue [M]): shielded /
 unshielded ≥ 0.75 with PPO — ``ok`` when every repeat clears it, ``~`` when only the median does.
+``--paired``: each shielded run goes at the same time as an unshielded one, each pinned to its own
+CPU (swapped every pair), and each ratio is taken within its pair: on a VM whose speed drifts by
+±25 % between runs, the ratio that drift moves least (the two CPUs may still share a memory bus).
 
 ``--profile`` runs one more shielded PPO training under ``cProfile`` (this checkout) and splits
 its time into the shield's step, the shield's reset, PPO's gradient updates, the policy's
@@ -33,6 +36,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Optional
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "sreach_gym/CwhRendezvous-v0"
@@ -66,35 +70,61 @@ def _measure(algo: str, config: str, timesteps: int) -> float:
     return _run(algo, CONFIGS[config], timesteps)
 
 
-def _run_in(root: Path, algo: str, config: str, timesteps: int) -> float:
+def _start(root: Path, algo: str, config: str, timesteps: int, cpu: Optional[int] = None) -> subprocess.Popen:
+    """One measurement in a subprocess with ``PYTHONPATH`` = root (pinned to ``cpu`` when given)."""
     code = ("import json, sys; sys.path.insert(0, %r); sys.path.insert(0, %r); import bench_training; "
             "print('@@' + json.dumps(bench_training._measure(%r, %r, %d)))"
             % (str(root), str(ROOT / "benchmarks"), algo, config, timesteps))
     env = dict(os.environ, PYTHONPATH=str(root), MPLBACKEND="Agg", OMP_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True)
-    line = [ln for ln in out.stdout.splitlines() if ln.startswith("@@")]
+    pin = None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
+    return subprocess.Popen([sys.executable, "-c", code], cwd=root, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=pin)
+
+
+def _collect(proc: subprocess.Popen, what: str) -> float:
+    out, err = proc.communicate()
+    line = [ln for ln in out.splitlines() if ln.startswith("@@")]
     if not line:
-        raise RuntimeError(f"{algo} {config} in {root} failed:\n{out.stderr[-2000:]}")
+        raise RuntimeError(f"{what} failed:\n{err[-2000:]}")
     return json.loads(line[-1][2:])
 
 
-def throughput(algos, timesteps: dict, repeats: int, baseline) -> None:
+def _run_in(root: Path, algo: str, config: str, timesteps: int) -> float:
+    return _collect(_start(root, algo, config, timesteps), f"{algo} {config} in {root}")
+
+
+def throughput(algos, timesteps: dict, repeats: int, baseline, paired: bool = False) -> None:
     from tqdm import tqdm
 
     versions = [("new", ROOT)] + ([("old", baseline.resolve())] if baseline else [])
     rates = {}
-    jobs = [(rep, algo, name, root, cfg) for rep in range(repeats) for algo in algos for name, root in versions
-            for cfg in CONFIGS]
-    for rep, algo, name, root, cfg in tqdm(jobs, desc="bench_training"):
-        rates.setdefault((algo, name, cfg), []).append(_run_in(root, algo, cfg, timesteps[algo]))
-    print(f"\nTraining throughput on {ENV} ({repeats} repeat(s); steps per run: "
+    if paired:  # each shielded run at the same time as an unshielded one, on CPUs of their own
+        cpus = sorted(os.sched_getaffinity(0))[:2]
+        shielded = [cfg for cfg in CONFIGS if cfg != "unshielded"]
+        jobs = [(rep, algo, name, root, cfg) for rep in range(repeats) for algo in algos
+                for name, root in versions for cfg in shielded]
+        for i, (rep, algo, name, root, cfg) in enumerate(tqdm(jobs, desc="bench_training (paired)")):
+            procs = [(c, _start(root, algo, c, timesteps[algo], cpu=cpus[(k + i) % 2]))
+                     for k, c in enumerate(("unshielded", cfg))]
+            got = {c: _collect(p, f"{algo} {c} in {root}") for c, p in procs}
+            # the unshielded column of a paired table: one entry per pair (its partner's reference)
+            rates.setdefault((algo, name, "unshielded"), []).append(got["unshielded"])
+            rates.setdefault((algo, name, cfg), []).append(got[cfg])
+            rates.setdefault((algo, name, cfg, "ref"), []).append(got["unshielded"])
+    else:
+        jobs = [(rep, algo, name, root, cfg) for rep in range(repeats) for algo in algos for name, root in versions
+                for cfg in CONFIGS]
+        for rep, algo, name, root, cfg in tqdm(jobs, desc="bench_training"):
+            rates.setdefault((algo, name, cfg), []).append(_run_in(root, algo, cfg, timesteps[algo]))
+    print(f"\nTraining throughput on {ENV} ({repeats} repeat(s){', paired' if paired else ''}; steps per run: "
           + ", ".join(f"{a} {timesteps[a]}" for a in algos) + ")")
     print(f"{'algo':5s} {'code':4s} {'configuration':28s} {'steps/s':>9s} {'ratio':>7s} {'range':>11s} {'target':>7s}")
     for algo in algos:
         for name, _ in versions:
-            base = rates[(algo, name, "unshielded")]
             for cfg in CONFIGS:
                 r = rates[(algo, name, cfg)]
+                # the reference of each run: its partner (paired), else the same repeat's unshielded run
+                base = rates.get((algo, name, cfg, "ref"), rates[(algo, name, "unshielded")])
                 ratios = [x / b for x, b in zip(r, base)]
                 ratio = statistics.median(ratios)
                 # the repeats' spread: on a shared VM one run moves by ±20 %, so a target is met only
@@ -150,8 +180,15 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2, help="repeats of every run (default 2)")
     ap.add_argument("--baseline", type=Path, help="a checkout of older code (e.g. a git worktree) to compare with")
     ap.add_argument("--profile", action="store_true", help="also profile one shielded PPO run")
+    ap.add_argument("--paired", action="store_true",
+                    help="run each shielded training at the same time as an unshielded one, each pinned to its own "
+                         "CPU (swapped every pair), and take each ratio within its pair — the machine's drift then "
+                         "moves both alike (Linux, 2+ CPUs)")
     args = ap.parse_args()
-    throughput(args.algos, {"ppo": args.timesteps, "sac": args.sac_timesteps}, args.repeats, args.baseline)
+    if args.paired and not (hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) >= 2):
+        raise SystemExit("--paired needs Linux and at least 2 CPUs")
+    throughput(args.algos, {"ppo": args.timesteps, "sac": args.sac_timesteps}, args.repeats, args.baseline,
+               args.paired)
     if args.profile:
         profile(args.timesteps)
 

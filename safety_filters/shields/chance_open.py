@@ -69,7 +69,16 @@ class ChanceOpenShield(Shield):
         ``pwa_accuracy`` — the plan ``sreach_point(problem, x0, "chance-open")`` returns, ~2 ms —
         for agents that follow that certified plan: their proposals then pass as the plan's
         own remainder (measured on CWH with the plan plus 2 % noise: overridden on 4.3 % of
-        steps instead of 7.5 %; with 10 % noise 33 % either way).
+        steps instead of 7.5 %; with 10 % noise 33 % either way). Why the plan matters although
+        CWH's least risk is the same (0.1341) along a whole valley of plans: the budget's
+        random part is the *fallback's* conditional risk R_t(φ_t; x_t), and an open-loop agent
+        is overridden where its own plan's conditional risk at the realised x_t exceeds it by
+        more than the carried slack — least often when φ_t is the agent's own plan. (Choosing,
+        at every accepted step, the least-risk remainder instead of the fallback's — the most
+        slack carried — does not help: measured 7.9 % instead of 7.5 %.) An agent that follows
+        the plan the default shield certified at its reset (``shield.plan.free`` right after
+        ``reset``, the exact max-safety plan) is overridden on 4.7 % of steps at 2 % noise and
+        28 % at 10 % (``benchmarks/bench_step.py``, cases ``cwh-shield-plan-*``).
     measurement : MeasurementModel, optional
         Certify from noisy measurements y = C x + v (:mod:`sreach_gym.models.measurement`): the
         shield keeps the Kalman belief N(x̂_t, P_t) and certifies its plans from it (the *belief
