@@ -195,13 +195,10 @@ class ObstacleShield(Shield):
         return data.memo("robot-position-cov", position_cov)
 
     def _rows(self, t, x, U, normals):
-        """margin (K, J), σ (K, J) of the avoidance rows of plan (U, normals) from x at t."""
-        means, covs = self._predictions(t)
-        pr, Sr = self._robot(t, x, U)
-        margin = np.einsum("kjd,kjd->kj", normals, pr[:, None, :] - means) - self.sep[None, :]
-        S = covs + Sr[:, None]
-        sig = np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, S, normals), 0.0))
-        return margin, sig
+        """margin (L,), σ (L,) of the avoidance rows of plan (U, normals) from x at t (the step
+        path's arrays, :meth:`_avoidance_arrays`: margin = r − X x − A U)."""
+        A, X, r, sig = self._avoidance_arrays(t, normals)
+        return r - X @ x - A @ U, sig
 
     def _normals_about(self, t, x, U):
         means, _ = self._predictions(t)
@@ -275,11 +272,11 @@ class ObstacleShield(Shield):
         if hit is not None and hit[0] is plan.normals and hit[1] is plan.U and hit[2] == t:
             return tube + hit[3]
         margin, sig = self._rows(t, x, plan.U, plan.normals)
-        return tube + float(np.sum(gaussian_tail(margin.ravel(), sig.ravel())))
+        return tube + float(np.sum(gaussian_tail(margin, sig)))
 
     def risk_blocks(self, t, x, plan):
         margin, sig = self._rows(t, x, plan.U, plan.normals)
-        return super().risk_blocks(t, x, plan) + [(margin.ravel(), sig.ravel(), 0.0)]
+        return super().risk_blocks(t, x, plan) + [(margin, sig, 0.0)]
 
     def trivial_plan(self, t, x):
         U = np.tile(np.clip(np.zeros(self.m), self.u_lo, self.u_hi), self.N - t)
@@ -297,24 +294,18 @@ class ObstacleShield(Shield):
 
     def _build_lp(self, t, x, normals) -> StepLP:
         data = self.data(t)
-        n, K, m = data.n, data.N, self.m
-        means, covs = self._predictions(t)
-        Sr = self._robot_cov(t)
-        Hpos = data.H.reshape(K, n, m * K)[:, :2, :]  # (K, 2, mK)
-        bpos = (data.Abar @ x + self._e_mu_w(t)).reshape(K, n)[:, :2]
-        # row (k, j): −nᵀ H_pos(k) U + σ z ≤ −r_j − nᵀ μ_j(k) + nᵀ base_pos(k)
-        G_obs = -np.einsum("kjd,kdc->kjc", normals, Hpos).reshape(K * self.J, m * K)
-        rhs_obs = (-self.sep[None, :] - np.einsum("kjd,kjd->kj", normals, means)
-                   + np.einsum("kjd,kd->kj", normals, bpos)).ravel()
-        sig_obs = np.sqrt(np.maximum(np.einsum("kjd,kjde,kje->kj", normals, covs + Sr[:, None], normals), 0.0))
+        K = data.N
+        # the avoidance rows of the step path (one formulation, _avoidance_arrays), at x_t:
+        # row (k, j): −nᵀ H_pos(k) U + σ z ≤ r − X x_t = −r_j − nᵀ μ_j(k) + nᵀ (Ā x_t + E μ_W)_pos(k)
+        G_obs, X_obs, r_obs, sig_obs = self._avoidance_arrays(t, normals)
         pwa = pwa_quantile(self.step_pwa_accuracy, max(data.L + K * self.J, 1), 0.5)
         # x_t is fixed for this LP: its tube rows carry G Ā x_t in the right-hand side, and the
         # rows that hold for every input in the box (interval arithmetic) are left out — sound,
         # since every plan is verified on all rows by its exact risk
         tube = ChanceRows.open_loop(data).with_offset(data.GA @ x)
         tube = tube.subset(np.flatnonzero(tube.screen(pwa, data.input_lower, data.input_upper)))
-        rows = ChanceRows.stack(tube, ChanceRows.make(sp.csr_matrix(G_obs), rhs_obs, sig_obs.ravel()))
-        return StepLP(rows, pwa, data.input_lower, data.input_upper, m, self.norm, self.weights)
+        rows = ChanceRows.stack(tube, ChanceRows.make(sp.csr_matrix(G_obs), r_obs - X_obs @ x, sig_obs))
+        return StepLP(rows, pwa, data.input_lower, data.input_upper, self.m, self.norm, self.weights)
 
     @staticmethod
     def _offset(t, x):
