@@ -123,7 +123,8 @@ class ShieldWrapper(gym.Wrapper):
         default 1e-3 and 13 as in §3.7.3). Rendering only: never on the step path.
     **shield_kwargs
         Passed to the shield class (``pwa_accuracy``, ``step_pwa_accuracy``, ``match_tol``,
-        ``reset_budget``; chance-affine: ``max_input_viol_prob``, ...).
+        ``override`` — what an override spends, default ``"keep-slack"``; chance-affine:
+        ``max_input_viol_prob``, ...).
     """
 
     #: the base env, kept at construction (class defaults: a wrapper unpickled from before they

@@ -290,9 +290,11 @@ def test_exact_projection_is_optimal_in_its_weighted_norm():
     find an admissible input closer in that norm (to 1e-6 of the box), and the weights change
     the answer."""
     weights = ([1.0, 1.0], [1.0, 4.0], [4.0, 1.0])
-    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), weights=weights[0])
+    # override="closest": every override is the closest admissible input (keep-slack's second
+    # projection, to the fallback's risk, has its own tests below)
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), weights=weights[0], override="closest")
     P = env.unwrapped.problem
-    others = [ChanceOpenShield(P, 0.8, weights=w) for w in weights[1:]]
+    others = [ChanceOpenShield(P, 0.8, weights=w, override="closest") for w in weights[1:]]
     sh = env.shield
     rng = np.random.default_rng(3)
     differ, checked = 0, 0
@@ -768,11 +770,12 @@ def test_exact_step_solver_agrees_with_highs(env_id, kw, method):
     set is the exact one, the LP's a PWA-conservative part of it; 1e-6 of the box); and where
     both accept, the exact remainder's risk is no larger (it minimises the exact risk, the LP
     its PWA bound) up to the tie-break's 1e-6 of the budget. (Budgets below MIN_BUDGET, where
-    both paths only search a segment from the fallback, are not compared.)"""
+    both paths only search a segment from the fallback, are not compared; both shields take
+    ``override="closest"``, the projection itself.)"""
     extra = _FAST_CCP if method == "chance-affine" else {}
-    env = ShieldWrapper(gym.make(env_id, **kw), alpha=0.8, method=method, **extra)
+    env = ShieldWrapper(gym.make(env_id, **kw), alpha=0.8, method=method, override="closest", **extra)
     ex = env.shield
-    lp = type(ex).from_env(env, alpha=0.8, step_solver="lp", **extra)
+    lp = type(ex).from_env(env, alpha=0.8, step_solver="lp", override="closest", **extra)
     scale = float(np.sum((ex.u_hi - ex.u_lo) ** 2))
     n_lp_acc = 0
     for state, a in _captured_steps(env, random_policy, 25, seed=1)[:150]:
@@ -799,9 +802,10 @@ def test_obstacle_exact_step_agrees_with_highs():
     """The obstacle shield (deterministic tube rows as the interior-point method's linear
     constraints, avoidance rows random): exact and LP steps on the same states and obstacles
     are both verified and the exact input is never farther from the proposal."""
-    env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0", horizon=12, max_episode_steps=12), alpha=0.8)
+    env = ShieldWrapper(gym.make("sreach_gym/StochasticObstacles-v0", horizon=12, max_episode_steps=12), alpha=0.8,
+                        override="closest")
     ex = env.shield
-    lp = type(ex).from_env(env, alpha=0.8, step_solver="lp")
+    lp = type(ex).from_env(env, alpha=0.8, step_solver="lp", override="closest")
     rng = np.random.default_rng(2)
     scale = float(np.sum((ex.u_hi - ex.u_lo) ** 2))
     checked = 0
@@ -823,6 +827,96 @@ def test_obstacle_exact_step_agrees_with_highs():
             checked += 1
             done = term or trunc
     assert checked > 20
+
+
+# ----------------------------------------------------------------------------- what an override spends
+_OVERRIDE_CASES = [
+    ("sreach_gym/CwhRendezvous-v0", {}, "chance-open", {}),
+    ("sreach_gym/DubinsTube-v0", {"horizon": 8, "max_episode_steps": 8}, "chance-affine", _FAST_CCP),
+    ("sreach_gym/StochasticObstacles-v0", {"horizon": 30, "max_episode_steps": 30}, "chance-open", {}),  # (chase: overridden from ~t = 15)
+]
+
+
+@pytest.mark.parametrize("env_id,kw,method,extra", _OVERRIDE_CASES, ids=["cwh-open", "dubins8-affine", "obstacles"])
+def test_keep_slack_overrides_what_closest_overrides_and_spends_no_slack(env_id, kw, method, extra):
+    """override="keep-slack" (the default) on the same states, budgets and proposals as
+    override="closest": a proposal closest admits passes unchanged (the same first solve; the
+    second, at the fallback's risk, may even admit one the first's inexact projection did
+    not), an override before the last step executes a plan no riskier than the fallback (the
+    slack b_t − R_t(φ_t) is carried whole) and never farther from the proposal than the
+    fallback's own input; the last step's overrides are the closest admissible input."""
+    env = ShieldWrapper(gym.make(env_id, **kw), alpha=0.8, method=method, override="closest", **extra)
+    close = env.shield
+    keep = type(close).from_env(env, alpha=0.8, **extra)
+    assert keep.override == "keep-slack"
+    policy = chase_obstacle_policy if "Obstacles" in env_id else random_policy
+    scale = float(np.sum((close.u_hi - close.u_lo) ** 2))
+    rng = np.random.default_rng(5)
+    overrides = kept = 0
+    for ep in range(4 if "Obstacles" in env_id else 25):
+        env.reset(seed=ep)
+        done = False
+        while not done:
+            a = policy(env, rng)
+            if hasattr(keep, "set_obstacles"):
+                keep.set_obstacles(env.unwrapped.obstacle_states)
+            for k in ("t", "x", "plan", "budget", "fb_risk", "reset_risk", "certified"):
+                setattr(keep, k, getattr(close, k))
+            t, fb_risk, b = close.t, close.fb_risk, close.budget
+            r, u_fb = np.clip(a, close.u_lo, close.u_hi), np.asarray(close.plan.first_input(), float)
+            u_k, i_k = keep.filter(a)
+            _, _, term, trunc, i_c = env.step(a)
+            u_c = i_c["shield/executed_action"]
+            assert i_k["shield/plan_risk"] <= i_k["shield/step_budget"] == i_c["shield/step_budget"]
+            if not i_c["shield/intervened"]:  # the same first solve: an admissible proposal passes either way
+                assert not i_k["shield/intervened"], (i_k["shield/status"], i_c["shield/status"])
+            if i_k["shield/intervened"] and b > MIN_BUDGET:
+                overrides += 1
+                assert float(np.sum((u_k - r) ** 2)) <= float(np.sum((u_fb - r) ** 2)) + 1e-12 * scale
+                if t < close.N - 1:
+                    assert i_k["shield/plan_risk"] <= fb_risk, (t, i_k["shield/status"])
+                    assert i_k["shield/slack"] >= b - fb_risk
+                    kept += fb_risk < b - 1e-9
+                else:
+                    np.testing.assert_allclose(u_k, u_c, atol=1e-9)
+            done = term or trunc
+    assert overrides > 10 and kept > 5
+
+
+def test_keep_slack_overrides_fewer_steps_of_a_plan_follower():
+    """An open-loop agent following the plan the shield certified at reset, with 10 % noise
+    (CWH, 60 episodes): keeping the slack at overrides leaves it for the agent's later
+    proposals — fewer steps overridden than with override="closest", the episodes' mean
+    distance between proposal and executed input no larger (measured over 300 episodes:
+    20 % against 28 %)."""
+    rates = {}
+    for override in ("closest", "keep-slack"):
+        env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), override=override)
+        sh = env.shield
+        rng = np.random.default_rng(0)
+        lo, hi = sh.u_lo, sh.u_hi
+        n = over = 0
+        dist = []
+        for ep in range(60):
+            env.reset(seed=1000 + ep)
+            plan = np.array(sh.plan.free)
+            done = False
+            while not done:
+                t = env.unwrapped.t
+                a = plan[t * sh.m:(t + 1) * sh.m] + rng.normal(0.0, 0.1 * 0.5 * (hi - lo))
+                _, _, term, trunc, info = env.step(a)
+                n += 1
+                over += bool(info["shield/intervened"])
+                dist.append(np.linalg.norm(np.clip(a, lo, hi) - info["shield/executed_action"]))
+                done = term or trunc
+        rates[override] = (over / n, float(np.mean(dist)))
+    assert rates["keep-slack"][0] <= 0.85 * rates["closest"][0], rates
+    assert rates["keep-slack"][1] <= rates["closest"][1], rates
+
+
+def test_override_option_is_checked():
+    with pytest.raises(ValueError, match="override"):
+        ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), override="spend")
 
 
 def test_exact_solver_failure_falls_back_to_highs(monkeypatch):

@@ -141,7 +141,7 @@ class ChanceAffineShield(Shield):
         ~17 s to synthesise and ~1 ms to load.
     ccp_options : dict, optional
         Extra keyword arguments of :func:`safety_filters.reach.chance_affine.solve`.
-    norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget
+    norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget, override
         See :class:`~safety_filters.shields.base.Shield`.
     """
 

@@ -85,7 +85,7 @@ class ChanceOpenShield(Shield):
         shield*, below); :meth:`reset` then takes y_0 and the prior mean, :meth:`observe` each
         y_{t+1}. ``ShieldWrapper`` passes the env's model (``observation_noise=``). Needs a
         Gaussian disturbance.
-    norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget, step_solver, step_window
+    norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget, override, step_solver, step_window
         See :class:`~safety_filters.shields.base.Shield`.
 
     The belief shield: why P{the episode leaves the tube} ≤ b_0 from measurements

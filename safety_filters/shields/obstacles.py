@@ -92,7 +92,7 @@ class ObstacleShield(Shield):
     alpha : float
     convexification_rounds : int
         Rounds of successive convexification at reset (default 4).
-    norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget
+    norm, weights, pwa_accuracy, step_pwa_accuracy, match_tol, reset_budget, override
         See :class:`~safety_filters.shields.base.Shield`.
 
     Call :meth:`set_obstacles` with the observed obstacle states before :meth:`reset` and
