@@ -52,15 +52,17 @@ feedback plans (chance-affine), whose future inputs are random.
   not, the default ``"keep-slack"`` runs steps 3–4 once more with the budget R_t(φ_t; x_t)
   instead of b_t: the executed input is the closest one among plans *no riskier than the
   fallback*, so an override spends none of the carried slack b_t − R_t(φ_t) — it stays for
-  the agent's later proposals (at the last step, where nothing later could use it, and when
-  that second solve finds nothing, the closest admissible input). ``"closest"``: the closest
-  admissible input, spending up to all the slack on the override itself. Measured on CWH
+  the agent's later proposals (at the last step, where nothing later could use it, the
+  closest admissible input; where that second solve finds no other plan, e.g. the fallback's
+  risk is ~0, φ_t's own input). ``"closest"``: the closest admissible input, spending up to
+  all the slack on the override itself. Measured on CWH
   (300 episodes): an open-loop agent following the shield's reset plan with 10 % noise is
   overridden on 20 % of steps instead of 28 %, with 2 % noise 3.7 % instead of 4.7 %, random
-  proposals 82 % instead of 85 %, and the mean distance between proposal and executed input
-  is smaller for every one of them (an override that spends the slack leaves the next
-  proposals none, so they are overridden too); the price is a second projection on
-  overridden steps.
+  proposals 82 % instead of 85 %; Dubins N = 50 random 54 % instead of 72 %; obstacles (150
+  episodes) chase 0.39 instead of 0.57 interventions per step, the goal-seeking PD agent 0.46
+  instead of 0.98 — and the mean distance between proposal and executed input is smaller for
+  every one of them (an override that spends the slack leaves the next proposals none, so
+  they are overridden too); the price is a second projection on overridden steps.
 
   Every candidate is **verified** by its exact risk (no tolerance); a plan that fails is
   rejected, so the chosen π_t satisfies R_t(π_t; x_t) ≤ b_t in every branch.
@@ -652,7 +654,11 @@ class Shield:
         """(plan, status, exact risk, solver code) of an override with ``override="keep-slack"``:
         the closest input among plans no riskier than the fallback (steps 3–4 of the module
         docstring with the budget R_t(φ_t; x_t)) — or the fallback itself, when that solve
-        finds nothing or its input is farther from the proposal than the fallback's own."""
+        finds nothing (reported with its status: e.g. ``fallback-infeasible`` where R_t(φ_t)
+        is below MIN_BUDGET, ``fallback-verify`` where no step from φ_t lowers the risk) or its
+        input is farther from the proposal than the fallback's own. (Spending even 1 % of the
+        slack per override instead measured worse: obstacles chase 0.58 interventions per step
+        against 0.40, CWH random 0.84 against 0.82.)"""
         if rows is not None:
             plan, status, risk, code = self._choose_rows(rows, u_prop, fb, fb_risk, fb_risk, up, fb_first, direct)
         else:

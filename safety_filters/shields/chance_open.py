@@ -68,8 +68,9 @@ class ChanceOpenShield(Shield):
         risk (~0.2 ms on CWH); ``"chance-open"`` the chance-open LP's plan (5.15) at
         ``pwa_accuracy`` — the plan ``sreach_point(problem, x0, "chance-open")`` returns, ~2 ms —
         for agents that follow that certified plan: their proposals then pass as the plan's
-        own remainder (measured on CWH with the plan plus 2 % noise: overridden on 4.3 % of
-        steps instead of 7.5 %; with 10 % noise 33 % either way). Why the plan matters although
+        own remainder (measured on CWH with the plan plus 2 % noise, ``override="closest"``:
+        overridden on 4.3 % of steps instead of 7.5 %; with 10 % noise 33 % either way; the
+        default keep-slack override: 5.9 % and 23 % with the exact reset). Why the plan matters although
         CWH's least risk is the same (0.1341) along a whole valley of plans: the budget's
         random part is the *fallback's* conditional risk R_t(φ_t; x_t), and an open-loop agent
         is overridden where its own plan's conditional risk at the realised x_t exceeds it by
@@ -77,8 +78,9 @@ class ChanceOpenShield(Shield):
         at every accepted step, the least-risk remainder instead of the fallback's — the most
         slack carried — does not help: measured 7.9 % instead of 7.5 %.) An agent that follows
         the plan the default shield certified at its reset (``shield.plan.free`` right after
-        ``reset``, the exact max-safety plan) is overridden on 4.7 % of steps at 2 % noise and
-        28 % at 10 % (``benchmarks/bench_step.py``, cases ``cwh-shield-plan-*``).
+        ``reset``, the exact max-safety plan) is overridden on 3.7 % of steps at 2 % noise and
+        20 % at 10 % (4.7 % and 28 % with ``override="closest"``; ``benchmarks/bench_step.py``,
+        cases ``cwh-shield-plan-*``).
     measurement : MeasurementModel, optional
         Certify from noisy measurements y = C x + v (:mod:`sreach_gym.models.measurement`): the
         shield keeps the Kalman belief N(x̂_t, P_t) and certifies its plans from it (the *belief
