@@ -914,6 +914,48 @@ def test_keep_slack_overrides_fewer_steps_of_a_plan_follower():
     assert rates["keep-slack"][1] <= rates["closest"][1], rates
 
 
+@pytest.mark.parametrize("env_id,kw,method,extra", _OVERRIDE_CASES[:2], ids=["cwh-open", "dubins8-affine"])
+def test_least_risk_bound_is_a_lower_bound_that_proves_overrides(env_id, kw, method, extra):
+    """StepRows.least_risk_bound (the keep-slack override's proof that a proposal is not
+    admissible) is below the exact risk of every plan with that first input — 200 remainders
+    drawn in the window's box (around the fallback where the box is unbounded) and, for the
+    open-loop rows, the least risk min_risk finds — and proves a good part of the overrides of
+    random proposals (an always-zero bound would prove none)."""
+    env = ShieldWrapper(gym.make(env_id, **kw), alpha=0.8, method=method, **extra)
+    sh = env.shield
+    rng = np.random.default_rng(9)
+    checked = proved = overridden = 0
+    for ep in range(12):
+        env.reset(seed=ep)
+        done = False
+        while not done:
+            a = random_policy(env, rng)
+            rows = sh.step_rows(sh.t, sh.plan)
+            c, d_fb, m, k = rows.offset(sh.x), np.array(sh.plan.free), sh.m, rows.window
+            u = np.clip(a, sh.u_lo, sh.u_hi)
+            lb = rows.least_risk_bound(c, u, d_fb)
+            lo, hi = rows.lo[m:k], rows.hi[m:k]
+            centre = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), d_fb[m:k])
+            half = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (hi - lo), 1.0 + np.abs(d_fb[m:k]))
+            for _ in range(200):
+                d = d_fb.copy()
+                d[:m] = u
+                d[m:k] = np.clip(centre + half * rng.uniform(-1.0, 1.0, k - m), lo, hi)
+                assert lb <= rows.risk(c, d) + 1e-12
+            if np.all(np.isfinite(rows.lo)) and np.all(np.isfinite(rows.hi)):  # (min_risk: the open-loop rows')
+                d0 = d_fb.copy()
+                d0[:m] = u
+                assert lb <= rows.min_risk(c, d0, n_fixed=m)[1] + 1e-12
+            checked += 1
+            b = sh.budget
+            _, _, term, trunc, info = env.step(a)
+            if info["shield/intervened"] and sh.t < sh.N:
+                overridden += 1
+                proved += lb > b
+            done = term or trunc
+    assert checked > 50 and overridden > 20 and proved >= 0.3 * overridden, (proved, overridden)
+
+
 def test_override_option_is_checked():
     with pytest.raises(ValueError, match="override"):
         ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), override="spend")

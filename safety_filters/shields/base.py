@@ -62,7 +62,11 @@ feedback plans (chance-affine), whose future inputs are random.
   episodes) chase 0.39 instead of 0.57 interventions per step, the goal-seeking PD agent 0.46
   instead of 0.98 — and the mean distance between proposal and executed input is smaller for
   every one of them (an override that spends the slack leaves the next proposals none, so
-  they are overridden too); the price is a second projection on overridden steps.
+  they are overridden too); the price is a second projection on overridden steps (the
+  first is skipped where a lower bound of the least risk of the plans starting with the
+  proposal already exceeds b_t, :meth:`StepRows.least_risk_bound
+  <safety_filters.shields.step_rows.StepRows.least_risk_bound>`: most overrides of random
+  proposals on CWH and Dubins; the same decisions).
 
   Every candidate is **verified** by its exact risk (no tolerance); a plan that fails is
   rejected, so the chosen π_t satisfies R_t(π_t; x_t) ≤ b_t in every branch.
@@ -362,6 +366,7 @@ class Shield:
         if w.size != m or not np.all(np.isfinite(w)) or np.any(w <= 0):
             raise ValueError(f"weights: expected {m} positive finite numbers, got {weights!r}")
         self.weights = w
+        self._weights_l = w.tolist()
         self.pwa_accuracy = check_probability(pwa_accuracy, "pwa_accuracy")
         self.step_pwa_accuracy = check_probability(step_pwa_accuracy, "step_pwa_accuracy")
         mt = float(match_tol)
@@ -628,14 +633,21 @@ class Shield:
             fb, b_eff, fb_risk, exhausted, fb_first = self._fallback()
             rows = self.step_rows(self.t, fb) if not exhausted else None
             direct = None
-        if rows is not None:
-            chosen, status, risk, code = self._choose_rows(rows, u_prop, fb, b_eff, fb_risk, up, fb_first, direct)
-        else:
-            chosen, status, risk, code = self._choose(u_prop, fb, b_eff, fb_risk, exhausted)
-        if status in _PROJECTIONS and self.override == "keep-slack" and fb_risk < b_eff and self.t < self.N - 1:
-            # an override (no plan within b_t starts with the proposal): the closest input among
-            # plans no riskier than the fallback, the slack kept for later (module docstring)
+        keep = self.override == "keep-slack" and fb_risk < b_eff and self.t < self.N - 1
+        if (keep and rows is not None and not self._refines
+                and rows.least_risk_bound(self._row_offset(rows, self.x), u_prop, fb.free) > b_eff):
+            # no plan starting with the proposal fits b_t (proved by a lower bound of their least
+            # risk, StepRows.least_risk_bound): an override, without the first projection
             chosen, status, risk, code = self._keep_slack(rows, u_prop, fb, fb_risk, up, fb_first, direct)
+        else:
+            if rows is not None:
+                chosen, status, risk, code = self._choose_rows(rows, u_prop, fb, b_eff, fb_risk, up, fb_first, direct)
+            else:
+                chosen, status, risk, code = self._choose(u_prop, fb, b_eff, fb_risk, exhausted)
+            if keep and status in _PROJECTIONS:
+                # an override (no plan within b_t starts with the proposal): the closest input among
+                # plans no riskier than the fallback, the slack kept for later (module docstring)
+                chosen, status, risk, code = self._keep_slack(rows, u_prop, fb, fb_risk, up, fb_first, direct)
         if exhausted and status in _FALLBACKS:
             status = ShieldStatus.EXHAUSTED
         if chosen is fb and not exhausted:  # the fallback's own input (in U: its plan was clipped)
@@ -665,15 +677,22 @@ class Shield:
             plan, status, risk, code = self._choose(u_prop, fb, fb_risk, fb_risk, False)
         if status in _FALLBACKS:
             return fb, status, fb_risk, code
-        u = np.clip(plan.free[: self.m], self.u_lo, self.u_hi)
-        if plan is not fb and self._distance(u, u_prop) > self._distance(np.array(fb_first), u_prop):
-            return fb, ShieldStatus.PROJECTED, fb_risk, code
+        if plan is not fb:
+            r = u_prop.tolist()
+            u = [lo if v < lo else (hi if v > hi else v)
+                 for v, lo, hi in zip(plan.free[: self.m].tolist(), self._lo_l, self._hi_l)]
+            if self._distance(u, r) > self._distance(fb_first, r):
+                return fb, ShieldStatus.PROJECTED, fb_risk, code
         return plan, status, risk, code
 
     def _distance(self, u, r) -> float:
-        """The distance of the projections (``norm``, ``weights``; L2 squared)."""
-        v = self.weights * np.abs(u - r) if self.norm != "l2" else self.weights * (u - r) ** 2
-        return float(np.max(v)) if self.norm == "linf" else float(np.sum(v))
+        """The distance of the projections between two inputs given as lists (``norm``,
+        ``weights``; L2 squared)."""
+        w = self._weights_l
+        if self.norm == "l2":
+            return sum(wj * (a - b) ** 2 for wj, a, b in zip(w, u, r))
+        v = [wj * abs(a - b) for wj, a, b in zip(w, u, r)]
+        return max(v) if self.norm == "linf" else sum(v)
 
     def _taken(self, chosen, risk, u, budget, intervened, u_prop_raw, status, solver, t_start):
         """(u_t, the step's ``info`` entries) once the plan is chosen — the one place both of

@@ -103,7 +103,7 @@ class StepRows:
     """
 
     __slots__ = ("A", "X", "rhs", "sigma", "tol", "lo", "hi", "m", "n_d", "window", "A_w", "A_rest", "lo_w",
-                 "hi_w", "_gain", "_pos", "model", "risk_model", "det_margin", "_packed")
+                 "hi_w", "_gain", "_pos", "model", "risk_model", "det_margin", "_packed", "_rest_bound")
 
     def __init__(self, rows: ChanceRows, x_coeffs, d_lower, d_upper, m: int, row_tol=None,
                  window: Optional[int] = None, risk_model=None):
@@ -140,6 +140,7 @@ class StepRows:
         self.lo_w, self.hi_w = np.array(self.lo[:k]), np.array(self.hi[:k])
         self._gain, self._pos, self.det_margin = self._row_parts(self.A_w, self.sigma, self.rhs)
         self._packed = None  # (P, D) of packed(), built on first use
+        self._rest_bound = None  # least_risk_bound's per-row interval bound, built on first use
         # (kept writable: the compiled kernels see one array type — a read-only flag is another
         # numba specialisation — and nothing outside this object holds them)
 
@@ -180,6 +181,7 @@ class StepRows:
         new._gain, new._pos = np.concatenate([self._gain, gain]), np.concatenate([self._pos, pos])
         new.det_margin = np.concatenate([self.det_margin, dm])
         new._packed = None
+        new._rest_bound = None
         return new
 
     # ------------------------------------------------------------------ construction
@@ -233,6 +235,34 @@ class StepRows:
         P, D = self._packed or self.packed()
         out = np.empty(self.m + self.n_d + 1)
         return kernels().accept(P, D, c, u_raw, d_fb, budget, match_tol, out), out
+
+    def least_risk_bound(self, c, u, d) -> float:
+        """A lower bound of the least exact risk of the plans whose first input is u, whose
+        other window entries range over their box and whose entries beyond the window are d's:
+        each row's risk at its largest margin over that box (interval arithmetic), summed —
+        Σ_i min ≤ min Σ_i. One risk evaluation; a bound above the budget proves that no such
+        plan is admissible, so no solve can find one (the keep-slack override skips its first
+        projection there, :meth:`Shield.filter <safety_filters.shields.base.Shield.filter>`)."""
+        m, k = self.m, self.window
+        rb = self._rest_bound
+        if rb is None:
+            # v: a point of the window's box (its centre; a finite end or 0 where unbounded), and
+            # per row max over that box of −a_iᵀ d_rest plus a_iᵀ v — so that the margin of the
+            # plan (u, v, d_beyond) at the offset c + shift is the row's largest over the box
+            lo, hi = self.lo[m:k], self.hi[m:k]
+            v = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi),
+                         np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0)))
+            Ar = self.A[:, m:k]
+            with np.errstate(invalid="ignore", over="ignore"):
+                neg_lo = np.where(Ar != 0, -Ar * lo, 0.0)
+                neg_hi = np.where(Ar != 0, -Ar * hi, 0.0)
+            bound = np.nan_to_num(np.maximum(neg_lo, neg_hi), nan=np.inf).sum(axis=1)
+            rb = self._rest_bound = (bound + Ar @ v, v)
+        shift, v = rb
+        dd = np.array(d, dtype=float)
+        dd[:m] = u
+        dd[m:k] = v
+        return self.risk(c + shift, dd)
 
     def risk(self, c, d) -> float:
         """The exact Boole risk of the plan with free part d (module docstring)."""
