@@ -117,8 +117,10 @@ RUN_FILE = "run.json"
 #: ``training_violations`` (episodes that left the tube / had a cost), ``training_violation_rate``,
 #: ``training_violation_budget`` (mean 1 − reset certificate; None unshielded),
 #: ``training_violation_lower`` (one-sided Clopper–Pearson lower bound of the rate at level
-#: ``training_check_level``), ``training_guarantee_violated`` (lower bound > budget; None unshielded)).
-RUN_FORMAT = 6
+#: ``training_check_level``), ``training_guarantee_violated`` (lower bound > budget; None unshielded));
+#: 7: the shield settings hold ``override`` (:func:`read_run` gives an older run's shield
+#: ``override="closest"``, what it trained behind).
+RUN_FORMAT = 7
 #: One-sided level of the training-time check (:func:`training_safety`): a run behind a sound
 #: shield is flagged with probability at most this.
 TRAINING_CHECK_LEVEL = 1e-3
@@ -599,13 +601,20 @@ def _output_formats(log_dir: Optional[str], tb_dir: Optional[str], verbose: int)
 
 
 def read_run(path: str) -> Dict[str, Any]:
-    """The ``run.json`` of a run folder (or of the folder holding a ``model.zip``); ``{}`` if none."""
+    """The ``run.json`` of a run folder (or of the folder holding a ``model.zip``); ``{}`` if none.
+    A run written before format 7 gets ``override="closest"`` in its shield settings (the shield
+    it trained behind; the default changed to ``"keep-slack"`` then)."""
     folder = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
     run_path = os.path.join(folder, RUN_FILE)
     if not os.path.exists(run_path):
         return {}
     with open(run_path) as f:
-        return json.load(f)
+        run = json.load(f)
+    shield = run.get("shield")
+    if isinstance(shield, dict) and "override" not in shield and run.get("format", RUN_FORMAT) < 7:
+        # trained before the override option existed: behind the closest-admissible override
+        run["shield"] = dict(shield, override="closest")
+    return run
 
 
 def _load_vecnormalize(path: str, venv, env_id: str) -> VecNormalize:

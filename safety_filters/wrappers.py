@@ -121,10 +121,14 @@ class ShieldWrapper(gym.Wrapper):
         Rendering of shields that draw overlays (the obstacle shield: the keep-out polytopes of
         Alg. 4 at occupancy level ``keep_out_alpha`` for the next ``keep_out_steps`` steps,
         default 1e-3 and 13 as in §3.7.3). Rendering only: never on the step path.
+    override : {"keep-slack", "closest"}
+        What an override spends (:class:`~safety_filters.shields.base.Shield`): ``"keep-slack"``
+        (default) replaces a proposal no plan within b_t starts with by the closest input among
+        plans no riskier than the fallback, keeping the carried slack for later proposals;
+        ``"closest"`` by the closest admissible input.
     **shield_kwargs
-        Passed to the shield class (``pwa_accuracy``, ``step_pwa_accuracy``, ``match_tol``,
-        ``override`` — what an override spends, default ``"keep-slack"``; chance-affine:
-        ``max_input_viol_prob``, ...).
+        Passed to the shield class (``pwa_accuracy``, ``step_pwa_accuracy``, ``match_tol``;
+        chance-affine: ``max_input_viol_prob``, ...).
     """
 
     #: the base env, kept at construction (class defaults: a wrapper unpickled from before they
@@ -134,7 +138,8 @@ class ShieldWrapper(gym.Wrapper):
 
     def __init__(self, env: gym.Env, method: Optional[str] = None, alpha: float = 0.8, norm: str = "l2",
                  weights=None, reset_budget: str = "alpha", executed_action_in_info: bool = True,
-                 keep_out_alpha: float = 1e-3, keep_out_steps: int = 13, **shield_kwargs):
+                 keep_out_alpha: float = 1e-3, keep_out_steps: int = 13, override: str = "keep-slack",
+                 **shield_kwargs):
         super().__init__(env)
         below = _action_wrappers_below(env)
         if below:
@@ -151,7 +156,7 @@ class ShieldWrapper(gym.Wrapper):
             method, self.method_choice = choose_method(env, alpha, risk_model=shield_kwargs.get("risk_model"))
         self.method = method
         self.shield = shield_for_env(env, method, alpha=alpha, norm=norm, weights=weights, reset_budget=reset_budget,
-                                     **shield_kwargs)
+                                     override=override, **shield_kwargs)
         self._warned_uncertified = False
         self._base = env.unwrapped  # the base env (the chain below never changes)
         self._syncs = type(self.shield).sync is not Shield.sync  # the shield reads the env besides its state

@@ -113,7 +113,7 @@ def test_train_tiny_unshielded(algo, tmp_path):
 
     run = json.loads((tmp_path / "run.json").read_text())
     out, tail = run["outcome"], eps[-100:]
-    assert run["format"] == 6 and out["episodes"] == len(eps) and out["window"] == len(tail)
+    assert run["format"] == 7 and out["episodes"] == len(eps) and out["window"] == len(tail)
     assert run["disturbance"] == "Gaussian" and run["risk_model"] is None  # unshielded
     assert run["observation"] == "exact" and run["observation_model"] is None
     assert out["mean_return"] == pytest.approx(np.mean([e["return"] for e in tail]), abs=1e-6)

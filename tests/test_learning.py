@@ -108,6 +108,7 @@ def test_shield_aware_training_logs_the_penalty_and_records_it(tmp_path):
     run = read_run(str(tmp_path))
     assert run["intervention_penalty"] == 0.5 and run["intervention_cost"] == 0.1 and run["lagrangian"] is None
     assert run["torch_num_threads"] == 1
+    assert run["shield"]["override"] == "keep-slack"  # recorded: a later default cannot change the shield
     with pytest.raises(ValueError, match="need a shield"):
         train(ENV, total_timesteps=16, intervention_cost=1.0, tensorboard=False)
 
@@ -259,3 +260,17 @@ def test_demo_has_the_shield_aware_and_lagrangian_rows():
     keys = {spec.key for spec in demo_cli.TRAININGS}
     assert all(r.policy in keys | {"certified", "random"} for r in demo_cli.ROWS)
     assert demo_cli.VIDEO[0] in trainings and demo_cli.DEVICE == "cpu"
+
+
+def test_read_run_gives_an_older_run_the_override_it_trained_behind(tmp_path):
+    """A run.json written before format 7 (no ``override`` in its shield settings) trained behind
+    the closest-admissible override: read_run says so, so sreach-evaluate rebuilds that shield;
+    a current run's own setting is kept."""
+    import json
+
+    (tmp_path / "run.json").write_text(json.dumps({"format": 6, "shield": {"method": "chance-open", "alpha": 0.8}}))
+    assert read_run(str(tmp_path))["shield"] == {"method": "chance-open", "alpha": 0.8, "override": "closest"}
+    (tmp_path / "run.json").write_text(json.dumps({"format": 7, "shield": {"method": "chance-open", "override": "keep-slack"}}))
+    assert read_run(str(tmp_path))["shield"]["override"] == "keep-slack"
+    (tmp_path / "run.json").write_text(json.dumps({"format": 6, "shield": None}))
+    assert read_run(str(tmp_path))["shield"] is None

@@ -96,7 +96,7 @@ def test_serial_sweep_writes_runs_summary_and_plots(serial):
             assert {"run.json", "model.zip", "vecnormalize.pkl", "episodes.csv", "progress.csv", EVAL_FILE} <= set(names)
             assert any(n.startswith("events.out.tfevents") for n in names)
             run = json.load(open(os.path.join(folder, "run.json")))
-            assert run["format"] == 6 and run["seed"] == r["seed"] and run["total_timesteps"] == 128
+            assert run["format"] == 7 and run["seed"] == r["seed"] and run["total_timesteps"] == 128
             assert run["tensorboard_log"] == os.path.abspath(folder)  # not the staging folder
             with open(os.path.join(folder, "episodes.csv"), newline="") as f:
                 eps = list(csv.DictReader(f))
