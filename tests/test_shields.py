@@ -935,8 +935,9 @@ def test_least_risk_bound_is_a_lower_bound_that_proves_overrides(env_id, kw, met
             u = np.clip(a, sh.u_lo, sh.u_hi)
             lb = rows.least_risk_bound(c, u, d_fb)
             lo, hi = rows.lo[m:k], rows.hi[m:k]
-            centre = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), d_fb[m:k])
-            half = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (hi - lo), 1.0 + np.abs(d_fb[m:k]))
+            finite = np.isfinite(lo) & np.isfinite(hi)
+            centre = np.where(finite, 0.5 * (np.where(finite, lo, 0.0) + np.where(finite, hi, 0.0)), d_fb[m:k])
+            half = np.where(finite, 0.5 * (np.where(finite, hi, 0.0) - np.where(finite, lo, 0.0)), 1.0 + np.abs(d_fb[m:k]))
             for _ in range(200):
                 d = d_fb.copy()
                 d[:m] = u

@@ -250,14 +250,14 @@ class StepRows:
             # per row max over that box of −a_iᵀ d_rest plus a_iᵀ v — so that the margin of the
             # plan (u, v, d_beyond) at the offset c + shift is the row's largest over the box
             lo, hi = self.lo[m:k], self.hi[m:k]
-            v = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi),
-                         np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0)))
             Ar = self.A[:, m:k]
-            with np.errstate(invalid="ignore", over="ignore"):
+            with np.errstate(invalid="ignore", over="ignore"):  # (unbounded entries: ±inf, by design)
+                v = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi),
+                             np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0)))
                 neg_lo = np.where(Ar != 0, -Ar * lo, 0.0)
                 neg_hi = np.where(Ar != 0, -Ar * hi, 0.0)
-            bound = np.nan_to_num(np.maximum(neg_lo, neg_hi), nan=np.inf).sum(axis=1)
-            rb = self._rest_bound = (bound + Ar @ v, v)
+                bound = np.nan_to_num(np.maximum(neg_lo, neg_hi), nan=np.inf).sum(axis=1)
+                rb = self._rest_bound = (bound + Ar @ v, v)
         shift, v = rb
         dd = np.array(d, dtype=float)
         dd[:m] = u
