@@ -918,9 +918,10 @@ def test_keep_slack_overrides_fewer_steps_of_a_plan_follower():
 def test_least_risk_bound_is_a_lower_bound_that_proves_overrides(env_id, kw, method, extra):
     """StepRows.least_risk_bound (the keep-slack override's proof that a proposal is not
     admissible) is below the exact risk of every plan with that first input — 200 remainders
-    drawn in the window's box (around the fallback where the box is unbounded) and, for the
-    open-loop rows, the least risk min_risk finds — and proves a good part of the overrides of
-    random proposals (an always-zero bound would prove none)."""
+    drawn in the window's box (around the fallback where the box is unbounded) and the least
+    risk min_risk finds (on the affine rows too, whose biases are unbounded: min_risk used to
+    divide by zero there) — and proves a good part of the overrides of random proposals (an
+    always-zero bound would prove none)."""
     env = ShieldWrapper(gym.make(env_id, **kw), alpha=0.8, method=method, **extra)
     sh = env.shield
     rng = np.random.default_rng(9)
@@ -943,10 +944,9 @@ def test_least_risk_bound_is_a_lower_bound_that_proves_overrides(env_id, kw, met
                 d[:m] = u
                 d[m:k] = np.clip(centre + half * rng.uniform(-1.0, 1.0, k - m), lo, hi)
                 assert lb <= rows.risk(c, d) + 1e-12
-            if np.all(np.isfinite(rows.lo)) and np.all(np.isfinite(rows.hi)):  # (min_risk: the open-loop rows')
-                d0 = d_fb.copy()
-                d0[:m] = u
-                assert lb <= rows.min_risk(c, d0, n_fixed=m)[1] + 1e-12
+            d0 = d_fb.copy()
+            d0[:m] = u
+            assert lb <= rows.min_risk(c, d0, n_fixed=m)[1] + 1e-12  # (affine rows: unbounded biases too)
             checked += 1
             b = sh.budget
             _, _, term, trunc, info = env.step(a)

@@ -998,6 +998,8 @@ def _admissible(A, c, sig, tol, lo, hi, m, r, bt, b, d, d_fb, z, zt, trial, mode
     R = _tails(A, c, sig, tol, lo, hi, 0.0, d, z, model)
     if R <= b and _det_tight(A, c, sig, d, dm):
         return d
+    if not (b < 1e299):
+        return d  # no risk row (min_risk's phase 2): no budget to pull back into; the caller compares
     L = A.shape[0]
     if n > m:
         # a slightly inadmissible interior point: first the remainder alone (u_t kept, so the
