@@ -41,14 +41,14 @@ nearest obstacle [≤ 1.5 ms per shielded step].
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
+
+import _versions  # (this folder: the shared subprocess machinery)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -191,21 +191,11 @@ def _measure(case: str, episodes: int, seed: int, profile: bool, explain: bool =
 def _start(root: Path, case: str, episodes: int, seed: int, profile: bool, explain: bool = False,
            cpu: Optional[int] = None) -> subprocess.Popen:
     """One case in a subprocess with ``PYTHONPATH`` = root (pinned to ``cpu`` when given)."""
-    code = ("import json, sys; sys.path.insert(0, %r); sys.path.insert(0, %r); import bench_step; "
-            "print('@@' + json.dumps(bench_step._measure(%r, %d, %d, %r, %r)))"
-            % (str(root), str(ROOT / "benchmarks"), case, episodes, seed, profile, explain))
-    env = dict(os.environ, PYTHONPATH=str(root), MPLBACKEND="Agg")
-    pin = None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
-    return subprocess.Popen([sys.executable, "-c", code], cwd=root, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=pin)
+    return _versions.start(root, "bench_step", "_measure(%r, %d, %d, %r, %r)" % (case, episodes, seed, profile, explain),
+                           cpu)
 
 
-def _collect(proc: subprocess.Popen, what: str) -> dict:
-    out, err = proc.communicate()
-    line = [ln for ln in out.splitlines() if ln.startswith("@@")]
-    if not line:
-        raise RuntimeError(f"{what} failed:\n{err[-2000:]}")
-    return json.loads(line[-1][2:])
+_collect = _versions.collect
 
 
 def _run_in(root: Path, case: str, episodes: int, seed: int, profile: bool, explain: bool = False) -> dict:

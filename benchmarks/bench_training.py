@@ -29,14 +29,14 @@ Timings depend on the machine's load: compare the ratios.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Optional
+
+import _versions  # (this folder: the shared subprocess machinery)
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "sreach_gym/CwhRendezvous-v0"
@@ -72,21 +72,11 @@ def _measure(algo: str, config: str, timesteps: int) -> float:
 
 def _start(root: Path, algo: str, config: str, timesteps: int, cpu: Optional[int] = None) -> subprocess.Popen:
     """One measurement in a subprocess with ``PYTHONPATH`` = root (pinned to ``cpu`` when given)."""
-    code = ("import json, sys; sys.path.insert(0, %r); sys.path.insert(0, %r); import bench_training; "
-            "print('@@' + json.dumps(bench_training._measure(%r, %r, %d)))"
-            % (str(root), str(ROOT / "benchmarks"), algo, config, timesteps))
-    env = dict(os.environ, PYTHONPATH=str(root), MPLBACKEND="Agg", OMP_NUM_THREADS="1")
-    pin = None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
-    return subprocess.Popen([sys.executable, "-c", code], cwd=root, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=pin)
+    return _versions.start(root, "bench_training", "_measure(%r, %r, %d)" % (algo, config, timesteps), cpu,
+                           OMP_NUM_THREADS="1")
 
 
-def _collect(proc: subprocess.Popen, what: str) -> float:
-    out, err = proc.communicate()
-    line = [ln for ln in out.splitlines() if ln.startswith("@@")]
-    if not line:
-        raise RuntimeError(f"{what} failed:\n{err[-2000:]}")
-    return json.loads(line[-1][2:])
+_collect = _versions.collect
 
 
 def _run_in(root: Path, algo: str, config: str, timesteps: int) -> float:
