@@ -73,6 +73,14 @@ WINDOW_MARGIN = 1e-7
 SCREEN_SIGMAS = 10.0
 
 
+def _box_max(M, lo, hi) -> np.ndarray:
+    """Per row, the largest m_iᵀ d over the box lo ≤ d ≤ hi (interval arithmetic; +inf where a
+    row has weight on an unbounded side)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        v = np.where(M > 0, M * hi, 0.0) + np.where(M < 0, M * lo, 0.0)
+    return np.where(np.isnan(v), np.inf, v).sum(axis=1)
+
+
 def _dense(M) -> np.ndarray:
     M = M.toarray() if hasattr(M, "toarray") else np.asarray(M, dtype=float)
     return np.ascontiguousarray(M, dtype=float)
@@ -151,10 +159,8 @@ class StepRows:
         out of a risk), whether the row is random (σ > 0), and the margin the step problems'
         candidates keep on deterministic rows, DETERMINISTIC_MARGIN · (1 + |r_i|), as the LPs do
         (hard_row_rhs: at margin 0 the env's own arithmetic violates them). Row by row."""
-        with np.errstate(invalid="ignore"):
-            gain = np.where(A_w > 0, A_w * self.hi_w, 0.0) + np.where(A_w < 0, A_w * self.lo_w, 0.0)
         pos = sigma > 0
-        return (np.where(np.isnan(gain), np.inf, gain).sum(axis=1), pos,
+        return (_box_max(A_w, self.lo_w, self.hi_w), pos,
                 np.where(pos, 0.0, DETERMINISTIC_MARGIN * (1.0 + np.abs(rhs))))
 
     def stacked(self, A, X, rhs, sigma) -> "StepRows":
@@ -254,10 +260,7 @@ class StepRows:
             with np.errstate(invalid="ignore", over="ignore"):  # (unbounded entries: ±inf, by design)
                 v = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi),
                              np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0)))
-                neg_lo = np.where(Ar != 0, -Ar * lo, 0.0)
-                neg_hi = np.where(Ar != 0, -Ar * hi, 0.0)
-                bound = np.nan_to_num(np.maximum(neg_lo, neg_hi), nan=np.inf).sum(axis=1)
-                rb = self._rest_bound = (bound + Ar @ v, v)
+                rb = self._rest_bound = (_box_max(-Ar, lo, hi) + Ar @ v, v)
         shift, v = rb
         dd = np.array(d, dtype=float)
         dd[:m] = u
