@@ -634,7 +634,22 @@ class Shield:
             rows = self.step_rows(self.t, fb) if not exhausted else None
             direct = None
         keep = self.override == "keep-slack" and fb_risk < b_eff and self.t < self.N - 1
-        if (keep and rows is not None and not self._refines
+        kept, fused = None, (keep and direct is not None and self._exact and not self._refines
+                             and fb_risk > MIN_BUDGET and rows.window == rows.n_d)
+        if fused:
+            # the step path's override in one compiled call (StepRows.keep_slack): the bound
+            # below, and where it proves the override the keep-slack solve — the same numbers
+            try:
+                kc, d, R = rows.keep_slack(self._row_offset(rows, self.x), u_prop, fb.free, b_eff, fb_risk,
+                                           self.weights, self._box_scale2)
+            except Exception:  # solver trouble: the path below (which has its fallbacks)
+                kc = 4
+            if kc != 4:
+                kept = self._kept(self._step_outcome(kc, d, R, u_prop, fb, fb_risk, fb_risk, up), u_prop, fb,
+                                  fb_risk, fb_first)
+        if kept is not None:
+            chosen, status, risk, code = kept
+        elif (keep and rows is not None and not self._refines and not fused
                 and rows.least_risk_bound(self._row_offset(rows, self.x), u_prop, fb.free) > b_eff):
             # no plan starting with the proposal fits b_t (proved by a lower bound of their least
             # risk, StepRows.least_risk_bound): an override, without the first projection
@@ -672,9 +687,14 @@ class Shield:
         slack per override instead measured worse: obstacles chase 0.58 interventions per step
         against 0.40, CWH random 0.84 against 0.82.)"""
         if rows is not None:
-            plan, status, risk, code = self._choose_rows(rows, u_prop, fb, fb_risk, fb_risk, up, fb_first, direct)
+            out = self._choose_rows(rows, u_prop, fb, fb_risk, fb_risk, up, fb_first, direct)
         else:
-            plan, status, risk, code = self._choose(u_prop, fb, fb_risk, fb_risk, False)
+            out = self._choose(u_prop, fb, fb_risk, fb_risk, False)
+        return self._kept(out, u_prop, fb, fb_risk, fb_first)
+
+    def _kept(self, out, u_prop, fb, fb_risk, fb_first):
+        """:meth:`_keep_slack`'s choice from the solve's (plan, status, risk, code) ``out``."""
+        plan, status, risk, code = out
         if status in _FALLBACKS:
             return fb, status, fb_risk, code
         if plan is not fb:
@@ -767,10 +787,19 @@ class Shield:
             code, d, R = rows.step(c, u_prop, d_fb, budget, self.weights, self._box_scale2, exact, direct)
         except Exception:  # solver trouble: the LP path (every candidate verified there too)
             return self._choose(u_prop, fb, budget, fb_risk, False, lp_only=True)
+        return self._step_outcome(code, d, R, u_prop, fb, budget, fb_risk, up)
+
+    def _step_outcome(self, code, d, R, u_prop, fb, budget, fb_risk, up):
+        """(plan, status, exact risk, solver code) of a compiled step's (code, d, R(d))
+        (:meth:`StepRows.step <safety_filters.shields.step_rows.StepRows.step>`'s codes): the
+        verified candidate as a plan, the segment toward it (code 3), the LP path where nothing
+        was solved (code 0)."""
+        m = self.m
+        refines = self._refines
         if code == 1:
             return fb.with_free(d, owned=True), ShieldStatus.ACCEPTED, R, "exact"
         if code == 0:  # not solved: the LP path (or, with a budget below MIN_BUDGET, the segment)
-            if exact and budget <= MIN_BUDGET:
+            if self._exact and budget <= MIN_BUDGET:
                 blend = self._blend(self.t, self.x, fb, (fb.with_free(d, owned=True), R), budget, fb_risk)
                 if blend is not None:
                     return blend[0], ShieldStatus.PROJECTED_BLEND, blend[1], "segment"

@@ -45,7 +45,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["risk", "risk_parts", "project", "min_risk", "offset", "offset_risk", "accept", "STATUS"]
+__all__ = ["risk", "risk_parts", "project", "min_risk", "offset", "offset_risk", "accept", "keep_slack", "STATUS"]
 
 _SQRT1_2 = 1.0 / math.sqrt(2.0)
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -1150,3 +1150,43 @@ def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve,
     status, d2, _, it = project(A, c, sig, tol, lo, hi, m, w, u, b, dfb, eps, rho, maxit, model, dm)
     R2 = _tails(A, c, sig, tol, lo, hi, btol, d2, z, model)
     return (2 if R2 <= b else 3), d2, R2, it
+
+
+@njit(cache=True, nogil=True)
+def keep_slack(P, D, Q, c, u, d_fb, b, b_keep, w, eps, rho, maxit):
+    """A ``"keep-slack"`` override's solve in one call on packed rows (:func:`_unpack`; the whole
+    free part is the window), for a proposal whose direct candidate is above b (:func:`accept`'s
+    code 2) — the same numbers as :meth:`StepRows.least_risk_bound
+    <safety_filters.shields.step_rows.StepRows.least_risk_bound>` followed by :func:`step` with
+    the budget ``b_keep`` = R_t(φ_t):
+
+    1. the lower bound of the least risk of the plans starting with u: R at the offset
+       c + shift with d = (u, v) (Q = (dm, shift, v): the deterministic rows' margins, each
+       row's largest −a_iᵀ d_rest + a_iᵀ v over the box of d's entries after the first m, and
+       v, a point of that box); (4, d_fb, bound, 0) when it is ≤ b — not proved: u may be
+       admissible (the caller solves for b first);
+    2. else the projection (:func:`project`) with the budget b_keep — (2, d, R(d), iterations)
+       when R(d) ≤ b_keep, (3, …) when its candidate is still above it (the caller searches
+       the segment). b_keep must exceed the least budget worth a solve (the caller's check).
+    """
+    A, X, rhs, sig, tol, lo, hi = _unpack(P, D)
+    L, n = A.shape
+    m = D[3]
+    _check_shapes(A, c, sig, tol, lo, hi, d_fb)
+    if Q.size != 2 * L + n - m or u.size != m or w.size != m or m > n:
+        raise ValueError("exact: Q needs 2 L + n − m entries, u and w m <= n")
+    dm = Q[:L]
+    z = np.empty(L)
+    c2 = np.empty(L)
+    for i in range(L):
+        c2[i] = c[i] + Q[L + i]
+    d = np.empty(n)
+    for j in range(n):
+        d[j] = u[j] if j < m else Q[2 * L + j - m]
+    bound = _tails(A, c2, sig, tol, lo, hi, INPUT_TOL, d, z, D[4])
+    if bound <= b:
+        return 4, d_fb.copy(), bound, 0
+    dfb = d_fb.copy()  # writable: one specialisation of the solver for every caller
+    status, d2, _, it = project(A, c, sig, tol, lo, hi, m, w, u, b_keep, dfb, eps, rho, maxit, D[4], dm)
+    R2 = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d2, z, D[4])
+    return (2 if R2 <= b_keep else 3), d2, R2, it
