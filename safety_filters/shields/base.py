@@ -66,7 +66,9 @@ feedback plans (chance-affine), whose future inputs are random.
   first is skipped where a lower bound of the least risk of the plans starting with the
   proposal already exceeds b_t, :meth:`StepRows.least_risk_bound
   <safety_filters.shields.step_rows.StepRows.least_risk_bound>`: most overrides of random
-  proposals on CWH and Dubins; the same decisions).
+  proposals on CWH and Dubins; the same decisions — where the step problem is the whole plan,
+  the bound and that solve are one compiled call, :meth:`StepRows.keep_slack
+  <safety_filters.shields.step_rows.StepRows.keep_slack>`).
 
   Every candidate is **verified** by its exact risk (no tolerance); a plan that fails is
   rejected, so the chosen π_t satisfies R_t(π_t; x_t) ≤ b_t in every branch.
