@@ -914,6 +914,15 @@ def test_keep_slack_overrides_fewer_steps_of_a_plan_follower():
     assert rates["keep-slack"][1] <= rates["closest"][1], rates
 
 
+def _random_proposal_and_rows(env, rng):
+    """A random proposal at the shield's current step, with that step's compiled rows, their
+    offset c at x_t, the fallback's free part and the proposal clipped to U."""
+    sh = env.shield
+    a = random_policy(env, rng)
+    rows = sh.step_rows(sh.t, sh.plan)
+    return a, rows, rows.offset(sh.x), np.array(sh.plan.free), np.clip(a, sh.u_lo, sh.u_hi)
+
+
 @pytest.mark.parametrize("env_id,kw,method,extra", _OVERRIDE_CASES[:2], ids=["cwh-open", "dubins8-affine"])
 def test_least_risk_bound_is_a_lower_bound_that_proves_overrides(env_id, kw, method, extra):
     """StepRows.least_risk_bound (the keep-slack override's proof that a proposal is not
@@ -930,10 +939,8 @@ def test_least_risk_bound_is_a_lower_bound_that_proves_overrides(env_id, kw, met
         env.reset(seed=ep)
         done = False
         while not done:
-            a = random_policy(env, rng)
-            rows = sh.step_rows(sh.t, sh.plan)
-            c, d_fb, m, k = rows.offset(sh.x), np.array(sh.plan.free), sh.m, rows.window
-            u = np.clip(a, sh.u_lo, sh.u_hi)
+            a, rows, c, d_fb, u = _random_proposal_and_rows(env, rng)
+            m, k = sh.m, rows.window
             lb = rows.least_risk_bound(c, u, d_fb)
             lo, hi = rows.lo[m:k], rows.hi[m:k]
             finite = np.isfinite(lo) & np.isfinite(hi)
@@ -973,10 +980,8 @@ def test_fused_keep_slack_step_gives_the_numbers_of_its_two_calls(env_id):
         env.reset(seed=ep)
         done = False
         while not done:
-            a = random_policy(env, rng)
-            rows = sh.step_rows(sh.t, sh.plan)
-            c, d_fb, m = rows.offset(sh.x), np.array(sh.plan.free), sh.m
-            u = np.clip(a, sh.u_lo, sh.u_hi)
+            a, rows, c, d_fb, u = _random_proposal_and_rows(env, rng)
+            m = sh.m
             d = d_fb.copy()
             d[:m] = u
             R = rows.risk(c, d)

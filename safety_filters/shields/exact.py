@@ -1163,7 +1163,7 @@ def keep_slack(P, D, Q, c, u, d_fb, b, b_keep, w, eps, rho, maxit):
     1. the lower bound of the least risk of the plans starting with u: R at the offset
        c + shift with d = (u, v) (Q = (dm, shift, v): the deterministic rows' margins, each
        row's largest −a_iᵀ d_rest + a_iᵀ v over the box of d's entries after the first m, and
-       v, a point of that box); (4, d_fb, bound, 0) when it is ≤ b — not proved: u may be
+       v, a point of that box); (4, (u, v), bound, 0) when it is ≤ b — not proved: u may be
        admissible (the caller solves for b first);
     2. else the projection (:func:`project`) with the budget b_keep — (2, d, R(d), iterations)
        when R(d) ≤ b_keep, (3, …) when its candidate is still above it (the caller searches
@@ -1185,7 +1185,7 @@ def keep_slack(P, D, Q, c, u, d_fb, b, b_keep, w, eps, rho, maxit):
         d[j] = u[j] if j < m else Q[2 * L + j - m]
     bound = _tails(A, c2, sig, tol, lo, hi, INPUT_TOL, d, z, D[4])
     if bound <= b:
-        return 4, d_fb.copy(), bound, 0
+        return 4, d, bound, 0
     dfb = d_fb.copy()  # writable: one specialisation of the solver for every caller
     status, d2, _, it = project(A, c, sig, tol, lo, hi, m, w, u, b_keep, dfb, eps, rho, maxit, D[4], dm)
     R2 = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d2, z, D[4])

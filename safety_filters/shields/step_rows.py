@@ -250,17 +250,18 @@ class StepRows:
         plan is admissible, so no solve can find one (the keep-slack override skips its first
         projection there, :meth:`Shield.filter <safety_filters.shields.base.Shield.filter>`)."""
         m, k = self.m, self.window
-        shift, v = self._rest()
+        shift, v, _ = self._rest()
         dd = np.array(d, dtype=float)
         dd[:m] = u
         dd[m:k] = v
         return self.risk(c + shift, dd)
 
     def _rest(self):
-        """(shift, v) of :meth:`least_risk_bound`, built on first use: v a point of the box of
+        """(shift, v, Q) of :meth:`least_risk_bound`, built on first use: v a point of the box of
         the window's entries after the first m (its centre; a finite end or 0 where unbounded),
         and per row the largest −a_iᵀ d_rest over that box plus a_iᵀ v — so that the margin of
-        the plan (u, v, d_beyond) at the offset c + shift is the row's largest over the box."""
+        the plan (u, v, d_beyond) at the offset c + shift is the row's largest over the box; Q
+        the deterministic rows' margins, shift and v in one buffer (:meth:`keep_slack`'s)."""
         rb = self._rest_bound
         if rb is None:
             m, k = self.m, self.window
@@ -270,9 +271,8 @@ class StepRows:
                 v = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi),
                              np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0)))
                 shift = _box_max(-Ar, lo, hi) + Ar @ v
-            # packed for keep_slack (the whole free part the window): dm, shift, v in one buffer
             rb = self._rest_bound = (shift, v, np.concatenate([self.det_margin, shift, v]))
-        return rb[0], rb[1]
+        return rb
 
     def keep_slack(self, c, u, d_fb, budget, keep_budget, weights, eps_scale: float):
         """(code, d, R(d)) of a ``"keep-slack"`` override in one compiled call
@@ -284,9 +284,8 @@ class StepRows:
         calls."""
         if self.window != self.n_d:
             raise ValueError("keep_slack: the rows' window must be their whole free part")
-        self._rest()
         P, D = self._packed or self.packed()
-        code, d, R, _ = kernels().keep_slack(P, D, self._rest_bound[2], c, u, d_fb, budget, keep_budget, weights,
+        code, d, R, _ = kernels().keep_slack(P, D, self._rest()[2], c, u, d_fb, budget, keep_budget, weights,
                                              RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale, SOLVER_ITERATIONS)
         return code, d, R
 
