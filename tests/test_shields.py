@@ -1001,6 +1001,63 @@ def test_fused_keep_slack_step_gives_the_numbers_of_its_two_calls(env_id):
         StepRows.open_loop(sh.data(0), window=sh.m).keep_slack(c, u, d_fb, 0.1, 0.05, sh.weights, 1.0)
 
 
+@pytest.mark.parametrize("env_id,override", [("sreach_gym/CwhRendezvous-v0", "keep-slack"),
+                                              ("sreach_gym/CwhRendezvous-v0", "closest"),
+                                              ("sreach_gym/ChainOfIntegrators-v0", "keep-slack")])
+def test_one_call_decision_makes_the_composed_paths_decisions(env_id, override):
+    """Shield._decide (accept, the keep-slack bound and solve or the projection within b_t, the
+    keep-slack solve and choice — StepRows.decide, one compiled call) decides every step exactly as
+    the composed path (StepRows.accept, keep_slack, step and the Python choices between them):
+    bit-identical executed inputs, statuses, risks, budgets and interventions on proposals that
+    follow the plan, stay near it, leave the box or need a solve — with every outcome of the
+    call seen (accepted after a solve, projected, the fallback kept) — and the same errors."""
+    from safety_filters.shields import step_rows
+
+    seen = {}
+    orig = step_rows.StepRows.decide
+
+    def counted(self, *args):
+        out = orig(self, *args)
+        seen[int(out[0])] = seen.get(int(out[0]), 0) + 1
+        return out
+
+    def run(one_call):
+        env = ShieldWrapper(gym.make(env_id), override=override)
+        sh = env.shield
+        sh._decides = sh._decides and one_call
+        lo, hi = env.action_space.low.astype(float), env.action_space.high.astype(float)
+        rng = np.random.default_rng(7)
+        rec = []
+        for ep in range(100):
+            env.reset(seed=ep)
+            done = False
+            while not done:
+                k = int(rng.integers(4))
+                first = np.asarray(sh.plan.first_input(), float)
+                a = {0: first, 1: first + rng.normal(0.0, 0.05 * (hi - lo)), 2: rng.uniform(1.3 * lo, 1.3 * hi),
+                     3: rng.uniform(lo, hi)}[k]
+                _, _, term, trunc, info = env.step(a.astype(np.float32 if k % 2 else np.float64))
+                done = term or trunc
+                rec.append((info["shield/executed_action"].tobytes(), str(info["shield/status"]),
+                            info["shield/solver"], info["shield/plan_risk"], info["shield/step_budget"],
+                            info["shield/budget"], bool(info["shield/intervened"]), sh.plan.free.tobytes()))
+        return rec
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(step_rows.StepRows, "decide", counted)
+        on = run(True)
+    off = run(False)
+    assert len(on) == len(off) and on == off
+    assert seen.get(5, 0) > 0 and seen.get(6, 0) > 0 and seen.get(0, 0) + seen.get(1, 0) > 0, seen
+    if env_id.startswith("sreach_gym/Cwh") and override == "keep-slack":
+        assert seen.get(7, 0) > 0, seen
+    sh = ShieldWrapper(gym.make(env_id)).shield
+    windowed = step_rows.StepRows.open_loop(sh.data(0), window=sh.m)
+    with pytest.raises(ValueError, match="window"):
+        windowed.decide(np.zeros(windowed.rhs.size), np.zeros(sh.m), np.zeros(windowed.n_d), 0.1, 0.05, True,
+                        sh.weights, 1.0, 1e-9)
+
+
 def test_override_option_is_checked():
     with pytest.raises(ValueError, match="override"):
         ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), override="spend")
@@ -1017,6 +1074,7 @@ def test_exact_solver_failure_falls_back_to_highs(monkeypatch):
     env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"))
     monkeypatch.setattr(step_rows.StepRows, "step", broken)
     monkeypatch.setattr(step_rows.StepRows, "keep_slack", broken)  # (the override's one-call path)
+    monkeypatch.setattr(step_rows.StepRows, "decide", broken)  # (the whole decision's one-call path)
     rng = np.random.default_rng(0)
     solvers = set()
     for ep in range(5):

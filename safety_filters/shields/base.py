@@ -410,6 +410,9 @@ class Shield:
         #: whether filter/observe may take the compiled step path (:meth:`_direct`): the
         #: base's candidates, shift and risk, not a subclass's own
         self._step_path = not self._refines and type(self).risk is Shield.risk and type(self).shift is Shield.shift
+        #: whether filter may decide a step in one compiled call (:meth:`_decide`): the step
+        #: path with the exact solver (weighted L2)
+        self._decides = self._step_path and self._exact
         self._offsets = (None, None, None)  # (rows, x, c): the rows' offset at the current state
         self._rows_cache = {}  # per-shield index of the compiled rows (they live with the data)
         self._clear_episode()
@@ -619,6 +622,9 @@ class Shield:
             # (StepRows.accept) — the same decisions and numbers as the general path below
             rows = self.step_rows(self.t, fb)
             if rows is not None:
+                decided = self._decide(rows, fb, u_rl, t_start) if self._decides and rows.window == rows.n_d else None
+                if decided is not None:
+                    return decided
                 code, out = rows.accept(self._row_offset(rows, self.x), u_rl, fb.free, self.budget, self.match_tol)
                 if code == 0 or code == 1:
                     return self._direct(fb, code, out, u_rl, t_start)
@@ -678,6 +684,34 @@ class Shield:
         # an intervention: the shield changed the (box-clipped) proposal
         intervened = max(abs(a - b) for a, b in zip(ul, up)) > self.match_tol
         return self._taken(chosen, risk, u, b_eff, intervened, u_prop_raw, status, str(code), t_start)
+
+    def _decide(self, rows, fb, u_rl, t_start):
+        """:meth:`filter`'s result from one compiled call (:meth:`StepRows.decide
+        <safety_filters.shields.step_rows.StepRows.decide>`) where the step problem is the whole
+        plan: the candidates, solves and keep-slack choice of the path below, with the same
+        numbers — or None where that call leaves the step to it (a segment search, an
+        unsolvable budget, a bad or exhausted proposal, solver trouble)."""
+        budget, fb_risk = self.budget, self.fb_risk
+        keep = self.override == "keep-slack" and fb_risk < budget and self.t < self.N - 1
+        if keep and not fb_risk > MIN_BUDGET:  # (the path below: no keep-slack solve to make)
+            return None
+        try:
+            code, d, R, intervened, out = rows.decide(self._row_offset(rows, self.x), u_rl, fb.free, budget, fb_risk,
+                                                      keep, self.weights, self._box_scale2, self.match_tol)
+        except Exception:  # solver trouble: the path below (which has its fallbacks)
+            return None
+        m = self.m
+        if code == 0 or code == 1:
+            return self._direct(fb, code, out[: out.size - m], u_rl, t_start)
+        if code == 7:  # the keep-slack solve's input was farther than the fallback's own
+            chosen, risk, status = fb, fb_risk, ShieldStatus.PROJECTED
+        elif code == 5 or code == 6:
+            chosen, risk = fb.with_free(d, owned=True), R
+            status = ShieldStatus.ACCEPTED if code == 5 else ShieldStatus.PROJECTED
+        else:
+            return None
+        return self._taken(chosen, risk, out[out.size - m:].copy(), budget, intervened, u_rl.astype(np.float64),
+                           status, "exact", t_start)
 
     def _keep_slack(self, rows, u_prop, fb, fb_risk, up, fb_first, direct):
         """(plan, status, exact risk, solver code) of an override with ``override="keep-slack"``:

@@ -33,6 +33,11 @@ Two step problems, solved here without PWA pieces (DESIGN.md, "The step path"):
   the max-safety plan at a reset, or with u_t fixed (lo = hi on its entries) the best
   remainder for a given first input.
 
+The shield's step path calls them through one-call compositions on packed rows: :func:`accept`
+(the candidates that need no solve), :func:`keep_slack` (a keep-slack override) and
+:func:`decide` (a whole step's decision where the step problem is the whole plan) — each the
+same numbers as the calls it composes.
+
 Every returned point is only a candidate: the shield verifies it by its exact risk
 (:func:`risk`, the same function its budget uses), so the solver's tolerance never enters a
 certificate. Deterministic: fixed iteration rules, no randomness, no state between calls.
@@ -45,12 +50,13 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["risk", "risk_parts", "project", "min_risk", "offset", "offset_risk", "accept", "keep_slack", "STATUS"]
+__all__ = ["risk", "risk_parts", "project", "min_risk", "offset", "offset_risk", "accept", "keep_slack", "decide",
+           "STATUS"]
 
 _SQRT1_2 = 1.0 / math.sqrt(2.0)
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 
-from .step_rows import SOLVER_STATUS as STATUS  # noqa: E402  (the status codes, defined without numba)
+from .step_rows import MIN_BUDGET, SOLVER_STATUS as STATUS  # noqa: E402  (defined without numba)
 from safety_filters.reach.chance import INPUT_TOL  # noqa: E402
 
 
@@ -1190,3 +1196,106 @@ def keep_slack(P, D, Q, c, u, d_fb, b, b_keep, w, eps, rho, maxit):
     status, d2, _, it = project(A, c, sig, tol, lo, hi, m, w, u, b_keep, dfb, eps, rho, maxit, D[4], dm)
     R2 = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d2, z, D[4])
     return (2 if R2 <= b_keep else 3), d2, R2, it
+
+
+@njit(cache=True, nogil=True)
+def decide(P, D, Q, c, u_raw, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_tol, out):
+    """A whole step-path decision of :meth:`Shield.filter
+    <safety_filters.shields.base.Shield.filter>` in one call on packed rows whose window is the
+    whole free part (exact solver, weighted L2, no refinement): the same candidates, solves and
+    choices, in the same order and with the same numbers, as :func:`accept`, then
+    :func:`keep_slack` (``keep``: a ``"keep-slack"`` override, R_t(φ_t) = ``fb_risk`` in
+    (MIN_BUDGET, b)) or :func:`step` within b, the keep-slack solve after a projection, and the
+    keep-slack choice (the fallback where the solve's input is farther from the proposal than
+    the fallback's own). ``out``: :func:`accept`'s (the clipped proposal, the direct candidate,
+    its risk) followed by m entries, the executed input. Returns (code, d, R, intervened):
+
+    * accept's −1 and 3 (the caller's general path), 0 (the fallback's own input) and 1 (the
+      direct candidate, in out) — d and R are then placeholders, the executed input not set;
+    * 5: d accepted with a re-optimised remainder (its first input the proposal), R = R(d);
+    * 6: d projected, R = R(d);
+    * 7: the fallback kept (the keep-slack solve's input was farther), R = ``fb_risk`` (d a
+      placeholder: the plan is the fallback);
+    * 9: a segment search or an unsolvable budget: the caller's general path (d, R
+      placeholders).
+
+    ``intervened``: the executed input differs from the clipped proposal by more than
+    ``match_tol`` (as the caller measures it).
+    """
+    A, X, rhs, sig, tol, lo, hi = _unpack(P, D)
+    L, n = A.shape
+    m = D[3]
+    model = D[4]
+    if Q.size != 2 * L + n - m or w.size != m or out.size != 2 * m + n + 1:
+        raise ValueError("exact: Q needs 2 L + n − m entries, w m, out 2 m + n + 1")
+    code = accept(P, D, c, u_raw, d_fb, b, match_tol, out[:m + n + 1])
+    if code != 2:
+        return code, np.empty(0), fb_risk, False
+    u = out[:m].copy()
+    dm = Q[:L]
+    z = np.empty(L)
+    kc = 4
+    if keep:
+        # keep_slack's bound: no plan starting with u fits b (each row at its largest margin)
+        c2 = np.empty(L)
+        for i in range(L):
+            c2[i] = c[i] + Q[L + i]
+        dv = np.empty(n)
+        for j in range(n):
+            dv[j] = u[j] if j < m else Q[2 * L + j - m]
+        if _tails(A, c2, sig, tol, lo, hi, INPUT_TOL, dv, z, model) > b:
+            _, d, _, _ = project(A, c, sig, tol, lo, hi, m, w, u, fb_risk, d_fb.copy(), eps, rho, maxit, model, dm)
+            R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, model)
+            kc = 2 if R <= fb_risk else 3
+    if kc == 4:
+        # the projection within b (step's; the direct candidate's risk is above b)
+        if not (b > MIN_BUDGET):  # (nothing to project: the caller's LP path)
+            return 9, u, fb_risk, False
+        _, d, _, _ = project(A, c, sig, tol, lo, hi, m, w, u, b, d_fb.copy(), eps, rho, maxit, model, dm)
+        R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, model)
+        if R > b:
+            return 9, d, R, False  # the segment toward d: the caller's
+        if _gap(d, u, m) <= match_tol:
+            return 5, d, R, _executed(d, u, lo, hi, m, n, match_tol, out, True)
+        if not keep:
+            return 6, d, R, _executed(d, u, lo, hi, m, n, match_tol, out, True)
+        # an override: the keep-slack solve, with the budget R_t(φ_t)
+        _, d, _, _ = project(A, c, sig, tol, lo, hi, m, w, u, fb_risk, d_fb.copy(), eps, rho, maxit, model, dm)
+        R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, model)
+        kc = 2 if R <= fb_risk else 3
+    if kc == 3:
+        return 9, d, R, False
+    # the keep-slack choice: the fallback where the solve's (clipped) input is farther
+    dist, dist_fb = 0.0, 0.0
+    for j in range(m):
+        v = d[j]
+        v = lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
+        dist += w[j] * (v - u[j]) ** 2
+        dist_fb += w[j] * (d_fb[j] - u[j]) ** 2
+    if dist > dist_fb:
+        return 7, u, fb_risk, _executed(d_fb, u, lo, hi, m, n, match_tol, out, False)
+    return (5 if _gap(d, u, m) <= match_tol else 6), d, R, _executed(d, u, lo, hi, m, n, match_tol, out, True)
+
+
+@njit(cache=True, nogil=True)
+def _gap(d, u, m):
+    """max_j |d_j − u_j| over the first m entries."""
+    gap = 0.0
+    for j in range(m):
+        gap = max(gap, abs(d[j] - u[j]))
+    return gap
+
+
+@njit(cache=True, nogil=True)
+def _executed(d, u, lo, hi, m, n, match_tol, out, clip):
+    """:func:`decide`'s executed input — d's first m entries, clipped to the box when ``clip``
+    (a solved plan; the fallback's own input is in the box) — into out[m + n + 1:]; returns
+    whether it differs from the clipped proposal u by more than ``match_tol``."""
+    gap = 0.0
+    for j in range(m):
+        v = d[j]
+        if clip:
+            v = lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
+        out[m + n + 1 + j] = v
+        gap = max(gap, abs(v - u[j]))
+    return gap > match_tol
