@@ -1005,12 +1005,13 @@ def test_fused_keep_slack_step_gives_the_numbers_of_its_two_calls(env_id):
                                               ("sreach_gym/CwhRendezvous-v0", "closest"),
                                               ("sreach_gym/ChainOfIntegrators-v0", "keep-slack")])
 def test_one_call_decision_makes_the_composed_paths_decisions(env_id, override):
-    """Shield._decide (accept, the keep-slack bound and solve or the projection within b_t, the
-    keep-slack solve and choice — StepRows.decide, one compiled call) decides every step exactly as
-    the composed path (StepRows.accept, keep_slack, step and the Python choices between them):
-    bit-identical executed inputs, statuses, risks, budgets and interventions on proposals that
-    follow the plan, stay near it, leave the box or need a solve — with every outcome of the
-    call seen (accepted after a solve, projected, the fallback kept) — and the same errors."""
+    """Shield._decide (after StepRows.accept's code 2: the keep-slack bound and solve or the
+    projection within b_t, the keep-slack solve and choice — StepRows.decide, one compiled call)
+    decides every step exactly as the composed path (StepRows.keep_slack, step and the Python
+    choices between them): bit-identical executed inputs, statuses, solvers, risks, budgets,
+    interventions and plans on proposals that follow the plan, stay near it, leave the box or
+    need a solve — with every outcome of the call seen (accepted after a solve, projected, the
+    fallback kept)."""
     from safety_filters.shields import step_rows
 
     seen = {}
@@ -1048,14 +1049,14 @@ def test_one_call_decision_makes_the_composed_paths_decisions(env_id, override):
         on = run(True)
     off = run(False)
     assert len(on) == len(off) and on == off
-    assert seen.get(5, 0) > 0 and seen.get(6, 0) > 0 and seen.get(0, 0) + seen.get(1, 0) > 0, seen
+    assert seen.get(5, 0) > 0 and seen.get(6, 0) > 0, seen
     if env_id.startswith("sreach_gym/Cwh") and override == "keep-slack":
         assert seen.get(7, 0) > 0, seen
     sh = ShieldWrapper(gym.make(env_id)).shield
     windowed = step_rows.StepRows.open_loop(sh.data(0), window=sh.m)
     with pytest.raises(ValueError, match="window"):
-        windowed.decide(np.zeros(windowed.rhs.size), np.zeros(sh.m), np.zeros(windowed.n_d), 0.1, 0.05, True,
-                        sh.weights, 1.0, 1e-9)
+        windowed.decide(np.zeros(windowed.rhs.size), np.zeros(sh.m + windowed.n_d + 1), np.zeros(windowed.n_d), 0.1,
+                        0.05, True, sh.weights, 1.0, 1e-9)
 
 
 def test_override_option_is_checked():

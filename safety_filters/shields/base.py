@@ -622,12 +622,14 @@ class Shield:
             # (StepRows.accept) — the same decisions and numbers as the general path below
             rows = self.step_rows(self.t, fb)
             if rows is not None:
-                decided = self._decide(rows, fb, u_rl, t_start) if self._decides and rows.window == rows.n_d else None
-                if decided is not None:
-                    return decided
                 code, out = rows.accept(self._row_offset(rows, self.x), u_rl, fb.free, self.budget, self.match_tol)
                 if code == 0 or code == 1:
                     return self._direct(fb, code, out, u_rl, t_start)
+                if code == 2 and self._decides and rows.window == rows.n_d:
+                    # the rest of the decision in one compiled call (StepRows.decide)
+                    decided = self._decide(rows, fb, out, u_rl, t_start)
+                    if decided is not None:
+                        return decided
         if code == 2:  # a valid proposal, the fallback's input in U, the direct candidate above b_t: solve
             u_prop_raw = u_rl.astype(np.float64)
             u_prop = out[: self.m].copy()  # the proposal clipped to U
@@ -685,24 +687,23 @@ class Shield:
         intervened = max(abs(a - b) for a, b in zip(ul, up)) > self.match_tol
         return self._taken(chosen, risk, u, b_eff, intervened, u_prop_raw, status, str(code), t_start)
 
-    def _decide(self, rows, fb, u_rl, t_start):
-        """:meth:`filter`'s result from one compiled call (:meth:`StepRows.decide
+    def _decide(self, rows, fb, cand, u_rl, t_start):
+        """:meth:`filter`'s result, after :meth:`StepRows.accept
+        <safety_filters.shields.step_rows.StepRows.accept>`'s code 2 (``cand``: its output), from
+        one compiled call (:meth:`StepRows.decide
         <safety_filters.shields.step_rows.StepRows.decide>`) where the step problem is the whole
-        plan: the candidates, solves and keep-slack choice of the path below, with the same
-        numbers — or None where that call leaves the step to it (a segment search, an
-        unsolvable budget, a bad or exhausted proposal, solver trouble)."""
+        plan: the solves and keep-slack choice of the path below, with the same numbers — or
+        None where that call leaves the step to it (a segment search, an unsolvable budget,
+        solver trouble)."""
         budget, fb_risk = self.budget, self.fb_risk
         keep = self.override == "keep-slack" and fb_risk < budget and self.t < self.N - 1
         if keep and not fb_risk > MIN_BUDGET:  # (the path below: no keep-slack solve to make)
             return None
         try:
-            code, d, R, intervened, out = rows.decide(self._row_offset(rows, self.x), u_rl, fb.free, budget, fb_risk,
-                                                      keep, self.weights, self._box_scale2, self.match_tol)
+            code, d, R, intervened, u = rows.decide(self._row_offset(rows, self.x), cand, fb.free, budget, fb_risk, keep,
+                                                    self.weights, self._box_scale2, self.match_tol)
         except Exception:  # solver trouble: the path below (which has its fallbacks)
             return None
-        m = self.m
-        if code == 0 or code == 1:
-            return self._direct(fb, code, out[: out.size - m], u_rl, t_start)
         if code == 7:  # the keep-slack solve's input was farther than the fallback's own
             chosen, risk, status = fb, fb_risk, ShieldStatus.PROJECTED
         elif code == 5 or code == 6:
@@ -710,8 +711,7 @@ class Shield:
             status = ShieldStatus.ACCEPTED if code == 5 else ShieldStatus.PROJECTED
         else:
             return None
-        return self._taken(chosen, risk, out[out.size - m:].copy(), budget, intervened, u_rl.astype(np.float64),
-                           status, "exact", t_start)
+        return self._taken(chosen, risk, u, budget, intervened, u_rl.astype(np.float64), status, "exact", t_start)
 
     def _keep_slack(self, rows, u_prop, fb, fb_risk, up, fb_first, direct):
         """(plan, status, exact risk, solver code) of an override with ``override="keep-slack"``:

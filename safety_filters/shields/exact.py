@@ -35,8 +35,8 @@ Two step problems, solved here without PWA pieces (DESIGN.md, "The step path"):
 
 The shield's step path calls them through one-call compositions on packed rows: :func:`accept`
 (the candidates that need no solve), :func:`keep_slack` (a keep-slack override) and
-:func:`decide` (a whole step's decision where the step problem is the whole plan) — each the
-same numbers as the calls it composes.
+:func:`decide` (the rest of a step's decision after accept where the step problem is the
+whole plan) — each the same numbers as the calls it composes.
 
 Every returned point is only a candidate: the shield verifies it by its exact risk
 (:func:`risk`, the same function its budget uses), so the solver's tolerance never enters a
@@ -1199,39 +1199,35 @@ def keep_slack(P, D, Q, c, u, d_fb, b, b_keep, w, eps, rho, maxit):
 
 
 @njit(cache=True, nogil=True)
-def decide(P, D, Q, c, u_raw, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_tol, out):
-    """A whole step-path decision of :meth:`Shield.filter
-    <safety_filters.shields.base.Shield.filter>` in one call on packed rows whose window is the
-    whole free part (exact solver, weighted L2, no refinement): the same candidates, solves and
-    choices, in the same order and with the same numbers, as :func:`accept`, then
+def decide(P, D, Q, c, cand, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_tol, ex):
+    """The rest of a step-path decision of :meth:`Shield.filter
+    <safety_filters.shields.base.Shield.filter>` after :func:`accept`'s code 2, in one call on
+    packed rows whose window is the whole free part (exact solver, weighted L2, no
+    refinement): the same solves and choices, in the same order and with the same numbers, as
     :func:`keep_slack` (``keep``: a ``"keep-slack"`` override, R_t(φ_t) = ``fb_risk`` in
     (MIN_BUDGET, b)) or :func:`step` within b, the keep-slack solve after a projection, and the
     keep-slack choice (the fallback where the solve's input is farther from the proposal than
-    the fallback's own). ``out``: :func:`accept`'s (the clipped proposal, the direct candidate,
-    its risk) followed by m entries, the executed input. Returns (code, d, R, intervened):
+    the fallback's own). ``cand``: accept's output (the clipped proposal u, the direct
+    candidate, its risk > b). Returns (code, d, R, intervened), the executed input in ``ex``:
 
-    * accept's −1 and 3 (the caller's general path), 0 (the fallback's own input) and 1 (the
-      direct candidate, in out) — d and R are then placeholders, the executed input not set;
-    * 5: d accepted with a re-optimised remainder (its first input the proposal), R = R(d);
+    * 5: d accepted with a re-optimised remainder (its first input u), R = R(d);
     * 6: d projected, R = R(d);
     * 7: the fallback kept (the keep-slack solve's input was farther), R = ``fb_risk`` (d a
       placeholder: the plan is the fallback);
     * 9: a segment search or an unsolvable budget: the caller's general path (d, R
-      placeholders).
+      placeholders, ``ex`` not set).
 
-    ``intervened``: the executed input differs from the clipped proposal by more than
-    ``match_tol`` (as the caller measures it).
+    ``intervened``: the executed input differs from u by more than ``match_tol`` (as the caller
+    measures it).
     """
     A, X, rhs, sig, tol, lo, hi = _unpack(P, D)
     L, n = A.shape
     m = D[3]
     model = D[4]
-    if Q.size != 2 * L + n - m or w.size != m or out.size != 2 * m + n + 1:
-        raise ValueError("exact: Q needs 2 L + n − m entries, w m, out 2 m + n + 1")
-    code = accept(P, D, c, u_raw, d_fb, b, match_tol, out[:m + n + 1])
-    if code != 2:
-        return code, np.empty(0), fb_risk, False
-    u = out[:m].copy()
+    _check_shapes(A, c, sig, tol, lo, hi, d_fb)
+    if Q.size != 2 * L + n - m or w.size != m or cand.size != m + n + 1 or ex.size != m:
+        raise ValueError("exact: Q needs 2 L + n − m entries, w and ex m, cand m + n + 1")
+    u = cand[:m].copy()
     dm = Q[:L]
     z = np.empty(L)
     kc = 4
@@ -1256,9 +1252,9 @@ def decide(P, D, Q, c, u_raw, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_
         if R > b:
             return 9, d, R, False  # the segment toward d: the caller's
         if _gap(d, u, m) <= match_tol:
-            return 5, d, R, _executed(d, u, lo, hi, m, n, match_tol, out, True)
+            return 5, d, R, _executed(d, u, lo, hi, m, match_tol, ex, True)
         if not keep:
-            return 6, d, R, _executed(d, u, lo, hi, m, n, match_tol, out, True)
+            return 6, d, R, _executed(d, u, lo, hi, m, match_tol, ex, True)
         # an override: the keep-slack solve, with the budget R_t(φ_t)
         _, d, _, _ = project(A, c, sig, tol, lo, hi, m, w, u, fb_risk, d_fb.copy(), eps, rho, maxit, model, dm)
         R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, model)
@@ -1273,8 +1269,8 @@ def decide(P, D, Q, c, u_raw, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_
         dist += w[j] * (v - u[j]) ** 2
         dist_fb += w[j] * (d_fb[j] - u[j]) ** 2
     if dist > dist_fb:
-        return 7, u, fb_risk, _executed(d_fb, u, lo, hi, m, n, match_tol, out, False)
-    return (5 if _gap(d, u, m) <= match_tol else 6), d, R, _executed(d, u, lo, hi, m, n, match_tol, out, True)
+        return 7, u, fb_risk, _executed(d_fb, u, lo, hi, m, match_tol, ex, False)
+    return (5 if _gap(d, u, m) <= match_tol else 6), d, R, _executed(d, u, lo, hi, m, match_tol, ex, True)
 
 
 @njit(cache=True, nogil=True)
@@ -1287,15 +1283,15 @@ def _gap(d, u, m):
 
 
 @njit(cache=True, nogil=True)
-def _executed(d, u, lo, hi, m, n, match_tol, out, clip):
+def _executed(d, u, lo, hi, m, match_tol, ex, clip):
     """:func:`decide`'s executed input — d's first m entries, clipped to the box when ``clip``
-    (a solved plan; the fallback's own input is in the box) — into out[m + n + 1:]; returns
-    whether it differs from the clipped proposal u by more than ``match_tol``."""
+    (a solved plan; the fallback's own input is in the box) — into ex; returns whether it
+    differs from the clipped proposal u by more than ``match_tol``."""
     gap = 0.0
     for j in range(m):
         v = d[j]
         if clip:
             v = lo[j] if v < lo[j] else (hi[j] if v > hi[j] else v)
-        out[m + n + 1 + j] = v
+        ex[j] = v
         gap = max(gap, abs(v - u[j]))
     return gap > match_tol

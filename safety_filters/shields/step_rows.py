@@ -289,20 +289,20 @@ class StepRows:
                                              RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale, SOLVER_ITERATIONS)
         return code, d, R
 
-    def decide(self, c, u_raw, d_fb, budget, keep_budget, keep: bool, weights, eps_scale: float, match_tol: float):
-        """(code, d, R, intervened, out) of a whole step-path decision in one compiled call
-        (:func:`safety_filters.shields.exact.decide`: :meth:`accept`, then :meth:`keep_slack`
-        with ``keep`` or :meth:`step`, the keep-slack solve and choice — the same numbers as
-        those calls), for rows whose window is the whole free part; ``out``: :meth:`accept`'s,
-        then the executed input."""
+    def decide(self, c, cand, d_fb, budget, keep_budget, keep: bool, weights, eps_scale: float, match_tol: float):
+        """(code, d, R, intervened, u_t) of the rest of a step-path decision after
+        :meth:`accept`'s code 2 (``cand``: its output) in one compiled call
+        (:func:`safety_filters.shields.exact.decide`: :meth:`keep_slack` with ``keep`` or
+        :meth:`step`, the keep-slack solve and choice — the same numbers as those calls), for
+        rows whose window is the whole free part; u_t the executed input (a new array)."""
         if self.window != self.n_d:
             raise ValueError("decide: the rows' window must be their whole free part")
         P, D = self._packed or self.packed()
-        out = np.empty(2 * self.m + self.n_d + 1)
+        ex = np.empty(self.m)
         code, d, R, intervened = kernels().decide(
-            P, D, self._rest()[2], c, u_raw, d_fb, budget, keep_budget, keep, weights, RISK_TIE_BREAK * eps_scale,
-            1e-8 * eps_scale, SOLVER_ITERATIONS, match_tol, out)
-        return code, d, R, intervened, out
+            P, D, self._rest()[2], c, cand, d_fb, budget, keep_budget, keep, weights, RISK_TIE_BREAK * eps_scale,
+            1e-8 * eps_scale, SOLVER_ITERATIONS, match_tol, ex)
+        return code, d, R, intervened, ex
 
     def risk(self, c, d) -> float:
         """The exact Boole risk of the plan with free part d (module docstring)."""
