@@ -104,6 +104,11 @@ def _verification_skipped():
 
     Shield._choose_rows = _choose_rows
 
+    def _decide(self, rows, fb, cand, u_rl, t_start):  # the one-call decision (StepRows.decide)
+        return self._direct(fb, 1, cand, u_rl, t_start)  # accept's direct candidate, its risk above b_t
+
+    Shield._decide = _decide
+
 
 def _tails_low():
     """Every Gaussian tail in reach/chance.py at 0.6× (exact risks, a-posteriori allocations)."""

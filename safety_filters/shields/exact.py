@@ -1159,6 +1159,21 @@ def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve,
 
 
 @njit(cache=True, nogil=True)
+def _keep_bound(A, c, sig, tol, lo, hi, Q, u, m, d, z, model):
+    """:meth:`StepRows.least_risk_bound <safety_filters.shields.step_rows.StepRows.least_risk_bound>`
+    on packed rows: R at the offset c + shift with d = (u, v) written into ``d`` (Q = (dm, shift,
+    v), :func:`keep_slack`'s) — each row at its largest margin over the box of d's entries after
+    the first m, a lower bound of the least risk of the plans that start with u."""
+    L, n = A.shape
+    c2 = np.empty(L)
+    for i in range(L):
+        c2[i] = c[i] + Q[L + i]
+    for j in range(n):
+        d[j] = u[j] if j < m else Q[2 * L + j - m]
+    return _tails(A, c2, sig, tol, lo, hi, INPUT_TOL, d, z, model)
+
+
+@njit(cache=True, nogil=True)
 def keep_slack(P, D, Q, c, u, d_fb, b, b_keep, w, eps, rho, maxit):
     """A ``"keep-slack"`` override's solve in one call on packed rows (:func:`_unpack`; the whole
     free part is the window), for a proposal whose direct candidate is above b (:func:`accept`'s
@@ -1183,13 +1198,8 @@ def keep_slack(P, D, Q, c, u, d_fb, b, b_keep, w, eps, rho, maxit):
         raise ValueError("exact: Q needs 2 L + n − m entries, u and w m <= n")
     dm = Q[:L]
     z = np.empty(L)
-    c2 = np.empty(L)
-    for i in range(L):
-        c2[i] = c[i] + Q[L + i]
     d = np.empty(n)
-    for j in range(n):
-        d[j] = u[j] if j < m else Q[2 * L + j - m]
-    bound = _tails(A, c2, sig, tol, lo, hi, INPUT_TOL, d, z, D[4])
+    bound = _keep_bound(A, c, sig, tol, lo, hi, Q, u, m, d, z, D[4])
     if bound <= b:
         return 4, d, bound, 0
     dfb = d_fb.copy()  # writable: one specialisation of the solver for every caller
@@ -1231,15 +1241,8 @@ def decide(P, D, Q, c, cand, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_t
     dm = Q[:L]
     z = np.empty(L)
     kc = 4
-    if keep:
-        # keep_slack's bound: no plan starting with u fits b (each row at its largest margin)
-        c2 = np.empty(L)
-        for i in range(L):
-            c2[i] = c[i] + Q[L + i]
-        dv = np.empty(n)
-        for j in range(n):
-            dv[j] = u[j] if j < m else Q[2 * L + j - m]
-        if _tails(A, c2, sig, tol, lo, hi, INPUT_TOL, dv, z, model) > b:
+    if keep:  # keep_slack's bound: no plan starting with u fits b
+        if _keep_bound(A, c, sig, tol, lo, hi, Q, u, m, np.empty(n), z, model) > b:
             _, d, _, _ = project(A, c, sig, tol, lo, hi, m, w, u, fb_risk, d_fb.copy(), eps, rho, maxit, model, dm)
             R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, model)
             kc = 2 if R <= fb_risk else 3
