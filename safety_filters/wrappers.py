@@ -48,7 +48,10 @@ for SAC; ``agents.ExecutedActionCallback`` installs it into an existing model).
 
 Vectorised envs: the wrapper is picklable (the shield state is plain arrays and the
 problem; solver models live in per-process caches and are rebuilt on first use), so
-``DummyVecEnv`` and ``SubprocVecEnv`` both work.
+``DummyVecEnv`` and ``SubprocVecEnv`` both work. SB3's ``DummyVecEnv`` deep-copies every
+step's ``infos`` (~30 entries behind a shield, arrays among them): measured, that alone costs
+shielded PPO on CWH ~7 points of its throughput ratio; :func:`agents.make_env` steps the envs
+without that copy (``agents.envs.fresh_info_dummy_vec_env``).
 """
 
 from __future__ import annotations

@@ -67,8 +67,8 @@ feedback plans (chance-affine), whose future inputs are random.
   proposal already exceeds b_t, :meth:`StepRows.least_risk_bound
   <safety_filters.shields.step_rows.StepRows.least_risk_bound>`: most overrides of random
   proposals on CWH and Dubins; the same decisions — where the step problem is the whole plan,
-  the bound and that solve are one compiled call, :meth:`StepRows.keep_slack
-  <safety_filters.shields.step_rows.StepRows.keep_slack>`).
+  the bound, the solves and the choice are one compiled call, :meth:`StepRows.decide
+  <safety_filters.shields.step_rows.StepRows.decide>`).
 
   Every candidate is **verified** by its exact risk (no tolerance); a plan that fails is
   rejected, so the chosen π_t satisfies R_t(π_t; x_t) ≤ b_t in every branch.
