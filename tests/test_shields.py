@@ -1059,6 +1059,25 @@ def test_one_call_decision_makes_the_composed_paths_decisions(env_id, override):
                         0.05, True, sh.weights, 1.0, 1e-9)
 
 
+def test_one_call_decision_hands_back_a_solve_whose_risk_is_nan():
+    """A projection whose exact risk is NaN (an offset with a NaN entry here; on CWH's affine
+    shield the interior point itself returned one in 1 of 2000 random steps) fails the budget
+    check inside StepRows.decide as it does in StepRows.step: code 9 (the Python path, which
+    verifies and searches the segment), never an accepted or projected plan."""
+    env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"))
+    env.reset(seed=0)
+    sh = env.shield
+    rows = sh.step_rows(0)
+    c = rows.offset(sh.x)
+    c[0] = np.nan
+    u = env.action_space.high.astype(float)
+    code, cand = rows.accept(c, u, sh.plan.free, sh.budget, sh.match_tol)
+    assert code == 2
+    for keep in (False, True):
+        got = rows.decide(c, cand, sh.plan.free, sh.budget, sh.fb_risk, keep, sh.weights, sh._box_scale2, sh.match_tol)
+        assert got[0] == 9, got
+
+
 def test_override_option_is_checked():
     with pytest.raises(ValueError, match="override"):
         ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"), override="spend")

@@ -1252,7 +1252,7 @@ def decide(P, D, Q, c, cand, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_t
             return 9, u, fb_risk, False
         _, d, _, _ = project(A, c, sig, tol, lo, hi, m, w, u, b, d_fb.copy(), eps, rho, maxit, model, dm)
         R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, model)
-        if R > b:
+        if not (R <= b):  # (a NaN risk fails too, as in step)
             return 9, d, R, False  # the segment toward d: the caller's
         if _gap(d, u, m) <= match_tol:
             return 5, d, R, _executed(d, u, lo, hi, m, match_tol, ex, True)
