@@ -430,6 +430,7 @@ class Shield:
         self.budget: Optional[float] = None
         self.fb_risk: Optional[float] = None
         self.reset_risk: Optional[float] = None
+        self.reset_certificate: Optional[float] = None  # max(0, 1 − reset_risk), each step's info
         self.certified: Optional[bool] = None
         self.reset_status: Optional[ShieldStatus] = None
         self.reset_message = ""
@@ -575,7 +576,7 @@ class Shield:
         if status is ShieldStatus.RESET and not self.certified:
             status = ShieldStatus.UNCERTIFIED
         self.reset_status, self.reset_message = status, msg
-        cert = max(0.0, 1.0 - self.reset_risk)
+        cert = self.reset_certificate = max(0.0, 1.0 - self.reset_risk)
         return {
             "shield/certificate": cert, "shield/reset_certificate": cert, "shield/budget": self.reset_risk,
             "shield/plan_risk": risk, "shield/certified": self.certified, "shield/status": status,
@@ -761,7 +762,7 @@ class Shield:
             "shield/proposed_action": u_prop_raw, "shield/executed_action": u.copy(),
             "shield/status": status, "shield/solver": solver,
             "shield/solve_ms": 1e3 * (time.perf_counter() - t_start), "shield/certified": self.certified,
-            "shield/reset_certificate": max(0.0, 1.0 - self.reset_risk),
+            "shield/reset_certificate": self.reset_certificate,
         }
 
     def _direct(self, fb, code, out, u_rl, t_start):
@@ -775,7 +776,7 @@ class Shield:
             u = np.array(fb.free[:m])
         else:  # the proposal with the fallback's remainder, verified: R ≤ b_t (ACCEPTED)
             risk = float(out[-1])
-            chosen = fb.with_free(out[m:-1], owned=True)
+            chosen = fb.with_fresh_free(out[m:-1])  # (the kernel wrote it: the plan's size, float64)
             status, solver = ShieldStatus.ACCEPTED, "exact"
             u = out[:m].copy()
         # not an intervention: the box-clipped proposal is what is executed (within match_tol)
@@ -987,7 +988,7 @@ class Shield:
         fast = (self._step_path and t1 < self.N and type(x_next) is np.ndarray and x_next.ndim == 1
                 and x_next.dtype.char in "fd" and not self.chosen.shift_reads_data)
         if fast:  # open loop: the remainder does not read x_{t+1}; check, copy, offset and risk in one call
-            plan = self.shift(self.t, self.chosen, self.x, self.last_u, None)
+            plan = self.chosen.shift()  # (= self.shift(...): the step path's shift is Shield.shift)
             rows = self.step_rows(t1, plan)
             fast = rows is not None
         if fast:
@@ -1026,7 +1027,7 @@ class Shield:
         1 − alpha (``"alpha"``, when certified); the proposal is then filtered as in a step.
         Returns ``(u, info)`` with ``info["shield/certificate"]`` = 1 − (exact risk of the chosen
         plan) and the step's entries."""
-        saved = {k: getattr(self, k) for k in ("t", "x", "plan", "budget", "fb_risk", "reset_risk", "certified",
+        saved = {k: getattr(self, k) for k in ("t", "x", "plan", "budget", "fb_risk", "reset_risk", "reset_certificate", "certified",
                                                "reset_status", "reset_message", "last_u", "chosen", "chosen_risk",
                                                "step_budget")}
         t = (self.t if self.t is not None and self.t < self.N else 0) if t is None else int(t)

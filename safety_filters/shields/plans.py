@@ -106,6 +106,15 @@ class Plan:
         """The same kind of plan with the free part ``d`` (gain, normals … kept)."""
         raise NotImplementedError
 
+    #: the field that holds :attr:`free` (the step path's :meth:`with_fresh_free` replaces it)
+    _free_field = ""
+
+    def with_fresh_free(self, d: np.ndarray) -> "Plan":
+        """:meth:`with_free` for the step path's compiled kernels' output: ``d`` a float64 vector
+        of :attr:`free`'s size that nothing else will write (frozen in place; not re-checked)."""
+        d.setflags(write=False)
+        return self._replaced(self._free_field, d)
+
     def shift(self, data_t, x, u, x_next) -> Optional["Plan"]:
         raise NotImplementedError
 
@@ -131,6 +140,7 @@ class OpenLoopPlan(Plan):
     """U = (u_t, …, u_{N−1}) as one vector of length m (N − t)."""
 
     shift_reads_data = False  # the remainder is U[m:]
+    _free_field = "U"
 
     U: np.ndarray
     m: int
@@ -203,6 +213,8 @@ class OpenLoopPlan(Plan):
 @dataclass(frozen=True)
 class AffinePlan(Plan):
     """U = M W + d over the remaining horizon (M causal, (2.23)); u_t = d[:m] is deterministic."""
+
+    _free_field = "d"
 
     M: np.ndarray
     d: np.ndarray

@@ -111,7 +111,8 @@ class StepRows:
     """
 
     __slots__ = ("A", "X", "rhs", "sigma", "tol", "lo", "hi", "m", "n_d", "window", "A_w", "A_rest", "lo_w",
-                 "hi_w", "_gain", "_pos", "model", "risk_model", "det_margin", "_packed", "_rest_bound")
+                 "hi_w", "_gain", "_pos", "model", "risk_model", "det_margin", "_packed", "_rest_bound",
+                 "_n_out", "_n_x")
 
     def __init__(self, rows: ChanceRows, x_coeffs, d_lower, d_upper, m: int, row_tol=None,
                  window: Optional[int] = None, risk_model=None):
@@ -148,6 +149,7 @@ class StepRows:
         self.lo_w, self.hi_w = np.array(self.lo[:k]), np.array(self.hi[:k])
         self._gain, self._pos, self.det_margin = self._row_parts(self.A_w, self.sigma, self.rhs)
         self._packed = None  # (P, D) of packed(), built on first use
+        self._n_out, self._n_x = self.m + n_d + 1, self.X.shape[1]  # accept's and observe's buffers
         self._rest_bound = None  # least_risk_bound's per-row interval bound, built on first use
         # (kept writable: the compiled kernels see one array type — a read-only flag is another
         # numba specialisation — and nothing outside this object holds them)
@@ -188,6 +190,7 @@ class StepRows:
         new.det_margin = np.concatenate([self.det_margin, dm])
         new._packed = None
         new._rest_bound = None
+        new._n_out, new._n_x = self._n_out, self._n_x
         return new
 
     # ------------------------------------------------------------------ construction
@@ -231,7 +234,7 @@ class StepRows:
         the exact risk R(d) — the observe step in one compiled call; R is NaN when x_raw has a
         wrong size or a non-finite entry."""
         P, D = self._packed or self.packed()
-        x, c = np.empty(self.X.shape[1]), np.empty(self.rhs.size)
+        x, c = np.empty(self._n_x), np.empty(self.sigma.size)
         return x, c, kernels().offset_risk(P, D, x_raw, d, x, c)
 
     def accept(self, c, u_raw, d_fb, budget, match_tol):
@@ -239,7 +242,7 @@ class StepRows:
         that need no solve (out = clipped proposal, the direct candidate's free part, its risk).
         The proposal is clipped to the box of d's first m entries, the input box."""
         P, D = self._packed or self.packed()
-        out = np.empty(self.m + self.n_d + 1)
+        out = np.empty(self._n_out)
         return kernels().accept(P, D, c, u_raw, d_fb, budget, match_tol, out), out
 
     def least_risk_bound(self, c, u, d) -> float:
