@@ -21,8 +21,9 @@ unshielded run.
 
 **The two ceilings are not shields.** They make the decisions of the default shield's step
 path for CWH (keep-slack override, the exact kernels of :mod:`safety_filters.shields.exact`:
-the same solves per step) but fall back to the fallback plan where the shield would search the
-segment (code 3, rare), do no certificate bookkeeping beyond the budget, and are never used to
+the same solves per step: ``exact.accept``, then ``exact.decide``) but fall back to the
+fallback plan where the shield would search the segment or take its LP path (decide's code 9,
+rare), do no certificate bookkeeping beyond the budget, and are never used to
 certify anything: they bound from below what any per-env implementation of those decisions
 costs. Timings depend on the machine's load: compare the ratios within a run.
 """
@@ -57,7 +58,7 @@ def _kernel_loop_class():
 
     from safety_filters import ShieldWrapper
     from safety_filters.shields.plans import OpenLoopPlan
-    from safety_filters.shields.step_rows import INPUT_TOL, MIN_BUDGET, RISK_TIE_BREAK, SOLVER_ITERATIONS, kernels
+    from safety_filters.shields.step_rows import MIN_BUDGET, RISK_TIE_BREAK, SOLVER_ITERATIONS, kernels
 
     K = kernels()
 
@@ -74,6 +75,7 @@ def _kernel_loop_class():
             self.packed = [r.packed() for r in self.rows]
             self.rest = [r._rest()[2] for r in self.rows]
             self.start = sh._reset_start(0)
+            self.ex = np.empty(self.m)  # (decide's executed input; not read here)
             n = venv.num_envs
             self.bases = [e.unwrapped for e in venv.envs]
             self.t, self.b, self.fb_risk = [0] * n, [0.0] * n, [0.0] * n
@@ -113,27 +115,17 @@ def _kernel_loop_class():
                 return d_fb, fr, False
             if code == 1:
                 return out[m:-1].copy(), float(out[-1]), False
-            u = out[:m].copy()
-            keep = fr < b and t < self.N - 1 and fr > MIN_BUDGET
+            keep = fr < b and t < self.N - 1
+            if keep and not fr > MIN_BUDGET or not b > MIN_BUDGET:
+                return d_fb, fr, True  # (the shield's LP path or segment here)
             eps, rho = RISK_TIE_BREAK * self.eps, 1e-8 * self.eps
-            kc = 4
-            if keep:
-                kc, d, R, _ = K.keep_slack(P, D, self.rest[t], self.c[i], u, d_fb, b, fr, self.w, eps, rho,
-                                           SOLVER_ITERATIONS)
-            if kc == 4:
-                sc, d, R, _ = K.step(r.A, self.c[i], r.sigma, r.tol, r.lo, r.hi, INPUT_TOL, m, self.w, u, d_fb, b,
-                                     eps, rho, SOLVER_ITERATIONS, True, r.model, r.det_margin, float(out[-1]))
-                if sc == 2 and np.max(np.abs(d[:m] - u)) <= self.tol:
-                    return d, R, False  # admissible with a re-optimised remainder
-                if sc == 3 and not keep:
-                    return d_fb, fr, True  # (the shield searches the segment here)
-                if not keep:
-                    return d, R, True
-                kc, d, R, _ = K.step(r.A, self.c[i], r.sigma, r.tol, r.lo, r.hi, INPUT_TOL, m, self.w, u, d_fb, fr,
-                                     eps, rho, SOLVER_ITERATIONS, True, r.model, r.det_margin, float(out[-1]))
-            if kc == 3 or np.sum(self.w * (d[:m] - u) ** 2) > np.sum(self.w * (d_fb[:m] - u) ** 2):
-                return d_fb, fr, True
-            return d, R, True
+            code, d, R, _ = K.decide(P, D, self.rest[t], self.c[i], out, d_fb, b, fr, keep, self.w, eps, rho,
+                                     SOLVER_ITERATIONS, self.tol, self.ex)
+            if code == 5:
+                return d, R, False  # admissible with a re-optimised remainder
+            if code == 6:
+                return d, R, True
+            return d_fb, fr, True  # 7: the fallback kept; 9: the shield searches the segment here
 
         def step_async(self, actions):
             U = np.empty((self.num_envs, self.m))

@@ -964,51 +964,14 @@ def test_least_risk_bound_is_a_lower_bound_that_proves_overrides(env_id, kw, met
     assert checked > 50 and overridden > 20 and proved >= 0.3 * overridden, (proved, overridden)
 
 
-@pytest.mark.parametrize("env_id", ["sreach_gym/CwhRendezvous-v0", "sreach_gym/ChainOfIntegrators-v0"])
-def test_fused_keep_slack_step_gives_the_numbers_of_its_two_calls(env_id):
-    """StepRows.keep_slack (the override of the step path in one compiled call) returns
-    exactly what least_risk_bound followed by step with the budget R_t(φ_t) gives — code 4
-    where the bound does not exceed b_t, else the same code, plan and risk bit for bit — on
-    the proposals of random episodes (both outcomes occur)."""
-    from safety_filters.shields.step_rows import StepRows
-
-    env = ShieldWrapper(gym.make(env_id), alpha=0.8, method="chance-open")
-    sh = env.shield
-    rng = np.random.default_rng(4)
-    seen = {}
-    for ep in range(15):
-        env.reset(seed=ep)
-        done = False
-        while not done:
-            a, rows, c, d_fb, u = _random_proposal_and_rows(env, rng)
-            m = sh.m
-            d = d_fb.copy()
-            d[:m] = u
-            R = rows.risk(c, d)
-            if sh.t < sh.N - 1 and sh.fb_risk < sh.budget < R:
-                got = rows.keep_slack(c, u, d_fb, sh.budget, sh.fb_risk, sh.weights, sh._box_scale2)
-                if rows.least_risk_bound(c, u, d_fb) <= sh.budget:
-                    want = (4,)
-                else:
-                    want = rows.step(c, u, d_fb, sh.fb_risk, sh.weights, sh._box_scale2, True, (d, R))
-                    assert got[1].tobytes() == want[1].tobytes() and got[2] == want[2]
-                assert got[0] == want[0]
-                seen[want[0]] = seen.get(want[0], 0) + 1
-            _, _, term, trunc, _ = env.step(a)
-            done = term or trunc
-    assert seen.get(4, 0) > 0 and seen.get(2, 0) > 0, seen
-    with pytest.raises(ValueError, match="window"):
-        StepRows.open_loop(sh.data(0), window=sh.m).keep_slack(c, u, d_fb, 0.1, 0.05, sh.weights, 1.0)
-
-
 @pytest.mark.parametrize("env_id,override", [("sreach_gym/CwhRendezvous-v0", "keep-slack"),
                                               ("sreach_gym/CwhRendezvous-v0", "closest"),
                                               ("sreach_gym/ChainOfIntegrators-v0", "keep-slack")])
 def test_one_call_decision_makes_the_composed_paths_decisions(env_id, override):
     """Shield._decide (after StepRows.accept's code 2: the keep-slack bound and solve or the
     projection within b_t, the keep-slack solve and choice — StepRows.decide, one compiled call)
-    decides every step exactly as the composed path (StepRows.keep_slack, step and the Python
-    choices between them): bit-identical executed inputs, statuses, solvers, risks, budgets,
+    decides every step exactly as the composed path (StepRows.least_risk_bound, step and the
+    Python choices between them): bit-identical executed inputs, statuses, solvers, risks, budgets,
     interventions and plans on proposals that follow the plan, stay near it, leave the box or
     need a solve — with every outcome of the call seen (accepted after a solve, projected, the
     fallback kept)."""
@@ -1093,7 +1056,6 @@ def test_exact_solver_failure_falls_back_to_highs(monkeypatch):
 
     env = ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0"))
     monkeypatch.setattr(step_rows.StepRows, "step", broken)
-    monkeypatch.setattr(step_rows.StepRows, "keep_slack", broken)  # (the override's one-call path)
     monkeypatch.setattr(step_rows.StepRows, "decide", broken)  # (the whole decision's one-call path)
     rng = np.random.default_rng(0)
     solvers = set()

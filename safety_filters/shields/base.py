@@ -645,22 +645,7 @@ class Shield:
             rows = self.step_rows(self.t, fb) if not exhausted else None
             direct = None
         keep = self.override == "keep-slack" and fb_risk < b_eff and self.t < self.N - 1
-        kept, fused = None, (keep and direct is not None and self._exact and not self._refines
-                             and fb_risk > MIN_BUDGET and rows.window == rows.n_d)
-        if fused:
-            # the step path's override in one compiled call (StepRows.keep_slack): the bound
-            # below, and where it proves the override the keep-slack solve — the same numbers
-            try:
-                kc, d, R = rows.keep_slack(self._row_offset(rows, self.x), u_prop, fb.free, b_eff, fb_risk,
-                                           self.weights, self._box_scale2)
-            except Exception:  # solver trouble: the path below (which has its fallbacks)
-                kc = 4
-            if kc != 4:
-                kept = self._kept(self._step_outcome(kc, d, R, u_prop, fb, fb_risk, fb_risk, up), u_prop, fb,
-                                  fb_risk, fb_first)
-        if kept is not None:
-            chosen, status, risk, code = kept
-        elif (keep and rows is not None and not self._refines and not fused
+        if (keep and rows is not None and not self._refines
                 and rows.least_risk_bound(self._row_offset(rows, self.x), u_prop, fb.free) > b_eff):
             # no plan starting with the proposal fits b_t (proved by a lower bound of their least
             # risk, StepRows.least_risk_bound): an override, without the first projection

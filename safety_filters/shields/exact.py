@@ -34,9 +34,10 @@ Two step problems, solved here without PWA pieces (DESIGN.md, "The step path"):
   remainder for a given first input.
 
 The shield's step path calls them through one-call compositions on packed rows: :func:`accept`
-(the candidates that need no solve), :func:`keep_slack` (a keep-slack override) and
-:func:`decide` (the rest of a step's decision after accept where the step problem is the
-whole plan) — each the same numbers as the calls it composes.
+(the candidates that need no solve) and :func:`decide` (the rest of a step's decision after
+accept where the step problem is the whole plan: the keep-slack bound and solve, or the
+projection within b and the keep-slack re-solve and choice) — each the same numbers as the
+calls it composes.
 
 Every returned point is only a candidate: the shield verifies it by its exact risk
 (:func:`risk`, the same function its budget uses), so the solver's tolerance never enters a
@@ -50,7 +51,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["risk", "risk_parts", "project", "min_risk", "offset", "offset_risk", "accept", "keep_slack", "decide",
+__all__ = ["risk", "risk_parts", "project", "min_risk", "offset", "offset_risk", "accept", "decide",
            "STATUS"]
 
 _SQRT1_2 = 1.0 / math.sqrt(2.0)
@@ -1162,7 +1163,7 @@ def step(A, c, sig, tol, lo, hi, btol, m, w, u, d_fb, b, eps, rho, maxit, solve,
 def _keep_bound(A, c, sig, tol, lo, hi, Q, u, m, d, z, model):
     """:meth:`StepRows.least_risk_bound <safety_filters.shields.step_rows.StepRows.least_risk_bound>`
     on packed rows: R at the offset c + shift with d = (u, v) written into ``d`` (Q = (dm, shift,
-    v), :func:`keep_slack`'s) — each row at its largest margin over the box of d's entries after
+    v), :func:`decide`'s) — each row at its largest margin over the box of d's entries after
     the first m, a lower bound of the least risk of the plans that start with u."""
     L, n = A.shape
     c2 = np.empty(L)
@@ -1174,51 +1175,19 @@ def _keep_bound(A, c, sig, tol, lo, hi, Q, u, m, d, z, model):
 
 
 @njit(cache=True, nogil=True)
-def keep_slack(P, D, Q, c, u, d_fb, b, b_keep, w, eps, rho, maxit):
-    """A ``"keep-slack"`` override's solve in one call on packed rows (:func:`_unpack`; the whole
-    free part is the window), for a proposal whose direct candidate is above b (:func:`accept`'s
-    code 2) — the same numbers as :meth:`StepRows.least_risk_bound
-    <safety_filters.shields.step_rows.StepRows.least_risk_bound>` followed by :func:`step` with
-    the budget ``b_keep`` = R_t(φ_t):
-
-    1. the lower bound of the least risk of the plans starting with u: R at the offset
-       c + shift with d = (u, v) (Q = (dm, shift, v): the deterministic rows' margins, each
-       row's largest −a_iᵀ d_rest + a_iᵀ v over the box of d's entries after the first m, and
-       v, a point of that box); (4, (u, v), bound, 0) when it is ≤ b — not proved: u may be
-       admissible (the caller solves for b first);
-    2. else the projection (:func:`project`) with the budget b_keep — (2, d, R(d), iterations)
-       when R(d) ≤ b_keep, (3, …) when its candidate is still above it (the caller searches
-       the segment). b_keep must exceed the least budget worth a solve (the caller's check).
-    """
-    A, X, rhs, sig, tol, lo, hi = _unpack(P, D)
-    L, n = A.shape
-    m = D[3]
-    _check_shapes(A, c, sig, tol, lo, hi, d_fb)
-    if Q.size != 2 * L + n - m or u.size != m or w.size != m or m > n:
-        raise ValueError("exact: Q needs 2 L + n − m entries, u and w m <= n")
-    dm = Q[:L]
-    z = np.empty(L)
-    d = np.empty(n)
-    bound = _keep_bound(A, c, sig, tol, lo, hi, Q, u, m, d, z, D[4])
-    if bound <= b:
-        return 4, d, bound, 0
-    dfb = d_fb.copy()  # writable: one specialisation of the solver for every caller
-    status, d2, _, it = project(A, c, sig, tol, lo, hi, m, w, u, b_keep, dfb, eps, rho, maxit, D[4], dm)
-    R2 = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d2, z, D[4])
-    return (2 if R2 <= b_keep else 3), d2, R2, it
-
-
-@njit(cache=True, nogil=True)
 def decide(P, D, Q, c, cand, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_tol, ex):
     """The rest of a step-path decision of :meth:`Shield.filter
     <safety_filters.shields.base.Shield.filter>` after :func:`accept`'s code 2, in one call on
     packed rows whose window is the whole free part (exact solver, weighted L2, no
     refinement): the same solves and choices, in the same order and with the same numbers, as
-    :func:`keep_slack` (``keep``: a ``"keep-slack"`` override, R_t(φ_t) = ``fb_risk`` in
-    (MIN_BUDGET, b)) or :func:`step` within b, the keep-slack solve after a projection, and the
+    the keep-slack bound (:func:`_keep_bound`; ``keep``: a ``"keep-slack"`` override,
+    R_t(φ_t) = ``fb_risk`` in (MIN_BUDGET, b)) and, where it exceeds b, :func:`step` with the
+    budget R_t(φ_t) — else :func:`step` within b, the keep-slack solve after a projection, and the
     keep-slack choice (the fallback where the solve's input is farther from the proposal than
     the fallback's own). ``cand``: accept's output (the clipped proposal u, the direct
-    candidate, its risk > b). Returns (code, d, R, intervened), the executed input in ``ex``:
+    candidate, its risk > b); Q = (dm, shift, v): the deterministic rows' margins, each row's
+    largest −a_iᵀ d_rest + a_iᵀ v over the box of d's entries after the first m, and v, a point
+    of that box (:meth:`StepRows._rest <safety_filters.shields.step_rows.StepRows._rest>`). Returns (code, d, R, intervened), the executed input in ``ex``:
 
     * 5: d accepted with a re-optimised remainder (its first input u), R = R(d);
     * 6: d projected, R = R(d);
@@ -1241,7 +1210,7 @@ def decide(P, D, Q, c, cand, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_t
     dm = Q[:L]
     z = np.empty(L)
     kc = 4
-    if keep:  # keep_slack's bound: no plan starting with u fits b
+    if keep:  # the keep-slack bound: no plan starting with u fits b
         if _keep_bound(A, c, sig, tol, lo, hi, Q, u, m, np.empty(n), z, model) > b:
             _, d, _, _ = project(A, c, sig, tol, lo, hi, m, w, u, fb_risk, d_fb.copy(), eps, rho, maxit, model, dm)
             R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, model)

@@ -264,7 +264,7 @@ class StepRows:
         the window's entries after the first m (its centre; a finite end or 0 where unbounded),
         and per row the largest −a_iᵀ d_rest over that box plus a_iᵀ v — so that the margin of
         the plan (u, v, d_beyond) at the offset c + shift is the row's largest over the box; Q
-        the deterministic rows' margins, shift and v in one buffer (:meth:`keep_slack`'s)."""
+        the deterministic rows' margins, shift and v in one buffer (:meth:`decide`'s)."""
         rb = self._rest_bound
         if rb is None:
             m, k = self.m, self.window
@@ -277,27 +277,14 @@ class StepRows:
             rb = self._rest_bound = (shift, v, np.concatenate([self.det_margin, shift, v]))
         return rb
 
-    def keep_slack(self, c, u, d_fb, budget, keep_budget, weights, eps_scale: float):
-        """(code, d, R(d)) of a ``"keep-slack"`` override in one compiled call
-        (:func:`safety_filters.shields.exact.keep_slack`), for rows whose window is the whole
-        free part and a proposal u (in the box) whose direct candidate is above ``budget``: code
-        4 when :meth:`least_risk_bound` does not exceed ``budget`` (u may be admissible: solve
-        for ``budget`` first, :meth:`step`), else :meth:`step`'s result for the budget
-        ``keep_budget`` (> MIN_BUDGET) — code 2 or 3 — with the same numbers as those two
-        calls."""
-        if self.window != self.n_d:
-            raise ValueError("keep_slack: the rows' window must be their whole free part")
-        P, D = self._packed or self.packed()
-        code, d, R, _ = kernels().keep_slack(P, D, self._rest()[2], c, u, d_fb, budget, keep_budget, weights,
-                                             RISK_TIE_BREAK * eps_scale, 1e-8 * eps_scale, SOLVER_ITERATIONS)
-        return code, d, R
-
     def decide(self, c, cand, d_fb, budget, keep_budget, keep: bool, weights, eps_scale: float, match_tol: float):
         """(code, d, R, intervened, u_t) of the rest of a step-path decision after
         :meth:`accept`'s code 2 (``cand``: its output) in one compiled call
-        (:func:`safety_filters.shields.exact.decide`: :meth:`keep_slack` with ``keep`` or
-        :meth:`step`, the keep-slack solve and choice — the same numbers as those calls), for
-        rows whose window is the whole free part; u_t the executed input (a new array)."""
+        (:func:`safety_filters.shields.exact.decide`: with ``keep`` :meth:`least_risk_bound`
+        and, where it proves the override, :meth:`step` with the budget ``keep_budget``; else
+        :meth:`step` within ``budget``, then the keep-slack solve and choice — the same numbers
+        as those calls), for rows whose window is the whole free part; u_t the executed input
+        (a new array)."""
         if self.window != self.n_d:
             raise ValueError("decide: the rows' window must be their whole free part")
         P, D = self._packed or self.packed()
