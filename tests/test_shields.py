@@ -360,6 +360,12 @@ def test_pickle_and_dummy_vec_env():
     env2 = pickle.loads(pickle.dumps(env))
     _, _, _, _, info = env2.step(np.zeros(2))
     assert "shield/status" in info
+    # a shield pickled mid-episode before it kept its reset certificate steps on with the same one
+    state = env.shield.__getstate__()
+    del state["reset_certificate"]
+    old = object.__new__(type(env.shield))
+    old.__setstate__(state)
+    assert old.reset_certificate == info["shield/reset_certificate"] == max(0.0, 1.0 - old.reset_risk)
     venv = DummyVecEnv([lambda: ShieldWrapper(gym.make("sreach_gym/CwhRendezvous-v0")) for _ in range(2)])
     venv.seed(0)
     venv.reset()

@@ -423,6 +423,12 @@ class Shield:
         state["_rows_cache"] = {}
         return state
 
+    def __setstate__(self, state):
+        if "reset_certificate" not in state:  # (pickled before it was kept)
+            r = state.get("reset_risk")
+            state["reset_certificate"] = None if r is None else max(0.0, 1.0 - r)
+        self.__dict__.update(state)
+
     def _clear_episode(self) -> None:
         self.t: Optional[int] = None
         self.x: Optional[np.ndarray] = None
@@ -1012,9 +1018,9 @@ class Shield:
         1 − alpha (``"alpha"``, when certified); the proposal is then filtered as in a step.
         Returns ``(u, info)`` with ``info["shield/certificate"]`` = 1 − (exact risk of the chosen
         plan) and the step's entries."""
-        saved = {k: getattr(self, k) for k in ("t", "x", "plan", "budget", "fb_risk", "reset_risk", "reset_certificate", "certified",
-                                               "reset_status", "reset_message", "last_u", "chosen", "chosen_risk",
-                                               "step_budget")}
+        saved = {k: getattr(self, k) for k in ("t", "x", "plan", "budget", "fb_risk", "reset_risk", "reset_certificate",
+                                               "certified", "reset_status", "reset_message", "last_u", "chosen",
+                                               "chosen_risk", "step_budget")}
         t = (self.t if self.t is not None and self.t < self.N else 0) if t is None else int(t)
         try:
             rinfo = self.reset(state, t)

@@ -1187,7 +1187,8 @@ def decide(P, D, Q, c, cand, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_t
     the fallback's own). ``cand``: accept's output (the clipped proposal u, the direct
     candidate, its risk > b); Q = (dm, shift, v): the deterministic rows' margins, each row's
     largest −a_iᵀ d_rest + a_iᵀ v over the box of d's entries after the first m, and v, a point
-    of that box (:meth:`StepRows._rest <safety_filters.shields.step_rows.StepRows._rest>`). Returns (code, d, R, intervened), the executed input in ``ex``:
+    of that box (:meth:`StepRows._rest <safety_filters.shields.step_rows.StepRows._rest>`).
+    Returns (code, d, R, intervened), the executed input in ``ex``:
 
     * 5: d accepted with a re-optimised remainder (its first input u), R = R(d);
     * 6: d projected, R = R(d);
