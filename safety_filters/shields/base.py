@@ -699,7 +699,7 @@ class Shield:
         if code == 7:  # the keep-slack solve's input was farther than the fallback's own
             chosen, risk, status = fb, fb_risk, ShieldStatus.PROJECTED
         elif code == 5 or code == 6:
-            chosen, risk = fb.with_free(d, owned=True), R
+            chosen, risk = fb.with_fresh_free(d), R  # (the kernel's own array, the plan's size)
             status = ShieldStatus.ACCEPTED if code == 5 else ShieldStatus.PROJECTED
         else:
             return None

@@ -1210,13 +1210,10 @@ def decide(P, D, Q, c, cand, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_t
     u = cand[:m].copy()
     dm = Q[:L]
     z = np.empty(L)
-    kc = 4
-    if keep:  # the keep-slack bound: no plan starting with u fits b
-        if _keep_bound(A, c, sig, tol, lo, hi, Q, u, m, np.empty(n), z, model) > b:
-            _, d, _, _ = project(A, c, sig, tol, lo, hi, m, w, u, fb_risk, d_fb.copy(), eps, rho, maxit, model, dm)
-            R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, model)
-            kc = 2 if R <= fb_risk else 3
-    if kc == 4:
+    # the keep-slack bound: where it proves that no plan starting with u fits b, the override
+    # needs only the keep-slack solve
+    proved = keep and _keep_bound(A, c, sig, tol, lo, hi, Q, u, m, np.empty(n), z, model) > b
+    if not proved:
         # the projection within b (step's; the direct candidate's risk is above b)
         if not (b > MIN_BUDGET):  # (nothing to project: the caller's LP path)
             return 9, u, fb_risk, False
@@ -1228,11 +1225,10 @@ def decide(P, D, Q, c, cand, d_fb, b, fb_risk, keep, w, eps, rho, maxit, match_t
             return 5, d, R, _executed(d, u, lo, hi, m, match_tol, ex, True)
         if not keep:
             return 6, d, R, _executed(d, u, lo, hi, m, match_tol, ex, True)
-        # an override: the keep-slack solve, with the budget R_t(φ_t)
-        _, d, _, _ = project(A, c, sig, tol, lo, hi, m, w, u, fb_risk, d_fb.copy(), eps, rho, maxit, model, dm)
-        R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, model)
-        kc = 2 if R <= fb_risk else 3
-    if kc == 3:
+    # an override: the keep-slack solve, with the budget R_t(φ_t)
+    _, d, _, _ = project(A, c, sig, tol, lo, hi, m, w, u, fb_risk, d_fb.copy(), eps, rho, maxit, model, dm)
+    R = _tails(A, c, sig, tol, lo, hi, INPUT_TOL, d, z, model)
+    if not (R <= fb_risk):  # still above it: the segment toward d, the caller's
         return 9, d, R, False
     # the keep-slack choice: the fallback where the solve's (clipped) input is farther
     dist, dist_fb = 0.0, 0.0
